@@ -1,0 +1,1 @@
+//! Embree 3 binding (in progress)
