@@ -1,11 +1,492 @@
-//! `renderloc bench_match` (not implemented yet).
+//! `renderloc bench match`: matching quality and speed (figures only, nothing asserted).
+//!
+//! - Quality: XFeat + LighterGlue and XFeat + MNN on `opencv_graf` (graf1 → graf3, ground-truth
+//!   homography) and on fountain query → nearest map image pairs (query depth + GT poses give the
+//!   true correspondence): matches, share consistent with the ground truth, time.
+//! - Speed at 640×480: the XFeat backbone and LighterGlue at 512 keypoints in tract and in
+//!   onnxruntime (a child venv Python, the same ONNX files and inputs, the same thread count),
+//!   with ratios; tract is timed before and after onnxruntime and all its samples pooled.
+//! - Peak memory of the matching stage (load both models, extract two 640×480 images, match)
+//!   as VmHWM of a child process that does only that.
+
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    rest: Vec<String>,
+    /// The shared data directory (default $RENDERLOC_SHARED, else ../shared).
+    #[arg(long)]
+    shared: Option<PathBuf>,
+    /// XFeat backbone ONNX (default: find_model, else <shared>/models/xfeat_backbone_dyn.onnx).
+    #[arg(long)]
+    backbone: Option<PathBuf>,
+    /// LighterGlue ONNX (default: find_model, else <shared>/models/xfeat_lighterglue_dyn.onnx).
+    #[arg(long)]
+    lighterglue: Option<PathBuf>,
+    /// Python with onnxruntime (default $RENDERLOC_PYTHON, else .venv/bin/python).
+    #[arg(long)]
+    python: Option<PathBuf>,
+    /// Threads for tract and onnxruntime.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Timed repetitions per speed figure.
+    #[arg(long, default_value_t = 10)]
+    reps: usize,
+    /// Keypoints per image for the quality pairs.
+    #[arg(long, default_value_t = 1024)]
+    max_keypoints: usize,
+    /// Skip the onnxruntime comparison.
+    #[arg(long)]
+    no_ort: bool,
+    /// Also print the slowest backbone nodes in tract.
+    #[arg(long)]
+    profile: bool,
+    /// Internal: run only the matching stage and print VmHWM.
+    #[arg(long, hide = true)]
+    memory_child: bool,
 }
 
+#[cfg(not(feature = "learned"))]
 pub fn run(_a: Args) -> renderloc::Result<()> {
-    Err(renderloc::Error::Unsupported("bench_match is not implemented yet".into()))
+    Err(renderloc::Error::Unsupported("renderloc was built without the `learned` feature (tract)".into()))
+}
+
+fn shared_dir(a: &Args) -> PathBuf {
+    a.shared
+        .clone()
+        .or_else(|| std::env::var_os("RENDERLOC_SHARED").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("../shared"))
+}
+
+#[allow(dead_code)]
+fn model(flag: &Option<PathBuf>, file: &str, fallback: PathBuf) -> PathBuf {
+    if let Some(p) = flag {
+        return p.clone();
+    }
+    renderloc::features::find_model(file).unwrap_or(fallback)
+}
+
+/// `VmHWM` / `VmRSS` of this process in kB.
+#[allow(dead_code)]
+fn proc_status(key: &str) -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines()
+        .find(|l| l.starts_with(key))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|v| v.parse().ok())
+}
+
+#[allow(dead_code)]
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+#[allow(dead_code)]
+fn write_f32(path: &Path, v: &[f32]) -> renderloc::Result<()> {
+    let b: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+    std::fs::write(path, b).map_err(|e| renderloc::Error::io(path, e))
+}
+
+/// onnxruntime timing of the same models on the same inputs (files written by the parent).
+#[allow(dead_code)]
+const ORT_SCRIPT: &str = r#"
+import sys, time, numpy as np, onnxruntime as ort
+bb, lg, d, threads, reps, m, n, h, w = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]), int(sys.argv[8]), int(sys.argv[9])
+def sess(p):
+    o = ort.SessionOptions(); o.intra_op_num_threads = threads; o.inter_op_num_threads = 1
+    o.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    return ort.InferenceSession(p, o, providers=["CPUExecutionProvider"])
+def f(name, shape): return np.fromfile(f"{d}/{name}.f32", dtype="<f4").reshape(shape)
+def timed(s, feed):
+    for _ in range(2): out = s.run(None, feed)
+    t = []
+    for _ in range(reps):
+        t0 = time.perf_counter(); out = s.run(None, feed); t.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(t)), out
+s = sess(bb)
+ms, out = timed(s, {"image": f("image", (1, 1, h, w))})
+names = [o.name for o in s.get_outputs()]
+heat = out[names.index("heatmap")]
+print("ort_backbone_ms", ms)
+print("backbone_heatmap_maxdiff", float(np.abs(heat - f("tract_heatmap", heat.shape)).max()))
+s = sess(lg)
+ms, out = timed(s, {"kpts0": f("kpts0", (1, m, 2)), "kpts1": f("kpts1", (1, n, 2)), "desc0": f("desc0", (1, m, 64)), "desc1": f("desc1", (1, n, 64))})
+print("ort_lighterglue_ms", ms)
+print("lighterglue_scores_maxdiff", float(np.abs(out[0] - f("tract_scores", out[0].shape)).max()))
+"#;
+
+#[cfg(feature = "learned")]
+pub fn run(a: Args) -> renderloc::Result<()> {
+    learned::run(a)
+}
+
+#[cfg(feature = "learned")]
+mod learned {
+    use super::*;
+    use nalgebra::{Matrix3, Vector2, Vector3};
+    use renderloc::features::image::{load_rgb, prepare, OwnedImage, Planes};
+    use renderloc::features::lighterglue::normalize_keypoints;
+    use renderloc::features::{
+        Extractor, Features, LighterGlue, LighterGlueOptions, Match, Matcher, MutualNearest, XFeat, XFeatOptions,
+        BACKBONE_FILE, LIGHTERGLUE_FILE,
+    };
+    use renderloc::files::{read_intrinsics, read_poses};
+    use renderloc::{Error, Result};
+    use std::time::Instant;
+
+    struct Models {
+        backbone: PathBuf,
+        lighterglue: PathBuf,
+    }
+
+    fn models(a: &Args, shared: &Path) -> Models {
+        Models {
+            backbone: model(&a.backbone, BACKBONE_FILE, shared.join("models/xfeat_backbone_dyn.onnx")),
+            lighterglue: model(&a.lighterglue, LIGHTERGLUE_FILE, shared.join("models/xfeat_lighterglue_dyn.onnx")),
+        }
+    }
+
+    fn ms(t: Instant) -> f64 {
+        t.elapsed().as_secs_f64() * 1e3
+    }
+
+    pub fn run(a: Args) -> Result<()> {
+        if a.threads == 0 || a.reps == 0 {
+            return Err(Error::invalid("--threads and --reps must be > 0"));
+        }
+        let shared = shared_dir(&a);
+        let m = models(&a, &shared);
+        if a.memory_child {
+            return memory_child(&a, &shared, &m);
+        }
+        println!("models: {} , {}", m.backbone.display(), m.lighterglue.display());
+        println!("threads {}", a.threads);
+        quality(&a, &shared, &m)?;
+        speed(&a, &shared, &m)?;
+        memory(&a, &shared)?;
+        Ok(())
+    }
+
+    fn xfeat(a: &Args, m: &Models, k: usize) -> Result<XFeat> {
+        XFeat::new(&m.backbone, XFeatOptions { max_keypoints: k, threads: a.threads, ..Default::default() })
+    }
+
+    fn lighterglue(a: &Args, m: &Models) -> Result<LighterGlue> {
+        LighterGlue::new(&m.lighterglue, LighterGlueOptions { threads: a.threads, ..Default::default() })
+    }
+
+    struct PairResult {
+        name: String,
+        kpts: (usize, usize),
+        lg: (usize, usize, f64),
+        mnn: (usize, usize, f64),
+        extract_ms: f64,
+    }
+
+    /// Matches one pair with both matchers; `check(p0, p1)` says whether a correspondence is
+    /// consistent with the ground truth (None = no ground truth at p0).
+    fn pair(
+        name: &str,
+        i0: &OwnedImage,
+        i1: &OwnedImage,
+        xf: &mut XFeat,
+        lg: &mut LighterGlue,
+        check: &dyn Fn([f32; 2], [f32; 2]) -> Option<bool>,
+    ) -> Result<PairResult> {
+        let t = Instant::now();
+        let f0 = xf.extract(&i0.view()?)?;
+        let f1 = xf.extract(&i1.view()?)?;
+        let extract_ms = ms(t) / 2.0;
+        let score = |mm: &[Match], f0: &Features, f1: &Features| {
+            let (mut ok, mut n) = (0, 0);
+            for x in mm {
+                if let Some(c) = check(f0.keypoints[x.i0 as usize], f1.keypoints[x.i1 as usize]) {
+                    n += 1;
+                    ok += c as usize;
+                }
+            }
+            (ok, n)
+        };
+        let t = Instant::now();
+        let ml = lg.match_pair(&f0, &f1)?;
+        let tl = ms(t);
+        let t = Instant::now();
+        let mm = MutualNearest::default().match_pair(&f0, &f1)?;
+        let tm = ms(t);
+        let (okl, nl) = score(&ml, &f0, &f1);
+        let (okm, nm) = score(&mm, &f0, &f1);
+        let _ = (nl, nm);
+        Ok(PairResult {
+            name: name.into(),
+            kpts: (f0.len(), f1.len()),
+            lg: (ml.len(), okl, tl),
+            mnn: (mm.len(), okm, tm),
+            extract_ms,
+        })
+    }
+
+    fn print_pair(r: &PairResult, with_gt: &str) {
+        let share = |ok: usize, n: usize| if n == 0 { 0.0 } else { 100.0 * ok as f64 / n as f64 };
+        println!(
+            "  {:<22} kpts {:>4}/{:<4} | LighterGlue {:>4} matches, {:>5.1} % {with_gt}, {:>5.0} ms | MNN {:>4} matches, {:>5.1} % {with_gt}, {:>4.0} ms | extract {:>4.0} ms/img",
+            r.name,
+            r.kpts.0,
+            r.kpts.1,
+            r.lg.0,
+            share(r.lg.1, r.lg.0),
+            r.lg.2,
+            r.mnn.0,
+            share(r.mnn.1, r.mnn.0),
+            r.mnn.2,
+            r.extract_ms
+        );
+    }
+
+    fn quality(a: &Args, shared: &Path, m: &Models) -> Result<()> {
+        let mut xf = xfeat(a, m, a.max_keypoints)?;
+        let mut lg = lighterglue(a, m)?;
+        println!("quality ({} keypoints per image; share of matches consistent with the ground truth):", a.max_keypoints);
+        // graf: H maps OpenCV pixels of graf1 to graf3
+        let g = shared.join("data/opencv_graf");
+        let text = std::fs::read_to_string(g.join("H1to3p.txt")).map_err(|e| Error::io(g.join("H1to3p.txt"), e))?;
+        let v: Vec<f64> = text.split_whitespace().filter_map(|s| s.parse().ok()).collect();
+        if v.len() != 9 {
+            return Err(Error::parse(g.join("H1to3p.txt"), 0, "expected 9 numbers"));
+        }
+        let h = Matrix3::from_row_slice(&v);
+        let i0 = load_rgb(&g.join("graf1.png"))?;
+        let i1 = load_rgb(&g.join("graf3.png"))?;
+        let check = |p: [f32; 2], q: [f32; 2]| {
+            let x = h * Vector3::new(p[0] as f64 - 0.5, p[1] as f64 - 0.5, 1.0);
+            let e = ((x.x / x.z) - (q[0] as f64 - 0.5)).hypot((x.y / x.z) - (q[1] as f64 - 0.5));
+            Some(e <= 3.0)
+        };
+        // warm-up (optimisation of both resolutions) outside the timings
+        xf.warm_up(i0.width, i0.height)?;
+        xf.warm_up(640, 480)?;
+        let r = pair("graf1-graf3", &i0, &i1, &mut xf, &mut lg, &check)?;
+        print_pair(&r, "≤3px(H)");
+        // fountain: query depth + GT poses → where the point lands in the map image
+        let f = shared.join("data/fountain");
+        let qcams = read_intrinsics(f.join("queries_intrinsics.txt"))?;
+        let mcams = read_intrinsics(f.join("map_intrinsics.txt"))?;
+        let qposes = read_poses(f.join("gt_poses.txt"))?;
+        let mposes = read_poses(f.join("map_poses.txt"))?;
+        let (mut tot_l, mut ok_l, mut tot_m, mut ok_m) = (0, 0, 0, 0);
+        for qi in [0usize, 4, 8, 12, 16, 20] {
+            let Some((qname, qpose)) = qposes.get(qi) else { continue };
+            let qcam = &qcams.iter().find(|(n, _)| n == qname).ok_or_else(|| Error::invalid(format!("no intrinsics for {qname}")))?.1;
+            // nearest map image by camera centre
+            let (mname, mpose) = mposes
+                .iter()
+                .min_by(|x, y| qpose.center_dist_to(&x.1).total_cmp(&qpose.center_dist_to(&y.1)))
+                .ok_or_else(|| Error::invalid("no map poses"))?;
+            let mcam = &mcams.iter().find(|(n, _)| n == mname).ok_or_else(|| Error::invalid(format!("no intrinsics for {mname}")))?.1;
+            let stem = qname.trim_end_matches(".jpg");
+            let dpath = f.join(format!("depth/{stem}.png"));
+            let depth = ::image::open(&dpath).map_err(|e| Error::Image(format!("{}: {e}", dpath.display())))?.into_luma16();
+            let qinv = qpose.inverse();
+            let check = |p: [f32; 2], q: [f32; 2]| -> Option<bool> {
+                let (u, v) = (p[0].floor() as i64, p[1].floor() as i64);
+                if u < 0 || v < 0 || u >= depth.width() as i64 || v >= depth.height() as i64 {
+                    return None;
+                }
+                let z = depth.get_pixel(u as u32, v as u32)[0] as f64 / 1000.0;
+                if z <= 0.0 {
+                    return None;
+                }
+                let ray = qcam.unproject(&Vector2::new(p[0] as f64, p[1] as f64))?;
+                let xw = qinv.transform(&(ray / ray.z * z));
+                let px = mcam.project(&mpose.transform(&xw))?;
+                Some((px.x - q[0] as f64).hypot(px.y - q[1] as f64) <= 5.0)
+            };
+            let i0 = load_rgb(&f.join("queries").join(qname))?;
+            let i1 = load_rgb(&f.join("map").join(mname))?;
+            let r = pair(&format!("{}-{}", stem, mname.trim_end_matches(".jpg")), &i0, &i1, &mut xf, &mut lg, &check)?;
+            print_pair(&r, "≤5px(depth)");
+            tot_l += r.lg.0;
+            ok_l += r.lg.1;
+            tot_m += r.mnn.0;
+            ok_m += r.mnn.1;
+        }
+        println!(
+            "  fountain total: LighterGlue {tot_l} matches, {:.1} % ≤5px; MNN {tot_m} matches, {:.1} % ≤5px \
+             (matches without depth count as inconsistent)",
+            100.0 * ok_l as f64 / tot_l.max(1) as f64,
+            100.0 * ok_m as f64 / tot_m.max(1) as f64
+        );
+        Ok(())
+    }
+
+    fn speed(a: &Args, shared: &Path, m: &Models) -> Result<()> {
+        let f = shared.join("data/fountain");
+        let i0 = load_rgb(&f.join("queries/q0000.jpg"))?;
+        let i1 = load_rgb(&f.join("map/m0000.jpg"))?;
+        if (i0.width, i0.height) != (640, 480) {
+            return Err(Error::invalid("q0000.jpg is not 640×480"));
+        }
+        let t = Instant::now();
+        let mut xf = xfeat(a, m, 512)?;
+        let load_bb = ms(t);
+        let prep = prepare(&i0.view()?, Planes::Gray, 1600, 32)?;
+        let t = Instant::now();
+        let out = xf.backbone(&prep)?;
+        let first = ms(t);
+        let t = Instant::now();
+        let mut lg = lighterglue(a, m)?;
+        let load_lg = ms(t);
+        let f0 = xf.extract(&i0.view()?)?;
+        let f1 = xf.extract(&i1.view()?)?;
+        let scores = lg.log_assignment(&f0, &f1)?;
+        let mut tb = vec![];
+        let mut tl = vec![];
+        let timed = |xf: &mut XFeat, lg: &mut LighterGlue, tb: &mut Vec<f64>, tl: &mut Vec<f64>| -> Result<()> {
+            for _ in 0..a.reps {
+                let t = Instant::now();
+                xf.backbone(&prep)?;
+                tb.push(ms(t));
+            }
+            for _ in 0..a.reps {
+                let t = Instant::now();
+                lg.log_assignment(&f0, &f1)?;
+                tl.push(ms(t));
+            }
+            Ok(())
+        };
+        timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
+        let mut post = vec![];
+        for _ in 0..a.reps {
+            let t = Instant::now();
+            let _ = xf.sparse(&prep, &out);
+            post.push(ms(t));
+        }
+        println!("speed at 640×480, {} threads, median of {} runs:", a.threads, a.reps);
+        if a.profile {
+            for (node, op, t) in xf.profile_backbone(&prep, a.reps)?.iter().take(25) {
+                println!("  profile {t:7.2} ms  {op:<28} {node}");
+            }
+        }
+        println!(
+            "  tract: backbone model load {load_bb:.0} ms, first run (incl. optimisation) {first:.0} ms; LighterGlue load+optimise {load_lg:.0} ms"
+        );
+        let ort = if a.no_ort {
+            None
+        } else {
+            let dir = std::env::temp_dir().join(format!("renderloc-bench-match-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            write_f32(&dir.join("image.f32"), &prep.data)?;
+            write_f32(&dir.join("tract_heatmap.f32"), &out.heatmap)?;
+            write_f32(&dir.join("kpts0.f32"), &normalize_keypoints(&f0))?;
+            write_f32(&dir.join("kpts1.f32"), &normalize_keypoints(&f1))?;
+            write_f32(&dir.join("desc0.f32"), &f0.descriptors)?;
+            write_f32(&dir.join("desc1.f32"), &f1.descriptors)?;
+            write_f32(&dir.join("tract_scores.f32"), &scores)?;
+            let py = a
+                .python
+                .clone()
+                .or_else(|| std::env::var_os("RENDERLOC_PYTHON").map(PathBuf::from))
+                .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+            let args: Vec<String> = vec![
+                m.backbone.display().to_string(),
+                m.lighterglue.display().to_string(),
+                dir.display().to_string(),
+                a.threads.to_string(),
+                a.reps.to_string(),
+                f0.len().to_string(),
+                f1.len().to_string(),
+                prep.height.to_string(),
+                prep.width.to_string(),
+            ];
+            let r = std::process::Command::new(&py).arg("-c").arg(ORT_SCRIPT).args(&args).output();
+            let _ = std::fs::remove_dir_all(&dir);
+            match r {
+                Ok(o) if o.status.success() => {
+                    let text = String::from_utf8_lossy(&o.stdout).to_string();
+                    let get = |k: &str| -> f64 {
+                        text.lines()
+                            .find(|l| l.starts_with(k))
+                            .and_then(|l| l.split_whitespace().nth(1))
+                            .and_then(|v| v.parse().ok())
+                            .unwrap_or(f64::NAN)
+                    };
+                    Some((get("ort_backbone_ms"), get("ort_lighterglue_ms"), get("backbone_heatmap_maxdiff"), get("lighterglue_scores_maxdiff")))
+                }
+                Ok(o) => {
+                    println!("  onnxruntime failed: {}", String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or(""));
+                    None
+                }
+                Err(e) => {
+                    println!("  onnxruntime: cannot run {}: {e}", py.display());
+                    None
+                }
+            }
+        };
+        // tract again after onnxruntime, samples pooled (load drifts on a shared machine)
+        timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
+        let (mb, ml, mp) = (median(&mut tb), median(&mut tl), median(&mut post));
+        println!("  tract backbone {mb:.1} ms, sparse post-processing {mp:.1} ms; LighterGlue {}×{} keypoints {ml:.1} ms", f0.len(), f1.len());
+        if let Some((ob, ol, db, dl)) = ort {
+            println!("  onnxruntime backbone {ob:.1} ms; LighterGlue {ol:.1} ms");
+            println!(
+                "  ratio tract/onnxruntime: backbone {:.2}× (goal ≤ 1.5×), LighterGlue@512 {:.2}× (goal ≤ 1.5×)",
+                mb / ob,
+                ml / ol
+            );
+            println!("  tract vs onnxruntime outputs: heatmap max |Δ| {db:.2e}, LighterGlue scores max |Δ| {dl:.2e}");
+        }
+        Ok(())
+    }
+
+    fn memory_child(a: &Args, shared: &Path, m: &Models) -> Result<()> {
+        let f = shared.join("data/fountain");
+        let i0 = load_rgb(&f.join("queries/q0000.jpg"))?;
+        let i1 = load_rgb(&f.join("map/m0000.jpg"))?;
+        let before = proc_status("VmHWM:").unwrap_or(0);
+        let mut xf = xfeat(a, m, a.max_keypoints)?;
+        let mut lg = lighterglue(a, m)?;
+        let f0 = xf.extract(&i0.view()?)?;
+        let f1 = xf.extract(&i1.view()?)?;
+        let n = lg.match_pair(&f0, &f1)?.len();
+        let after = proc_status("VmHWM:").unwrap_or(0);
+        println!("hwm_before_kb {before}");
+        println!("hwm_after_kb {after}");
+        println!("matches {n}");
+        Ok(())
+    }
+
+    fn memory(a: &Args, shared: &Path) -> Result<()> {
+        let exe = std::env::current_exe().map_err(|e| Error::io("<current exe>", e))?;
+        let mut cmd = std::process::Command::new(exe);
+        cmd.args(["bench", "match", "--memory-child", "--threads", &a.threads.to_string()]);
+        cmd.args(["--max-keypoints", &a.max_keypoints.to_string()]);
+        cmd.arg("--shared").arg(shared);
+        if let Some(p) = &a.backbone {
+            cmd.arg("--backbone").arg(p);
+        }
+        if let Some(p) = &a.lighterglue {
+            cmd.arg("--lighterglue").arg(p);
+        }
+        let o = cmd.output().map_err(|e| Error::io("<bench child>", e))?;
+        let text = String::from_utf8_lossy(&o.stdout);
+        let get = |k: &str| text.lines().find(|l| l.starts_with(k)).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse::<f64>().ok());
+        match (get("hwm_before_kb"), get("hwm_after_kb")) {
+            (Some(b), Some(h)) => println!(
+                "memory: matching stage (load XFeat + LighterGlue, 2 × 640×480 at {} keypoints, match) peak RSS {:.1} MB \
+                 (process before the stage {:.1} MB; goal ≤ 150 MB)",
+                a.max_keypoints,
+                h / 1024.0,
+                b / 1024.0
+            ),
+            _ => println!("memory: child failed: {}", String::from_utf8_lossy(&o.stderr)),
+        }
+        Ok(())
+    }
 }

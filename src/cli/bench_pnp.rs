@@ -1,11 +1,107 @@
-//! `renderloc bench_pnp` (not implemented yet).
+//! `renderloc bench pnp FILE`: PnP RANSAC on a problem file of `../shared/bench/pnp_problems.py gen`,
+//! printing one JSON line per problem (`{"index", "ok", "q", "t", "inliers", "time_ms"}`, the format
+//! `pnp_problems.py score|vs` reads). `time_ms` is the solve time only, single thread.
+
+use nalgebra::{Vector2, Vector3};
+use renderloc::estimate::{estimate_absolute_pose, AbsolutePoseOptions};
+use renderloc::{Camera, Error, Result};
+use std::io::Write;
+use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    rest: Vec<String>,
+    /// Problem file written by `pnp_problems.py gen`.
+    file: std::path::PathBuf,
+    /// Inlier threshold in pixels.
+    #[arg(long, default_value_t = 4.0)]
+    threshold_px: f64,
+    /// RANSAC seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Disable local optimisation.
+    #[arg(long)]
+    no_lo: bool,
+    /// Disable the SPRT early rejection.
+    #[arg(long)]
+    no_sprt: bool,
+    /// Minimum RANSAC iterations.
+    #[arg(long)]
+    min_iterations: Option<usize>,
+    /// Multiplier on the adaptive iteration count.
+    #[arg(long)]
+    trials_mult: Option<f64>,
 }
 
-pub fn run(_a: Args) -> renderloc::Result<()> {
-    Err(renderloc::Error::Unsupported("bench_pnp is not implemented yet".into()))
+struct Problem {
+    camera: Camera,
+    x2: Vec<Vector2<f64>>,
+    x3: Vec<Vector3<f64>>,
+}
+
+fn parse(path: &std::path::Path) -> Result<Vec<Problem>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut lines = text.lines().enumerate();
+    let mut out = Vec::new();
+    let num = |s: &str, ln: usize| -> Result<f64> { s.parse::<f64>().map_err(|_| Error::parse(path, ln + 1, format!("bad number {s:?}"))) };
+    while let Some((ln, line)) = lines.next() {
+        let tok: Vec<&str> = line.split_whitespace().collect();
+        if tok.is_empty() {
+            continue;
+        }
+        if tok[0] != "P" || tok.len() != 15 {
+            return Err(Error::parse(path, ln + 1, "expected a problem header `P n fx fy cx cy w h qw qx qy qz tx ty tz`"));
+        }
+        let n: usize = tok[1].parse().map_err(|_| Error::parse(path, ln + 1, "bad point count"))?;
+        let v: Vec<f64> = tok[2..8].iter().map(|s| num(s, ln)).collect::<Result<_>>()?;
+        let camera = Camera::pinhole(v[4] as u32, v[5] as u32, v[0], v[1], v[2], v[3]).map_err(|e| Error::parse(path, ln + 1, e.to_string()))?;
+        let mut x2 = Vec::with_capacity(n);
+        let mut x3 = Vec::with_capacity(n);
+        for _ in 0..n {
+            let Some((pl, pline)) = lines.next() else { return Err(Error::parse(path, ln + 1, "file ends inside a problem")) };
+            let p: Vec<f64> = pline.split_whitespace().map(|s| num(s, pl)).collect::<Result<_>>()?;
+            if p.len() != 5 {
+                return Err(Error::parse(path, pl + 1, "expected `u v X Y Z`"));
+            }
+            x2.push(Vector2::new(p[0], p[1]));
+            x3.push(Vector3::new(p[2], p[3], p[4]));
+        }
+        out.push(Problem { camera, x2, x3 });
+    }
+    Ok(out)
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let problems = parse(&a.file)?;
+    let mut opts = AbsolutePoseOptions::default();
+    opts.ransac.threshold_px = a.threshold_px;
+    opts.ransac.seed = a.seed;
+    opts.ransac.lo = !a.no_lo;
+    opts.ransac.sprt = !a.no_sprt;
+    if let Some(m) = a.min_iterations {
+        opts.ransac.min_iterations = m;
+    }
+    if let Some(m) = a.trials_mult {
+        opts.ransac.trials_mult = m;
+    }
+    opts.validate()?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let f = |v: f64| if v.is_finite() { format!("{v:.17e}") } else { "null".into() };
+    for (i, p) in problems.iter().enumerate() {
+        let t0 = Instant::now();
+        let r = estimate_absolute_pose(&p.x2, &p.x3, &p.camera, &opts);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let line = match r {
+            Ok(r) => {
+                let q = r.pose.wxyz();
+                format!(
+                    "{{\"index\": {i}, \"ok\": true, \"q\": [{}, {}, {}, {}], \"t\": [{}, {}, {}], \"inliers\": {}, \"time_ms\": {ms:.6}, \"iterations\": {}, \"refinements\": {}}}",
+                    f(q[0]), f(q[1]), f(q[2]), f(q[3]), f(r.pose.t.x), f(r.pose.t.y), f(r.pose.t.z), r.num_inliers, r.stats.iterations, r.stats.refinements
+                )
+            }
+            Err(e) => format!("{{\"index\": {i}, \"ok\": false, \"time_ms\": {ms:.6}, \"error\": {:?}}}", e.to_string()),
+        };
+        writeln!(out, "{line}").map_err(|e| Error::io("<stdout>", e))?;
+    }
+    Ok(())
 }

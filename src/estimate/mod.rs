@@ -1,1 +1,49 @@
-//! (in progress)
+//! Robust estimation: the RANSAC driver, minimal and non-minimal solvers, pose refinement and
+//! the public estimators for absolute pose (PnP) and two-view geometry (F, E).
+//!
+//! Layout (one paper-named solver per file): [`ransac`] (driver, traits, options, stats),
+//! [`sampler`] (uniform, PROSAC, the seeded RNG), [`p3p_lambda_twist`], [`dlt`] (non-minimal PnP),
+//! [`up2p`] (upright 2-point pose), [`refine`] (robust LM with covariance),
+//! [`fundamental_7pt`], [`fundamental_8pt`], [`essential_5pt`], [`sampson`], and the entry points
+//! in [`absolute_pose`] and [`two_view`].
+
+pub mod absolute_pose;
+pub mod dlt;
+pub mod essential_5pt;
+pub mod fundamental_7pt;
+pub mod fundamental_8pt;
+pub mod ransac;
+pub mod refine;
+pub mod sampler;
+pub mod sampson;
+pub mod two_view;
+pub mod up2p;
+pub mod p3p_lambda_twist;
+
+pub use absolute_pose::{estimate_absolute_pose, estimate_absolute_pose_scored, AbsolutePoseOptions, AbsolutePoseResult};
+pub use ransac::{RansacOptions, RansacStats};
+pub use refine::{refine_pose, LossKind, RefineOptions, RefineResult};
+pub use two_view::{estimate_essential, estimate_fundamental, TwoViewResult};
+
+use crate::error::Result;
+use crate::pose::Pose;
+use nalgebra::{Matrix3, Vector3};
+
+/// A world-to-camera pose as a rotation matrix and translation (`x_cam = R·X + t`): the form the
+/// solvers and the hot RANSAC loop work in (no quaternion conversions per residual).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseRt {
+    pub r: Matrix3<f64>,
+    pub t: Vector3<f64>,
+}
+
+impl PoseRt {
+    /// From a [`Pose`].
+    pub fn from_pose(p: &Pose) -> Self {
+        PoseRt { r: p.rotation(), t: p.t }
+    }
+    /// To a [`Pose`] (the rotation is re-orthonormalised).
+    pub fn to_pose(&self) -> Result<Pose> {
+        Pose::from_rt(&self.r, &self.t)
+    }
+}

@@ -6,6 +6,18 @@
 
 use nalgebra::Vector3;
 
+pub mod load;
+pub mod metadata;
+mod mtl;
+mod obj;
+mod ply;
+mod tiles;
+pub mod write;
+
+pub use load::{load, LoadOptions};
+pub use metadata::{read_metadata_xml, write_metadata_xml};
+pub use write::{write_obj, write_ply, ObjWriteOptions, TextureFormat};
+
 /// An RGB8 texture image as loaded (row 0 = top of the image file). Mip levels are the
 /// renderer's business.
 #[derive(Clone, Debug, Default)]
@@ -97,5 +109,90 @@ impl Mesh {
         }
         let f = |a: [f32; 3]| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
         Some((self.origin + f(lo), self.origin + f(hi)))
+    }
+}
+
+impl Mesh {
+    /// Heap bytes held by the geometry (capacities of every per-vertex / per-triangle array,
+    /// materials and names), excluding texture pixels: the figure behind "bytes per triangle".
+    pub fn geometry_heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.positions.capacity() * size_of::<[f32; 3]>()
+            + self.triangles.capacity() * size_of::<[u32; 3]>()
+            + self.texcoords.capacity() * size_of::<[f32; 2]>()
+            + self.tri_texcoords.capacity() * size_of::<[u32; 3]>()
+            + self.colors.capacity() * size_of::<[u8; 3]>()
+            + self.tri_material.capacity() * size_of::<u16>()
+            + self.materials.capacity() * size_of::<Material>()
+            + self.materials.iter().map(|m| m.name.capacity()).sum::<usize>()
+            + self.textures.capacity() * size_of::<TextureImage>()
+            + self.stats.missing_textures.iter().map(|m| m.capacity()).sum::<usize>()
+    }
+
+    /// Heap bytes of the texture pixels.
+    pub fn texture_bytes(&self) -> usize {
+        self.textures.iter().map(|t| t.rgb.capacity()).sum()
+    }
+
+    /// Checks the invariants every consumer relies on: indices in range, per-triangle arrays of
+    /// the triangle count (or empty), colours per vertex (or empty), texture sizes, finite
+    /// positions and origin. `InvalidArgument` naming the first violation.
+    pub fn validate(&self) -> crate::Result<()> {
+        use crate::Error;
+        let nv = self.positions.len();
+        let nt = self.triangles.len();
+        crate::error::ensure_finite("mesh origin", self.origin.as_slice())?;
+        if let Some(i) = self.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(Error::invalid(format!("mesh vertex {i} is not finite")));
+        }
+        if let Some(i) = self.triangles.iter().position(|t| t.iter().any(|&v| v as usize >= nv)) {
+            return Err(Error::invalid(format!("triangle {i} has a vertex index >= {nv} vertices")));
+        }
+        if !self.tri_texcoords.is_empty() {
+            if self.tri_texcoords.len() != nt {
+                return Err(Error::invalid(format!(
+                    "tri_texcoords has {} entries for {nt} triangles",
+                    self.tri_texcoords.len()
+                )));
+            }
+            let nuv = self.texcoords.len();
+            if let Some(i) = self.tri_texcoords.iter().position(|t| t.iter().any(|&v| v as usize >= nuv)) {
+                return Err(Error::invalid(format!("triangle {i} has a texcoord index >= {nuv} texcoords")));
+            }
+        }
+        if !self.colors.is_empty() && self.colors.len() != nv {
+            return Err(Error::invalid(format!("{} colours for {nv} vertices", self.colors.len())));
+        }
+        if !self.tri_material.is_empty() {
+            if self.tri_material.len() != nt {
+                return Err(Error::invalid(format!(
+                    "tri_material has {} entries for {nt} triangles",
+                    self.tri_material.len()
+                )));
+            }
+            let nm = self.materials.len();
+            if let Some(i) = self.tri_material.iter().position(|&m| m as usize >= nm) {
+                return Err(Error::invalid(format!("triangle {i} has a material index >= {nm} materials")));
+            }
+        }
+        for (i, m) in self.materials.iter().enumerate() {
+            if let Some(t) = m.texture {
+                if t >= self.textures.len() {
+                    return Err(Error::invalid(format!("material {i} ({}) names texture {t} of {}", m.name, self.textures.len())));
+                }
+            }
+        }
+        for t in &self.textures {
+            if t.width == 0 || t.height == 0 || t.rgb.len() != t.width as usize * t.height as usize * 3 {
+                return Err(Error::invalid(format!(
+                    "texture {:?}: {}x{} with {} bytes",
+                    t.name,
+                    t.width,
+                    t.height,
+                    t.rgb.len()
+                )));
+            }
+        }
+        Ok(())
     }
 }

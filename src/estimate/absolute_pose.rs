@@ -1,0 +1,176 @@
+//! Absolute pose (PnP) by LO-RANSAC: Lambda Twist P3P on minimal samples, MSAC scoring of the
+//! reprojection error, local optimisation by truncated-loss LM on every improvement, and a final
+//! robust refinement on the inliers.
+//!
+//! Internally everything is in normalised image coordinates (pixels unprojected once); the pixel
+//! threshold is converted with the camera's mean focal length.
+
+use super::p3p_lambda_twist::p3p_lambda_twist;
+use super::ransac::{ransac, Estimator, RansacOptions, RansacStats};
+use super::refine::{check_correspondences, normalise_points, refine_core, Loss, LossKind, RefineOptions};
+use super::PoseRt;
+use crate::camera::Camera;
+use crate::error::{Error, Result};
+use crate::pose::Pose;
+use nalgebra::{Vector2, Vector3};
+
+/// Options of [`estimate_absolute_pose`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AbsolutePoseOptions {
+    /// RANSAC options; `threshold_px` is the reprojection-error inlier threshold.
+    pub ransac: RansacOptions,
+    /// LM iterations of each local optimisation inside RANSAC.
+    pub lo_iterations: usize,
+    /// Final refinement on the inliers (skipped when `final_refine` is false).
+    pub refine: RefineOptions,
+    pub final_refine: bool,
+}
+
+impl Default for AbsolutePoseOptions {
+    fn default() -> Self {
+        AbsolutePoseOptions {
+            ransac: RansacOptions::default(),
+            lo_iterations: 25,
+            refine: RefineOptions { loss: LossKind::Truncated, loss_scale_px: 4.0, max_iterations: 50, gradient_tol: 1e-14, step_tol: 1e-12 },
+            final_refine: true,
+        }
+    }
+}
+
+impl AbsolutePoseOptions {
+    /// Checks the ranges of every field.
+    pub fn validate(&self) -> Result<()> {
+        self.ransac.validate()?;
+        self.refine.validate()?;
+        if self.lo_iterations == 0 {
+            return Err(Error::invalid("lo_iterations must be positive"));
+        }
+        Ok(())
+    }
+}
+
+/// Output of [`estimate_absolute_pose`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AbsolutePoseResult {
+    /// World-to-camera pose.
+    pub pose: Pose,
+    /// Inlier mask in input order (reprojection error below `threshold_px`).
+    pub inliers: Vec<bool>,
+    pub num_inliers: usize,
+    pub stats: RansacStats,
+}
+
+/// The P3P estimator on normalised coordinates.
+pub(crate) struct AbsolutePoseEstimator<'a> {
+    xs: &'a [Vector2<f64>],
+    xw: &'a [Vector3<f64>],
+    bearings: Vec<Vector3<f64>>,
+    th_sq: f64,
+    lo_iterations: usize,
+    final_iterations: usize,
+}
+
+impl<'a> AbsolutePoseEstimator<'a> {
+    pub(crate) fn new(xs: &'a [Vector2<f64>], xw: &'a [Vector3<f64>], threshold: f64, lo_iterations: usize, final_iterations: usize) -> Self {
+        let bearings = xs.iter().map(|x| Vector3::new(x.x, x.y, 1.0).normalize()).collect();
+        AbsolutePoseEstimator { xs, xw, bearings, th_sq: threshold * threshold, lo_iterations, final_iterations }
+    }
+}
+
+impl Estimator for AbsolutePoseEstimator<'_> {
+    type Model = PoseRt;
+    const SAMPLE_SIZE: usize = 3;
+    const MAX_MODELS: usize = 4;
+
+    fn num_data(&self) -> usize {
+        self.xs.len()
+    }
+    fn threshold_sq(&self) -> f64 {
+        self.th_sq
+    }
+    fn minimal_solve(&mut self, s: &[usize], models: &mut Vec<PoseRt>) {
+        let y = [self.bearings[s[0]], self.bearings[s[1]], self.bearings[s[2]]];
+        let x = [self.xw[s[0]], self.xw[s[1]], self.xw[s[2]]];
+        p3p_lambda_twist(&y, &x, models);
+    }
+    #[inline(always)]
+    fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
+        let x = &self.xw[i];
+        let pz = m.r[(2, 0)] * x.x + m.r[(2, 1)] * x.y + m.r[(2, 2)] * x.z + m.t.z;
+        if !(pz > 0.0) {
+            return f64::INFINITY;
+        }
+        let px = m.r[(0, 0)] * x.x + m.r[(0, 1)] * x.y + m.r[(0, 2)] * x.z + m.t.x;
+        let py = m.r[(1, 0)] * x.x + m.r[(1, 1)] * x.y + m.r[(1, 2)] * x.z + m.t.y;
+        let iz = 1.0 / pz;
+        let du = px * iz - self.xs[i].x;
+        let dv = py * iz - self.xs[i].y;
+        du * du + dv * dv
+    }
+    fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
+        let loss = Loss { kind: LossKind::Truncated, scale: self.th_sq.sqrt() };
+        let iters = if final_pass { self.final_iterations } else { self.lo_iterations };
+        let c = refine_core(m, self.xs, self.xw, &loss, iters, 1e-16, 1e-12);
+        if c.num_used < 3 {
+            return None;
+        }
+        Some(c.pose)
+    }
+}
+
+/// Robust absolute pose from 2D pixels and 3D world points. Errors: mismatched lengths, fewer
+/// than 4 correspondences, non-finite values, invalid options, or no pose found.
+pub fn estimate_absolute_pose(points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], camera: &Camera, opts: &AbsolutePoseOptions) -> Result<AbsolutePoseResult> {
+    estimate_impl(points2d_px, points3d, camera, opts, None)
+}
+
+/// As [`estimate_absolute_pose`], with per-correspondence match scores (higher is better) for
+/// PROSAC ordering (used when `opts.ransac.prosac`).
+pub fn estimate_absolute_pose_scored(points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], scores: &[f64], camera: &Camera, opts: &AbsolutePoseOptions) -> Result<AbsolutePoseResult> {
+    if scores.len() != points3d.len() {
+        return Err(Error::invalid(format!("{} scores for {} correspondences", scores.len(), points3d.len())));
+    }
+    crate::error::ensure_finite("match scores", scores)?;
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    estimate_impl(points2d_px, points3d, camera, opts, Some(&order))
+}
+
+fn estimate_impl(points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], camera: &Camera, opts: &AbsolutePoseOptions, order: Option<&[usize]>) -> Result<AbsolutePoseResult> {
+    opts.validate()?;
+    check_correspondences(points2d_px, points3d, 4)?;
+    let xs = normalise_points(points2d_px, camera)?;
+    let f = camera.mean_focal();
+    let th = opts.ransac.threshold_px / f;
+    let mut est = AbsolutePoseEstimator::new(&xs, points3d, th, opts.lo_iterations, opts.refine.max_iterations);
+    let out = ransac(&mut est, &opts.ransac, order)?;
+    let Some(mut model) = out.model else {
+        return Err(Error::Degenerate("absolute pose: no minimal sample gave a pose".into()));
+    };
+    let mut stats = out.stats;
+    let mut inliers = out.inliers;
+    if opts.final_refine && stats.num_inliers >= 4 {
+        // Final robust polish on the inliers with the user's loss.
+        let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) =
+            inliers.iter().enumerate().filter(|(_, &b)| b).map(|(i, _)| (xs[i], points3d[i])).unzip();
+        let loss = Loss { kind: opts.refine.loss, scale: opts.refine.loss_scale_px / f };
+        let c = refine_core(&model, &ix, &iw, &loss, opts.refine.max_iterations, opts.refine.gradient_tol, opts.refine.step_tol);
+        if c.num_used >= 4 {
+            model = c.pose;
+            let th_sq = th * th;
+            let mut cnt = 0;
+            for (i, flag) in inliers.iter_mut().enumerate() {
+                *flag = est.residual_sq(&model, i) < th_sq;
+                cnt += *flag as usize;
+            }
+            stats.num_inliers = cnt;
+            stats.inlier_ratio = cnt as f64 / xs.len() as f64;
+        }
+        stats.refinements += 1;
+    }
+    let pose = model.to_pose()?;
+    if !pose.is_finite() {
+        return Err(Error::Numerical("absolute pose is not finite".into()));
+    }
+    Ok(AbsolutePoseResult { pose, num_inliers: stats.num_inliers, inliers, stats })
+}

@@ -1,0 +1,371 @@
+//! The RANSAC driver: LO-RANSAC (Chum, Matas & Kittler 2003) with MSAC scoring (Torr & Zisserman
+//! 2000), Wald's SPRT early rejection of bad models (Chum & Matas 2008), adaptive stopping from the
+//! inlier ratio and a confidence, and an optional PROSAC ordering (Chum & Matas 2005).
+//!
+//! Estimators plug in through [`Estimator`] (minimal solver, residual, local optimisation) and the
+//! sampler through [`Sampler`]. The hot loop (sample → solve → score) allocates nothing: model and
+//! sample buffers are made once per call, estimators keep their own scratch space.
+//!
+//! Scoring is MSAC: `score = Σ min(r², τ²)` (lower is better), with `r²` the estimator's squared
+//! residual in its own units and `τ²` the estimator's squared threshold in the same units.
+
+use super::sampler::{ProsacSampler, Sampler, SplitMix64, UniformSampler};
+use crate::error::{Error, Result};
+use std::time::Instant;
+
+/// Options of the RANSAC driver.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RansacOptions {
+    /// Hard cap on the number of minimal samples.
+    pub max_iterations: usize,
+    /// Minimal samples drawn before the adaptive stopping rule may end the search.
+    pub min_iterations: usize,
+    /// Probability of having drawn at least one all-inlier sample when the search stops.
+    pub confidence: f64,
+    /// Inlier threshold in pixels (reprojection error for absolute pose, Sampson distance for
+    /// two-view geometry).
+    pub threshold_px: f64,
+    /// RNG seed: the same seed and input give the same result.
+    pub seed: u64,
+    /// Local optimisation whenever the best model improves (LO-RANSAC).
+    pub lo: bool,
+    /// PROSAC: draw samples from the best-scored correspondences first (needs scores; without
+    /// scores the input order is taken as best-first).
+    pub prosac: bool,
+    /// Multiplier on the iteration count of the stopping rule (PoseLib uses 3; the SPRT
+    /// correction already accounts for rejected good models).
+    pub trials_mult: f64,
+    /// Wald's sequential probability ratio test to stop scoring bad models early.
+    pub sprt: bool,
+}
+
+impl Default for RansacOptions {
+    fn default() -> Self {
+        RansacOptions {
+            max_iterations: 100_000,
+            min_iterations: 50,
+            confidence: 0.9999,
+            threshold_px: 4.0,
+            seed: 0,
+            lo: true,
+            prosac: false,
+            trials_mult: 1.0,
+            sprt: true,
+        }
+    }
+}
+
+impl RansacOptions {
+    /// Checks the ranges of every field.
+    pub fn validate(&self) -> Result<()> {
+        if self.max_iterations == 0 {
+            return Err(Error::invalid("ransac max_iterations must be positive"));
+        }
+        if self.min_iterations > self.max_iterations {
+            return Err(Error::invalid(format!(
+                "ransac min_iterations {} exceeds max_iterations {}",
+                self.min_iterations, self.max_iterations
+            )));
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return Err(Error::invalid(format!("ransac confidence {} must be in (0, 1)", self.confidence)));
+        }
+        if !(self.threshold_px > 0.0 && self.threshold_px.is_finite()) {
+            return Err(Error::invalid(format!("ransac threshold_px {} must be positive", self.threshold_px)));
+        }
+        if !(self.trials_mult >= 1.0 && self.trials_mult.is_finite()) {
+            return Err(Error::invalid(format!("ransac trials_mult {} must be ≥ 1", self.trials_mult)));
+        }
+        Ok(())
+    }
+}
+
+/// What a RANSAC run did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RansacStats {
+    /// Minimal samples drawn.
+    pub iterations: usize,
+    /// Inliers of the returned model.
+    pub num_inliers: usize,
+    /// `num_inliers / n`.
+    pub inlier_ratio: f64,
+    /// Local optimisations run (including the final one).
+    pub refinements: usize,
+    /// MSAC score of the returned model (`Σ min(r², τ²)` in the estimator's units; lower is better).
+    pub model_score: f64,
+    /// Models rejected early by the SPRT.
+    pub sprt_rejections: usize,
+    /// Wall time of the whole run in milliseconds.
+    pub time_ms: f64,
+}
+
+/// A model family for the RANSAC driver.
+pub trait Estimator {
+    /// The hypothesis type (cheap to clone).
+    type Model: Clone;
+    /// Size of a minimal sample.
+    const SAMPLE_SIZE: usize;
+    /// Most models a minimal solver can return (buffer size).
+    const MAX_MODELS: usize;
+    /// Number of correspondences.
+    fn num_data(&self) -> usize;
+    /// Squared inlier threshold in the units of [`Estimator::residual_sq`].
+    fn threshold_sq(&self) -> f64;
+    /// Solves the minimal problem on `sample` (indices), appending models to `models` (which the
+    /// driver clears and whose capacity is `MAX_MODELS`).
+    fn minimal_solve(&mut self, sample: &[usize], models: &mut Vec<Self::Model>);
+    /// Squared residual of correspondence `i` under `model` (`f64::INFINITY` when it cannot be
+    /// evaluated, e.g. a point behind the camera).
+    fn residual_sq(&self, model: &Self::Model, i: usize) -> f64;
+    /// Local optimisation from `model` on the data (e.g. least squares on the inliers of
+    /// `model`); `None` when it fails. `final_pass` asks for the more thorough final polish.
+    fn refine(&mut self, model: &Self::Model, final_pass: bool) -> Option<Self::Model>;
+    /// Cheap rejection of a minimal sample before solving (e.g. collinear points); default: keep.
+    fn sample_ok(&self, _sample: &[usize]) -> bool {
+        true
+    }
+}
+
+/// MSAC score of `model` on every correspondence: (score, inlier count).
+pub fn msac_score<E: Estimator>(est: &E, model: &E::Model) -> (f64, usize) {
+    let th = est.threshold_sq();
+    let mut score = 0.0;
+    let mut inl = 0;
+    for i in 0..est.num_data() {
+        let r = est.residual_sq(model, i);
+        if r < th {
+            score += r;
+            inl += 1;
+        } else {
+            score += th;
+        }
+    }
+    (score, inl)
+}
+
+/// Iterations the stopping rule asks for: `log(1 − confidence) / log(1 − (w·η)^s)`, with `w` the
+/// inlier ratio, `s` the sample size and `η` the probability that the SPRT keeps a good model.
+pub fn required_iterations(inlier_ratio: f64, sample_size: usize, confidence: f64, keep_prob: f64) -> f64 {
+    if !(inlier_ratio > 0.0) {
+        return f64::INFINITY;
+    }
+    let p_good = inlier_ratio.min(1.0).powi(sample_size as i32) * keep_prob.clamp(1e-6, 1.0);
+    if p_good >= 1.0 - 1e-15 {
+        return 1.0;
+    }
+    ((1.0 - confidence).ln() / (1.0 - p_good).ln()).max(1.0)
+}
+
+/// Wald's SPRT state (Chum & Matas 2008): `δ` is the probability that a correspondence is
+/// consistent with a bad model, `ε` the inlier ratio of a good one; a model is rejected when the
+/// likelihood ratio exceeds `A`.
+struct Sprt {
+    delta: f64,
+    epsilon: f64,
+    a: f64,
+    // Running estimate of δ from rejected models.
+    delta_sum: f64,
+    delta_n: f64,
+    // Cost of one model, in residual evaluations (for the choice of A).
+    t_m: f64,
+    m_s: f64,
+}
+
+impl Sprt {
+    fn new(t_m: f64, m_s: f64) -> Self {
+        let mut s = Sprt { delta: 0.01, epsilon: 0.0, a: f64::INFINITY, delta_sum: 0.0, delta_n: 0.0, t_m, m_s };
+        s.update_a();
+        s
+    }
+
+    fn active(&self) -> bool {
+        self.epsilon > 1.5 * self.delta && self.a.is_finite()
+    }
+
+    fn update_a(&mut self) {
+        let (d, e) = (self.delta, self.epsilon);
+        if !(e > d && e < 1.0) {
+            self.a = f64::INFINITY;
+            return;
+        }
+        // Chum & Matas eq. 8: A* = t_M·C/m_S + 1 + ln A*, C the KL divergence of the two Bernoullis.
+        let c = (1.0 - d) * ((1.0 - d) / (1.0 - e)).ln() + d * (d / e).ln();
+        let a0 = self.t_m * c / self.m_s + 1.0;
+        let mut a = a0;
+        for _ in 0..10 {
+            a = a0 + a.ln();
+        }
+        self.a = a.max(2.0);
+    }
+
+    fn set_epsilon(&mut self, e: f64) {
+        self.epsilon = e;
+        self.update_a();
+    }
+
+    fn record_rejection(&mut self, inliers: usize, tested: usize) {
+        if tested == 0 {
+            return;
+        }
+        self.delta_sum += inliers as f64 / tested as f64;
+        self.delta_n += 1.0;
+        let d = (self.delta_sum / self.delta_n).clamp(1e-4, 0.5);
+        if (d - self.delta).abs() > 0.1 * self.delta {
+            self.delta = d;
+            self.update_a();
+        }
+    }
+}
+
+/// Result of [`ransac`]: the best model (if any) and its inlier mask in input order.
+pub struct RansacOutput<M> {
+    pub model: Option<M>,
+    pub inliers: Vec<bool>,
+    pub stats: RansacStats,
+}
+
+/// Runs LO-RANSAC on `est`. `order` is the PROSAC order (best-first indices) when
+/// `opts.prosac` is set (`None`: the input order).
+pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[usize]>) -> Result<RansacOutput<E::Model>> {
+    opts.validate()?;
+    let t0 = Instant::now();
+    let n = est.num_data();
+    let s = E::SAMPLE_SIZE;
+    if n < s {
+        return Err(Error::Degenerate(format!("{n} correspondences, the minimal sample needs {s}")));
+    }
+    let mut rng = SplitMix64::new(opts.seed);
+    // The scoring order for the SPRT must be random with respect to the model.
+    let mut eval_order: Vec<u32> = (0..n as u32).collect();
+    for i in (1..n).rev() {
+        let j = rng.below(i + 1);
+        eval_order.swap(i, j);
+    }
+    let mut sampler: Box<dyn Sampler> = if opts.prosac {
+        let ord: Vec<usize> = match order {
+            Some(o) => o.to_vec(),
+            None => (0..n).collect(),
+        };
+        Box::new(ProsacSampler::new(ord, s, opts.max_iterations)?)
+    } else {
+        Box::new(UniformSampler::new(n, s))
+    };
+
+    let th = est.threshold_sq();
+    let mut stats = RansacStats { model_score: f64::INFINITY, ..Default::default() };
+    let mut best: Option<E::Model> = None;
+    let mut best_minimal_score = f64::INFINITY;
+    let mut models: Vec<E::Model> = Vec::with_capacity(E::MAX_MODELS.max(1));
+    let mut sample = vec![0usize; s];
+    let mut sprt = Sprt::new(200.0, (E::MAX_MODELS as f64 * 0.5).max(1.0));
+    let mut dynamic_max = opts.max_iterations as f64;
+
+    while stats.iterations < opts.max_iterations {
+        if stats.iterations >= opts.min_iterations && (stats.iterations as f64) >= dynamic_max {
+            break;
+        }
+        stats.iterations += 1;
+        sampler.sample(&mut rng, &mut sample);
+        if !est.sample_ok(&sample) {
+            continue;
+        }
+        models.clear();
+        est.minimal_solve(&sample, &mut models);
+        let mut improved: Option<usize> = None;
+        for (mi, m) in models.iter().enumerate() {
+            // Score with two early exits: the MSAC bound (partial score already worse than the
+            // best minimal model) and the SPRT likelihood ratio.
+            let bound = best_minimal_score;
+            let use_sprt = opts.sprt && sprt.active();
+            let (ratio_in, ratio_out) = (sprt.delta / sprt.epsilon.max(1e-12), (1.0 - sprt.delta) / (1.0 - sprt.epsilon).max(1e-12));
+            let mut lambda = 1.0;
+            let mut score = 0.0;
+            let mut inl = 0usize;
+            let mut rejected = false;
+            let mut tested = 0usize;
+            for &i in eval_order.iter() {
+                let r = est.residual_sq(m, i as usize);
+                tested += 1;
+                if r < th {
+                    score += r;
+                    inl += 1;
+                    if use_sprt {
+                        lambda *= ratio_in;
+                    }
+                } else {
+                    score += th;
+                    if use_sprt {
+                        lambda *= ratio_out;
+                        if lambda > sprt.a {
+                            rejected = true;
+                            break;
+                        }
+                    }
+                }
+                if score >= bound {
+                    break;
+                }
+            }
+            if rejected {
+                stats.sprt_rejections += 1;
+                sprt.record_rejection(inl, tested);
+                continue;
+            }
+            if tested == n && score < best_minimal_score {
+                best_minimal_score = score;
+                improved = Some(mi);
+                if score < stats.model_score {
+                    stats.model_score = score;
+                    stats.num_inliers = inl;
+                    best = Some(m.clone());
+                }
+            }
+        }
+        let Some(mi) = improved else { continue };
+        if opts.lo {
+            let cand = models[mi].clone();
+            stats.refinements += 1;
+            if let Some(r) = est.refine(&cand, false) {
+                let (sc, inl) = msac_score(est, &r);
+                if sc < stats.model_score {
+                    stats.model_score = sc;
+                    stats.num_inliers = inl;
+                    best = Some(r);
+                }
+            }
+        }
+        stats.inlier_ratio = stats.num_inliers as f64 / n as f64;
+        if opts.sprt {
+            sprt.set_epsilon(stats.inlier_ratio);
+        }
+        let keep = if opts.sprt && sprt.active() { 1.0 - 1.0 / sprt.a } else { 1.0 };
+        dynamic_max = required_iterations(stats.inlier_ratio, s, opts.confidence, keep) * opts.trials_mult;
+    }
+
+    let Some(mut model) = best else {
+        stats.time_ms = t0.elapsed().as_secs_f64() * 1e3;
+        return Ok(RansacOutput { model: None, inliers: vec![false; n], stats });
+    };
+    if opts.lo {
+        stats.refinements += 1;
+        if let Some(r) = est.refine(&model, true) {
+            let (sc, inl) = msac_score(est, &r);
+            // The final polish minimises a smoother loss; keep it unless it is clearly worse.
+            if sc <= stats.model_score * 1.000001 + 1e-300 || inl > stats.num_inliers {
+                stats.model_score = sc;
+                stats.num_inliers = inl;
+                model = r;
+            }
+        }
+    }
+    let mut inliers = vec![false; n];
+    let mut cnt = 0;
+    for (i, f) in inliers.iter_mut().enumerate() {
+        *f = est.residual_sq(&model, i) < th;
+        cnt += *f as usize;
+    }
+    stats.num_inliers = cnt;
+    stats.inlier_ratio = cnt as f64 / n as f64;
+    stats.time_ms = t0.elapsed().as_secs_f64() * 1e3;
+    Ok(RansacOutput { model: Some(model), inliers, stats })
+}

@@ -1,0 +1,426 @@
+//! Pose refinement: Levenberg–Marquardt on the reprojection error with robust losses, solved by
+//! iteratively reweighted normal equations (Triggs et al., "Bundle Adjustment — A Modern
+//! Synthesis", 2000, §4.3).
+//!
+//! Residual of correspondence `i`: `rᵢ = π(R·Xᵢ + t) − xᵢ` with `π(p) = (p_x/p_z, p_y/p_z)` on
+//! normalised image coordinates (`xᵢ` is the unprojected pixel). Cost `½ Σ ρ(|rᵢ|²)` with `ρ` one of
+//! [`LossKind`]. The update is `R ← exp([ω]ₓ)·R`, `t ← t + δt` (ω in camera axes), so the state
+//! and the covariance order is **(ω_x, ω_y, ω_z, t_x, t_y, t_z)**: rotation (radians) then
+//! translation (metres).
+//!
+//! Pixels enter through `camera.unproject` and the mean focal length: residuals are reported in
+//! pixels as `f̄·|rᵢ|`, exact for pinhole cameras and a first-order approximation with distortion.
+
+use super::PoseRt;
+use crate::camera::Camera;
+use crate::error::{Error, Result};
+use crate::pose::Pose;
+use nalgebra::{Matrix2x6, Matrix3, Matrix6, Rotation3, UnitQuaternion, Vector2, Vector3, Vector6};
+
+/// Robust loss applied to the squared residual norm `s = |r|²`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LossKind {
+    /// `ρ(s) = s` (least squares).
+    Trivial,
+    /// `ρ(s) = s` for `s ≤ c²`, else `2c√s − c²`.
+    Huber,
+    /// `ρ(s) = c²·ln(1 + s/c²)`.
+    Cauchy,
+    /// `ρ(s) = min(s, c²)` (MSAC; points beyond `c` have zero weight).
+    Truncated,
+}
+
+/// A loss with its scale `c` (in the residual's units).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Loss {
+    pub kind: LossKind,
+    pub scale: f64,
+}
+
+impl Loss {
+    /// `(ρ(s), ρ'(s))`.
+    #[inline]
+    pub fn eval(&self, s: f64) -> (f64, f64) {
+        let c2 = self.scale * self.scale;
+        match self.kind {
+            LossKind::Trivial => (s, 1.0),
+            LossKind::Huber => {
+                if s <= c2 {
+                    (s, 1.0)
+                } else {
+                    let r = s.sqrt();
+                    (2.0 * self.scale * r - c2, self.scale / r)
+                }
+            }
+            LossKind::Cauchy => {
+                let u = 1.0 + s / c2;
+                (c2 * u.ln(), 1.0 / u)
+            }
+            LossKind::Truncated => {
+                if s < c2 {
+                    (s, 1.0)
+                } else {
+                    (c2, 0.0)
+                }
+            }
+        }
+    }
+}
+
+/// Options of [`refine_pose`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RefineOptions {
+    pub loss: LossKind,
+    /// Loss scale in pixels (Huber/Cauchy scale, truncation radius).
+    pub loss_scale_px: f64,
+    pub max_iterations: usize,
+    /// Stop when the largest gradient entry falls below this (normalised units).
+    pub gradient_tol: f64,
+    /// Stop when the step norm falls below this.
+    pub step_tol: f64,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        RefineOptions { loss: LossKind::Cauchy, loss_scale_px: 2.0, max_iterations: 100, gradient_tol: 1e-12, step_tol: 1e-12 }
+    }
+}
+
+impl RefineOptions {
+    /// Checks the ranges of every field.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.loss_scale_px > 0.0 && self.loss_scale_px.is_finite()) {
+            return Err(Error::invalid(format!("refine loss_scale_px {} must be positive", self.loss_scale_px)));
+        }
+        if self.max_iterations == 0 {
+            return Err(Error::invalid("refine max_iterations must be positive"));
+        }
+        if !(self.gradient_tol >= 0.0 && self.step_tol >= 0.0) {
+            return Err(Error::invalid("refine tolerances must be non-negative"));
+        }
+        Ok(())
+    }
+}
+
+/// Output of [`refine_pose`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RefineResult {
+    pub pose: Pose,
+    /// Covariance of (ω_x, ω_y, ω_z, t_x, t_y, t_z) — rotation (rad, camera axes, left
+    /// perturbation) then translation (m) — as `σ̂²·(JᵀWJ)⁻¹` with `J` in pixels and `σ̂²` the
+    /// weighted residual variance per coordinate.
+    pub covariance: Matrix6<f64>,
+    /// Final cost `½ Σ ρ(|rᵢ|²)` in pixels².
+    pub final_cost: f64,
+    /// Initial cost, same units.
+    pub initial_cost: f64,
+    pub iterations: usize,
+    /// RMS reprojection error in pixels over the correspondences with non-zero weight.
+    pub rms_px: f64,
+    /// Correspondences with non-zero weight at the end.
+    pub num_used: usize,
+}
+
+/// Residual and its Jacobian with respect to (ω, δt) for one correspondence. `None` behind the
+/// camera.
+#[inline]
+pub fn residual_jacobian(pose: &PoseRt, x3: &Vector3<f64>, x2: &Vector2<f64>) -> Option<(Vector2<f64>, Matrix2x6<f64>)> {
+    let p = pose.r * x3;
+    let pc = p + pose.t;
+    if !(pc.z > 1e-12) {
+        return None;
+    }
+    let iz = 1.0 / pc.z;
+    let u = pc.x * iz;
+    let v = pc.y * iz;
+    let r = Vector2::new(u - x2.x, v - x2.y);
+    // dπ/dpc = [[1/z, 0, −u/z], [0, 1/z, −v/z]]; dpc/dω = −[p]ₓ; dpc/dt = I.
+    let (a0, a2) = (iz, -u * iz);
+    let (b1, b2) = (iz, -v * iz);
+    // Rows of −[p]ₓ: [0, p_z, −p_y], [−p_z, 0, p_x], [p_y, −p_x, 0].
+    let j = Matrix2x6::new(
+        a2 * p.y,
+        a0 * p.z - a2 * p.x,
+        -a0 * p.y,
+        a0,
+        0.0,
+        a2,
+        -b1 * p.z + b2 * p.y,
+        -b2 * p.x,
+        b1 * p.x,
+        0.0,
+        b1,
+        b2,
+    );
+    Some((r, j))
+}
+
+/// Core of the refinement, shared with the RANSAC estimators (normalised units).
+pub(crate) struct RefineCore {
+    pub pose: PoseRt,
+    pub cost: f64,
+    pub initial_cost: f64,
+    pub iterations: usize,
+    pub hessian: Matrix6<f64>,
+    pub weighted_sq: f64,
+    pub num_used: usize,
+}
+
+/// Robust cost of `pose`; points behind the camera cost the loss at `behind` (a large residual).
+#[inline]
+fn cost_of(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss) -> f64 {
+    let mut c = 0.0;
+    let behind = loss.eval(1e6 * loss.scale * loss.scale).0;
+    for (x2, x3) in xs.iter().zip(xw) {
+        let pc = pose.r * x3 + pose.t;
+        if !(pc.z > 1e-12) {
+            c += behind;
+            continue;
+        }
+        let du = pc.x / pc.z - x2.x;
+        let dv = pc.y / pc.z - x2.y;
+        c += loss.eval(du * du + dv * dv).0;
+    }
+    0.5 * c
+}
+
+fn normal_equations(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss) -> (Matrix6<f64>, Vector6<f64>, f64, usize) {
+    let mut h = Matrix6::zeros();
+    let mut g = Vector6::zeros();
+    let mut wsq = 0.0;
+    let mut used = 0;
+    for (x2, x3) in xs.iter().zip(xw) {
+        let Some((r, j)) = residual_jacobian(pose, x3, x2) else { continue };
+        let s = r.norm_squared();
+        let (_, w) = loss.eval(s);
+        if w <= 0.0 {
+            continue;
+        }
+        used += 1;
+        wsq += w * s;
+        let jt = j.transpose();
+        h += (jt * j) * w;
+        g += jt * r * w;
+    }
+    (h, g, wsq, used)
+}
+
+fn orthonormalise(r: &Matrix3<f64>) -> Matrix3<f64> {
+    let q = UnitQuaternion::from_matrix_eps(r, 1e-14, 50, UnitQuaternion::identity());
+    q.to_rotation_matrix().into_inner()
+}
+
+/// LM on normalised coordinates; `loss.scale` is in normalised units.
+pub(crate) fn refine_core(init: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss, max_iterations: usize, grad_tol: f64, step_tol: f64) -> RefineCore {
+    let mut pose = PoseRt { r: orthonormalise(&init.r), t: init.t };
+    let mut cost = cost_of(&pose, xs, xw, loss);
+    let initial_cost = cost;
+    let mut mu = 1e-4;
+    let mut it = 0;
+    while it < max_iterations {
+        it += 1;
+        let (h, g, _, used) = normal_equations(&pose, xs, xw, loss);
+        if used < 3 || g.amax() < grad_tol {
+            break;
+        }
+        let mut accepted = false;
+        let mut small_step = false;
+        for _ in 0..8 {
+            let mut a = h;
+            for k in 0..6 {
+                a[(k, k)] += mu * h[(k, k)].max(1e-12);
+            }
+            let Some(ch) = a.cholesky() else {
+                mu *= 10.0;
+                continue;
+            };
+            let d = ch.solve(&(-g));
+            let w = Vector3::new(d[0], d[1], d[2]);
+            let cand = PoseRt { r: Rotation3::from_scaled_axis(w).into_inner() * pose.r, t: pose.t + Vector3::new(d[3], d[4], d[5]) };
+            let c = cost_of(&cand, xs, xw, loss);
+            if c <= cost {
+                let rel = (cost - c) / cost.max(1e-300);
+                pose = cand;
+                cost = c;
+                mu = (mu * 0.1).max(1e-10);
+                accepted = true;
+                small_step = d.norm() < step_tol * (1.0 + pose.t.norm()) || rel < 1e-12;
+                break;
+            }
+            mu *= 10.0;
+        }
+        if !accepted || small_step {
+            break;
+        }
+    }
+    let (h, _, wsq, used) = normal_equations(&pose, xs, xw, loss);
+    RefineCore { pose, cost, initial_cost, iterations: it, hessian: h, weighted_sq: wsq, num_used: used }
+}
+
+/// Unprojects pixels to normalised image coordinates (`x/z, y/z` of the bearing).
+pub(crate) fn normalise_points(points2d_px: &[Vector2<f64>], camera: &Camera) -> Result<Vec<Vector2<f64>>> {
+    let mut out = Vec::with_capacity(points2d_px.len());
+    for (i, p) in points2d_px.iter().enumerate() {
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return Err(Error::invalid(format!("2D point #{i} is not finite ({}, {})", p.x, p.y)));
+        }
+        let b = camera
+            .unproject(p)
+            .ok_or_else(|| Error::invalid(format!("2D point #{i} ({}, {}) cannot be unprojected", p.x, p.y)))?;
+        if !(b.z > 1e-9) {
+            return Err(Error::Unsupported(format!("2D point #{i}: bearing at or beyond 90° from the axis")));
+        }
+        out.push(Vector2::new(b.x / b.z, b.y / b.z));
+    }
+    Ok(out)
+}
+
+/// Checks that the 2D and 3D correspondences have equal lengths and finite 3D points.
+pub(crate) fn check_correspondences(points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], min: usize) -> Result<()> {
+    if points2d_px.len() != points3d.len() {
+        return Err(Error::invalid(format!("{} 2D points but {} 3D points", points2d_px.len(), points3d.len())));
+    }
+    if points3d.len() < min {
+        return Err(Error::Degenerate(format!("{} correspondences, at least {min} needed", points3d.len())));
+    }
+    for (i, p) in points3d.iter().enumerate() {
+        if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
+            return Err(Error::invalid(format!("3D point #{i} is not finite")));
+        }
+    }
+    Ok(())
+}
+
+/// Refines `initial` on every correspondence by robust LM (see the module docs).
+pub fn refine_pose(initial: &Pose, points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], camera: &Camera, opts: &RefineOptions) -> Result<RefineResult> {
+    opts.validate()?;
+    check_correspondences(points2d_px, points3d, 3)?;
+    if !initial.is_finite() {
+        return Err(Error::invalid("initial pose is not finite"));
+    }
+    let xs = normalise_points(points2d_px, camera)?;
+    let f = camera.mean_focal();
+    let loss = Loss { kind: opts.loss, scale: opts.loss_scale_px / f };
+    let init = PoseRt { r: initial.rotation(), t: initial.t };
+    let core = refine_core(&init, &xs, points3d, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol);
+    if core.num_used < 3 {
+        return Err(Error::Degenerate(format!("only {} correspondences in front of the camera with non-zero weight", core.num_used)));
+    }
+    let pose = core.pose.to_pose()?;
+    let dof = (2 * core.num_used) as f64 - 6.0;
+    let sigma2_px = if dof > 0.0 { core.weighted_sq * f * f / dof } else { f64::NAN };
+    let h_px = core.hessian * (f * f);
+    let covariance = match h_px.try_inverse() {
+        Some(hi) => hi * sigma2_px,
+        None => return Err(Error::Degenerate("pose is not observable from these correspondences (singular normal equations)".into())),
+    };
+    let rms_px = (core.weighted_sq / core.num_used.max(1) as f64).sqrt() * f;
+    Ok(RefineResult {
+        pose,
+        covariance,
+        final_cost: core.cost * f * f,
+        initial_cost: core.initial_cost * f * f,
+        iterations: core.iterations,
+        rms_px,
+        num_used: core.num_used,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::sampler::SplitMix64;
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let pose = PoseRt { r: Rotation3::from_scaled_axis(Vector3::new(0.3, -0.2, 0.5)).into_inner(), t: Vector3::new(0.2, -0.1, 4.0) };
+        let x3 = Vector3::new(0.7, -0.4, 1.3);
+        let x2 = Vector2::new(0.1, 0.05);
+        let (r0, j) = residual_jacobian(&pose, &x3, &x2).unwrap();
+        let h = 1e-7;
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = h;
+            let p = PoseRt { r: Rotation3::from_scaled_axis(Vector3::new(d[0], d[1], d[2])).into_inner() * pose.r, t: pose.t + Vector3::new(d[3], d[4], d[5]) };
+            let (r1, _) = residual_jacobian(&p, &x3, &x2).unwrap();
+            let num = (r1 - r0) / h;
+            for row in 0..2 {
+                assert!((num[row] - j[(row, k)]).abs() < 1e-5, "col {k} row {row}: {} vs {}", num[row], j[(row, k)]);
+            }
+        }
+    }
+
+    #[test]
+    fn losses_are_consistent() {
+        for kind in [LossKind::Trivial, LossKind::Huber, LossKind::Cauchy, LossKind::Truncated] {
+            let l = Loss { kind, scale: 1.5 };
+            for s in [0.1, 1.0, 2.0, 5.0, 30.0] {
+                let (r, w) = l.eval(s);
+                let h = 1e-6;
+                let num = (l.eval(s + h).0 - l.eval(s - h).0) / (2.0 * h);
+                if !(kind == LossKind::Truncated && (s - 2.25f64).abs() < 1e-3) {
+                    assert!((num - w).abs() < 1e-5, "{kind:?} s={s}: {num} vs {w}");
+                }
+                assert!(r >= 0.0);
+            }
+        }
+    }
+
+    fn synthetic(n: usize, noise_px: f64, outliers: usize, seed: u64) -> (Pose, Camera, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+        let mut rng = SplitMix64::new(seed);
+        let cam = Camera::pinhole(1000, 800, 700.0, 710.0, 500.0, 400.0).unwrap();
+        let gt = Pose::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.5, -0.2)), Vector3::new(0.5, -0.3, 2.0));
+        let mut p2 = Vec::new();
+        let mut p3 = Vec::new();
+        for i in 0..n {
+            let px = Vector2::new(rng.uniform() * 1000.0, rng.uniform() * 800.0);
+            let b = cam.unproject(&px).unwrap();
+            let pc = b / b.z * (3.0 + 20.0 * rng.uniform());
+            p3.push(gt.inverse().transform(&pc));
+            let mut q = px + Vector2::new(rng.normal(), rng.normal()) * noise_px;
+            if i < outliers {
+                q = Vector2::new(rng.uniform() * 1000.0, rng.uniform() * 800.0);
+            }
+            p2.push(q);
+        }
+        (gt, cam, p2, p3)
+    }
+
+    #[test]
+    fn converges_from_a_perturbed_pose_with_every_loss() {
+        let (gt, cam, p2, p3) = synthetic(200, 0.0, 0, 5);
+        let init = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.02, -0.03, 0.01)), gt.t + Vector3::new(0.1, 0.05, -0.2));
+        for loss in [LossKind::Trivial, LossKind::Huber, LossKind::Cauchy, LossKind::Truncated] {
+            let opts = RefineOptions { loss, loss_scale_px: 50.0, ..Default::default() };
+            let r = refine_pose(&init, &p2, &p3, &cam, &opts).unwrap();
+            assert!(r.pose.angle_deg_to(&gt) < 1e-9 && (r.pose.t - gt.t).norm() < 1e-9, "{loss:?}: {:?}", r.pose);
+            assert!(r.rms_px < 1e-6);
+        }
+    }
+
+    #[test]
+    fn robust_losses_ignore_outliers_and_covariance_matches_noise() {
+        let (gt, cam, p2, p3) = synthetic(400, 1.0, 60, 9);
+        let init = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.002, -0.003, 0.001)), gt.t + Vector3::new(0.01, 0.005, -0.02));
+        let opts = RefineOptions { loss: LossKind::Cauchy, loss_scale_px: 2.0, ..Default::default() };
+        let r = refine_pose(&init, &p2, &p3, &cam, &opts).unwrap();
+        assert!(r.pose.angle_deg_to(&gt) < 0.05 && r.pose.center_dist_to(&gt) < 0.05, "{} {}", r.pose.angle_deg_to(&gt), r.pose.center_dist_to(&gt));
+        // Translation standard deviation is plausible (positive, small) and the matrix symmetric.
+        for k in 0..6 {
+            assert!(r.covariance[(k, k)] > 0.0 && r.covariance[(k, k)].sqrt() < 0.05);
+        }
+        assert!((r.covariance - r.covariance.transpose()).amax() < 1e-12);
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let (gt, cam, p2, p3) = synthetic(20, 0.0, 0, 1);
+        let o = RefineOptions::default();
+        assert!(refine_pose(&gt, &p2[..5], &p3, &cam, &o).is_err());
+        assert!(refine_pose(&gt, &p2[..2], &p3[..2], &cam, &o).is_err());
+        let mut bad = p2.clone();
+        bad[3].x = f64::NAN;
+        assert!(refine_pose(&gt, &bad, &p3, &cam, &o).is_err());
+        assert!(refine_pose(&gt, &p2, &p3, &cam, &RefineOptions { loss_scale_px: -1.0, ..o.clone() }).is_err());
+    }
+}

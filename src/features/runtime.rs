@@ -1,0 +1,168 @@
+//! The thin layer over tract shared by the learned extractors and matchers: loading with clear
+//! errors, describing a model's inputs/outputs, thread pools, and running without panics.
+
+use crate::{Error, Result};
+use std::collections::HashMap;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::Path;
+use std::sync::{Mutex, OnceLock};
+use tract_onnx::prelude::*;
+use tract_onnx::tract_hir::infer::Factoid;
+
+/// An optimised, runnable tract plan.
+pub(crate) type Plan = Arc<TypedRunnableModel>;
+
+/// Runs `f`, turning a panic inside tract into `Error::Model`.
+pub(crate) fn no_panic<T>(what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(p) => {
+            let msg = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            Err(Error::Model(format!("{what}: tract panicked: {msg}")))
+        }
+    }
+}
+
+/// tract's error with its cause chain, as `Error::Model`.
+pub(crate) fn model_err(what: impl std::fmt::Display, e: TractError) -> Error {
+    Error::Model(format!("{what}: {e:#}"))
+}
+
+/// Parses an ONNX file. A missing file names the path and how to get the models.
+pub(crate) fn load_onnx(path: &Path) -> Result<InferenceModel> {
+    if !path.is_file() {
+        return Err(Error::Model(format!(
+            "model file {} not found (run `make models` to fetch the XFeat weights and convert them, \
+             or pass the model path explicitly)",
+            path.display()
+        )));
+    }
+    no_panic(&path.display().to_string(), || {
+        tract_onnx::onnx()
+            .model_for_path(path)
+            .map_err(|e| model_err(format!("{}: not a readable ONNX model", path.display()), e))
+    })
+}
+
+/// Name and shape of one model input or output; `dims` is `None` where the rank is unknown and a
+/// `None` entry marks a symbolic dimension.
+#[derive(Clone, Debug)]
+pub(crate) struct IoSpec {
+    pub name: String,
+    pub dims: Option<Vec<Option<i64>>>,
+    pub text: String,
+}
+
+fn spec(name: String, fact: &InferenceFact) -> IoSpec {
+    let dims = fact.shape.as_concrete_finite().ok().flatten().map(|v| v.into_iter().map(|d| Some(d as i64)).collect());
+    // as_concrete_finite is all-or-nothing: fall back to per-dimension values for symbolic shapes
+    let dims = dims.or_else(|| {
+        if fact.shape.is_open() {
+            None
+        } else {
+            Some(fact.shape.dims().map(|d| d.concretize().and_then(|d| d.to_i64().ok())).collect())
+        }
+    });
+    IoSpec { name, dims, text: format!("{fact:?}") }
+}
+
+/// Inputs and outputs of a parsed model, in order.
+pub(crate) fn describe(model: &InferenceModel) -> Result<(Vec<IoSpec>, Vec<IoSpec>)> {
+    let mut ins = vec![];
+    for (i, o) in model.input_outlets().map_err(|e| model_err("inputs", e))?.iter().enumerate() {
+        let f = model.input_fact(i).map_err(|e| model_err("input fact", e))?;
+        ins.push(spec(model.node(o.node).name.clone(), f));
+    }
+    let mut outs = vec![];
+    for o in model.output_outlets().map_err(|e| model_err("outputs", e))? {
+        let name = model.outlet_label(*o).map(|s| s.to_string()).unwrap_or_else(|| model.node(o.node).name.clone());
+        let f = model.outlet_fact(*o).map_err(|e| model_err("output fact", e))?;
+        outs.push(spec(name, f));
+    }
+    Ok((ins, outs))
+}
+
+/// Human-readable list `name shape, …`.
+pub(crate) fn list(specs: &[IoSpec]) -> String {
+    specs.iter().map(|s| format!("{} ({})", s.name, s.text)).collect::<Vec<_>>().join(", ")
+}
+
+/// One shared tract executor per thread count (rayon pools are not free to create).
+pub(crate) fn executor(threads: usize) -> Result<multithread::Executor> {
+    if threads <= 1 {
+        return Ok(multithread::Executor::SingleThread);
+    }
+    static POOLS: OnceLock<Mutex<HashMap<usize, multithread::Executor>>> = OnceLock::new();
+    let pools = POOLS.get_or_init(|| Mutex::new(HashMap::new()));
+    let mut g = pools.lock().map_err(|_| Error::Model("thread pool registry poisoned".into()))?;
+    if let Some(e) = g.get(&threads) {
+        return Ok(e.clone());
+    }
+    let e = no_panic("thread pool", || Ok(multithread::Executor::multithread(threads)))?;
+    g.insert(threads, e.clone());
+    Ok(e)
+}
+
+/// Optimises a typed model and makes it runnable.
+pub(crate) fn optimise(what: &str, model: InferenceModel) -> Result<Plan> {
+    no_panic(what, || {
+        let typed = model.into_optimized().map_err(|e| model_err(format!("{what}: optimising"), e))?;
+        typed.into_runnable().map_err(|e| model_err(format!("{what}: planning"), e))
+    })
+}
+
+/// Runs a plan on the executor.
+pub(crate) fn run(what: &str, plan: &Plan, exec: &multithread::Executor, inputs: TVec<TValue>) -> Result<TVec<TValue>> {
+    no_panic(what, || {
+        multithread::multithread_tract_scope(exec.clone(), || plan.run(inputs))
+            .map_err(|e| model_err(format!("{what}: running"), e))
+    })
+}
+
+/// A float tensor from a slice and shape.
+pub(crate) fn tensor(shape: &[usize], data: &[f32]) -> Result<Tensor> {
+    Tensor::from_shape(shape, data).map_err(|e| model_err("input tensor", e))
+}
+
+/// Shape and data of a float output.
+pub(crate) fn floats<'a>(what: &str, v: &'a TValue) -> Result<(&'a [usize], &'a [f32])> {
+    let s = v.as_slice::<f32>().map_err(|e| model_err(format!("{what}: output is not float32"), e))?;
+    Ok((v.shape(), s))
+}
+
+/// Per-node time of `reps` runs (ms per run), slowest first: (node name, op, ms). For tuning.
+pub(crate) fn profile(
+    what: &str,
+    plan: &Plan,
+    exec: &multithread::Executor,
+    inputs: TVec<TValue>,
+    reps: usize,
+) -> Result<Vec<(String, String, f64)>> {
+    no_panic(what, || {
+        let model = plan.model();
+        let mut times = vec![0f64; model.nodes().len()];
+        let mut state = plan.spawn().map_err(|e| model_err(what, e))?;
+        for _ in 0..reps.max(1) {
+            multithread::multithread_tract_scope(exec.clone(), || {
+                state.run_plan_with_eval(inputs.clone(), |ctx, st, node, input| {
+                    let t = std::time::Instant::now();
+                    let r = tract_onnx::tract_core::plan::eval(ctx, st, node, input);
+                    times[node.id] += t.elapsed().as_secs_f64() * 1e3;
+                    r
+                })
+            })
+            .map_err(|e| model_err(what, e))?;
+        }
+        let mut v: Vec<(String, String, f64)> = model
+            .nodes()
+            .iter()
+            .map(|n| (n.name.clone(), n.op().name().to_string(), times[n.id] / reps.max(1) as f64))
+            .collect();
+        v.sort_by(|a, b| b.2.total_cmp(&a.2));
+        Ok(v)
+    })
+}

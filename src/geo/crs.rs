@@ -1,0 +1,250 @@
+//! Map coordinate reference systems: the projected EPSG grids renderloc knows, and local ENU.
+//!
+//! Supported strings (case-insensitive, surrounding blanks ignored):
+//! - `EPSG:326zz` / `EPSG:327zz` — WGS 84 / UTM zone zz N / S (zz = 01…60).
+//! - `EPSG:4491`…`4501` — CGCS2000 / Gauss-Kruger zone 13…23 (6°, CM 6·zone−3, FE zone·10⁶+500 km).
+//! - `EPSG:4502`…`4512` — CGCS2000 / Gauss-Kruger CM 75E…135E (6°, FE 500 km).
+//! - `EPSG:4513`…`4533` — CGCS2000 / 3-degree Gauss-Kruger zone 25…45 (CM 3·zone, FE zone·10⁶+500 km).
+//! - `EPSG:4534`…`4554` — CGCS2000 / 3-degree Gauss-Kruger CM 75E…135E (FE 500 km).
+//! - `EPSG:25828`…`25838` — ETRS89 / UTM zone 28N…38N (GRS80).
+//! - A compound `EPSG:h+v` (e.g. `EPSG:32650+5773`): the vertical part is recorded, heights pass
+//!   through unchanged (no geoid model).
+//! - `ENU:lat,lon` or `ENU:lat,lon,h` — a local East-North-Up frame on WGS84 about that origin
+//!   (ContextCapture's metadata.xml form; h defaults to 0).
+//!
+//! Projected coordinates are always (x = easting, y = northing, z = height), whatever axis order
+//! the EPSG definition lists (the CGCS2000 grids list northing first). Geodetic positions are taken
+//! in the CRS's own datum: no datum shift is applied (WGS84 vs CGCS2000/ETRS89 differ by < 1 m,
+//! far below a sensor prior's error). Other codes give `Unsupported` naming the code.
+
+use super::ecef::{Geodetic, LocalEnu};
+use super::ellipsoid::Ellipsoid;
+use super::tmerc::TransverseMercator;
+use crate::error::{Error, Result};
+use nalgebra::{Rotation3, Vector3};
+use std::fmt;
+
+/// A map coordinate reference system.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Crs {
+    /// A Transverse Mercator grid identified by its EPSG code.
+    Projected {
+        /// Horizontal EPSG code, e.g. 32650.
+        epsg: u32,
+        /// Vertical EPSG code of a compound `EPSG:h+v`, recorded only.
+        vertical_epsg: Option<u32>,
+        /// The projection.
+        tm: TransverseMercator,
+    },
+    /// A local East-North-Up frame (metres) about an origin.
+    Enu(LocalEnu),
+}
+
+impl Crs {
+    /// Parses `"EPSG:32650"`, `"EPSG:4547"`, `"EPSG:32650+5773"`, `"ENU:31.2,121.5"`, `"ENU:31.2,121.5,12"`.
+    pub fn parse(s: &str) -> Result<Crs> {
+        let t = s.trim();
+        let (scheme, rest) = match t.split_once(':') {
+            Some((a, b)) => (a.trim().to_ascii_uppercase(), b.trim()),
+            None => return Err(Error::invalid(format!("CRS {s:?}: expected \"EPSG:code\" or \"ENU:lat,lon[,h]\""))),
+        };
+        match scheme.as_str() {
+            "EPSG" => {
+                let (h, v) = match rest.split_once('+') {
+                    Some((h, v)) => (h.trim(), Some(v.trim())),
+                    None => (rest, None),
+                };
+                let code: u32 = h.parse().map_err(|_| Error::invalid(format!("CRS {s:?}: EPSG code {h:?} is not a number")))?;
+                let vertical = match v {
+                    Some(v) => Some(
+                        v.parse::<u32>()
+                            .map_err(|_| Error::invalid(format!("CRS {s:?}: vertical EPSG code {v:?} is not a number")))?,
+                    ),
+                    None => None,
+                };
+                let mut crs = Crs::from_epsg(code)?;
+                if let Crs::Projected { vertical_epsg, .. } = &mut crs {
+                    *vertical_epsg = vertical;
+                }
+                Ok(crs)
+            }
+            "ENU" => {
+                let parts: Vec<&str> = rest.split(',').map(str::trim).collect();
+                if !(parts.len() == 2 || parts.len() == 3) {
+                    return Err(Error::invalid(format!("CRS {s:?}: expected \"ENU:lat,lon\" or \"ENU:lat,lon,h\"")));
+                }
+                let mut v = [0.0f64; 3];
+                for (i, p) in parts.iter().enumerate() {
+                    v[i] = p.parse().map_err(|_| Error::invalid(format!("CRS {s:?}: {p:?} is not a number")))?;
+                }
+                Crs::enu(Ellipsoid::WGS84, Geodetic::new(v[0], v[1], v[2])?)
+            }
+            _ => Err(Error::Unsupported(format!("CRS {s:?}: only EPSG:code and ENU:lat,lon[,h] are supported"))),
+        }
+    }
+
+    /// The projected CRS for an EPSG code from the table in the module docs.
+    pub fn from_epsg(code: u32) -> Result<Crs> {
+        let tm = match code {
+            32601..=32660 => TransverseMercator::utm(Ellipsoid::WGS84, code - 32600, true)?,
+            32701..=32760 => TransverseMercator::utm(Ellipsoid::WGS84, code - 32700, false)?,
+            25828..=25838 => TransverseMercator::utm(Ellipsoid::CGCS2000, code - 25800, true)?,
+            4491..=4501 => {
+                let zone = (code - 4491 + 13) as f64;
+                TransverseMercator::gauss_kruger(Ellipsoid::CGCS2000, 6.0 * zone - 3.0, zone * 1e6 + 500_000.0)?
+            }
+            4502..=4512 => {
+                TransverseMercator::gauss_kruger(Ellipsoid::CGCS2000, 75.0 + 6.0 * (code - 4502) as f64, 500_000.0)?
+            }
+            4513..=4533 => {
+                let zone = (code - 4513 + 25) as f64;
+                TransverseMercator::gauss_kruger(Ellipsoid::CGCS2000, 3.0 * zone, zone * 1e6 + 500_000.0)?
+            }
+            4534..=4554 => {
+                TransverseMercator::gauss_kruger(Ellipsoid::CGCS2000, 75.0 + 3.0 * (code - 4534) as f64, 500_000.0)?
+            }
+            _ => {
+                return Err(Error::Unsupported(format!(
+                    "EPSG:{code}: not a supported map CRS (UTM 326xx/327xx, ETRS89 UTM 25828–25838, CGCS2000 Gauss-Kruger 4491–4554)"
+                )))
+            }
+        };
+        Ok(Crs::Projected { epsg: code, vertical_epsg: None, tm })
+    }
+
+    /// A local ENU frame about `origin`.
+    pub fn enu(ellipsoid: Ellipsoid, origin: Geodetic) -> Result<Crs> {
+        Ok(Crs::Enu(LocalEnu::new(ellipsoid, origin)?))
+    }
+
+    /// The ellipsoid of the CRS's datum.
+    pub fn ellipsoid(&self) -> Ellipsoid {
+        match self {
+            Crs::Projected { tm, .. } => tm.ellipsoid(),
+            Crs::Enu(f) => f.ellipsoid(),
+        }
+    }
+
+    /// Geodetic position → CRS coordinates (metres). Projected: (easting, northing, h).
+    pub fn from_geodetic(&self, g: &Geodetic) -> Result<Vector3<f64>> {
+        g.validate()?;
+        match self {
+            Crs::Projected { tm, .. } => {
+                let (e, n) = tm.forward(g.lat_deg, g.lon_deg)?;
+                Ok(Vector3::new(e, n, g.h_m))
+            }
+            Crs::Enu(f) => f.geodetic_to_enu(g),
+        }
+    }
+
+    /// CRS coordinates → geodetic position.
+    pub fn to_geodetic(&self, x: &Vector3<f64>) -> Result<Geodetic> {
+        crate::error::ensure_finite("CRS coordinates", x.as_slice())?;
+        match self {
+            Crs::Projected { tm, .. } => {
+                let (lat, lon) = tm.inverse(x.x, x.y)?;
+                Geodetic::new(lat, lon, x.z)
+            }
+            Crs::Enu(f) => f.enu_to_geodetic(x),
+        }
+    }
+
+    /// The rotation taking directions in the local ENU frame at `at` into CRS axes.
+    ///
+    /// Projected grids are conformal, so this is a turn about +Z by the meridian convergence γ:
+    /// true north (bearing 0) has grid bearing −γ, so `Rz(+γ)` (counter-clockwise seen from above).
+    /// A local ENU CRS differs from the ENU at `at` by the Earth's curvature between the two.
+    pub fn rotation_from_enu_at(&self, at: &Geodetic) -> Result<Rotation3<f64>> {
+        at.validate()?;
+        match self {
+            Crs::Projected { tm, .. } => {
+                let gamma = tm.convergence_deg(at.lat_deg, at.lon_deg)?;
+                Ok(Rotation3::from_axis_angle(&Vector3::z_axis(), gamma.to_radians()))
+            }
+            Crs::Enu(f) => f.rotation_from_enu_at(at),
+        }
+    }
+}
+
+impl fmt::Display for Crs {
+    /// The string [`Crs::parse`] reads back.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Crs::Projected { epsg, vertical_epsg: Some(v), .. } => write!(f, "EPSG:{epsg}+{v}"),
+            Crs::Projected { epsg, .. } => write!(f, "EPSG:{epsg}"),
+            Crs::Enu(e) => {
+                let o = e.origin();
+                write!(f, "ENU:{:?},{:?},{:?}", o.lat_deg, o.lon_deg, o.h_m)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_the_table() {
+        match Crs::parse("EPSG:32650").unwrap() {
+            Crs::Projected { epsg: 32650, tm, vertical_epsg: None } => {
+                assert_eq!((tm.lon0_deg, tm.k0, tm.false_northing_m), (117.0, 0.9996, 0.0));
+            }
+            other => panic!("{other:?}"),
+        }
+        match Crs::parse(" epsg:32733 ").unwrap() {
+            Crs::Projected { tm, .. } => assert_eq!((tm.lon0_deg, tm.false_northing_m), (15.0, 1e7)),
+            other => panic!("{other:?}"),
+        }
+        for (code, cm, fe) in [
+            (4547, 114.0, 5e5),
+            (4534, 75.0, 5e5),
+            (4554, 135.0, 5e5),
+            (4513, 75.0, 25.5e6),
+            (4533, 135.0, 45.5e6),
+            (4491, 75.0, 13.5e6),
+            (4501, 135.0, 23.5e6),
+            (4502, 75.0, 5e5),
+            (4512, 135.0, 5e5),
+        ] {
+            match Crs::from_epsg(code).unwrap() {
+                Crs::Projected { tm, .. } => {
+                    assert_eq!((tm.lon0_deg, tm.false_easting_m, tm.k0), (cm, fe, 1.0), "{code}");
+                    assert_eq!(tm.ellipsoid(), Ellipsoid::CGCS2000);
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        let c = Crs::parse("EPSG:32650+5773").unwrap();
+        assert_eq!(c.to_string(), "EPSG:32650+5773");
+        let e = Crs::parse("ENU:31.25,121.5").unwrap();
+        assert_eq!(Crs::parse(&e.to_string()).unwrap(), e);
+    }
+
+    #[test]
+    fn unknown_and_malformed() {
+        match Crs::parse("EPSG:4326") {
+            Err(Error::Unsupported(m)) => assert!(m.contains("4326"), "{m}"),
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(Crs::parse("EPSG:32661"), Err(Error::Unsupported(_))));
+        assert!(matches!(Crs::parse("EPSG:abc"), Err(Error::InvalidArgument(_))));
+        assert!(matches!(Crs::parse("32650"), Err(Error::InvalidArgument(_))));
+        assert!(matches!(Crs::parse("ENU:91,0"), Err(Error::InvalidArgument(_))));
+        assert!(matches!(Crs::parse("ENU:nan,0"), Err(Error::InvalidArgument(_))));
+        assert!(matches!(Crs::parse("ENU:1"), Err(Error::InvalidArgument(_))));
+        assert!(matches!(Crs::parse("WKT:x"), Err(Error::Unsupported(_))));
+    }
+
+    #[test]
+    fn enu_crs_round_trip_and_rotation() {
+        let c = Crs::parse("ENU:47.1,8.5,400").unwrap();
+        let g = Geodetic::new(47.11, 8.52, 420.0).unwrap();
+        let x = c.from_geodetic(&g).unwrap();
+        let b = c.to_geodetic(&x).unwrap();
+        assert!((b.lat_deg - g.lat_deg).abs() < 1e-11 && (b.h_m - g.h_m).abs() < 1e-7);
+        // ~1.5 km east: the local up tilts by ~ distance / R ≈ 0.014°.
+        let r = c.rotation_from_enu_at(&g).unwrap();
+        assert!(r.angle().to_degrees() > 0.005 && r.angle().to_degrees() < 0.03);
+    }
+}

@@ -1,0 +1,476 @@
+//! Loading maps: one entry point, [`load`], for an OBJ file, a PLY file or a directory (a tiled
+//! export such as ContextCapture's `Data/Tile_*/Tile_*.obj`, or a folder with one mesh).
+//!
+//! # Map frame
+//! The world coordinates of the loaded mesh (`origin + position`) are the **map CRS
+//! coordinates**: file coordinates plus the `SRSOrigin` of a ContextCapture-style
+//! `metadata.xml` when one is found (see [`find_metadata`]), so poses stay in the CRS. Parsing is in
+//! f64; each vertex is shifted by the f64 origin *before* it becomes f32. The origin is chosen
+//! automatically: zero when the map's bounding box lies within ±1e5 m of zero (positions are the
+//! file coordinates), otherwise the bounding-box centre rounded to whole metres (while streaming,
+//! the rounded first vertex serves as a provisional origin; the final re-centring is one f64
+//! subtraction per vertex).
+//!
+//! # Bad input
+//! - Missing or undecodable texture (or MTL) file: fallback to the material's diffuse colour
+//!   (`Kd`, grey when none), its file name pushed to `stats.missing_textures`;
+//!   `LoadOptions::strict_textures` makes it an error naming the file.
+//! - Malformed OBJ/PLY: `Error::Parse` with file and line (binary PLY: line 0, the message names
+//!   the byte offset and the element index). NaN/inf vertices and out-of-range indices likewise.
+//! - Degenerate triangles (repeated indices or zero area) are skipped and counted in
+//!   `stats.degenerate_triangles_skipped`. A mesh with no triangle left is an error.
+//! - `max_triangles`, `max_vertices`, `max_texture_bytes` → `Error::ResourceLimit`, checked from
+//!   PLY headers and image headers before allocating.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+
+use super::{Georef, Material, Mesh, TextureImage};
+use crate::{Error, Result};
+
+/// Options of [`load`].
+#[derive(Clone, Debug)]
+pub struct LoadOptions {
+    /// A missing or undecodable texture / MTL file is an error instead of a fallback colour.
+    pub strict_textures: bool,
+    /// Most triangles (after fan triangulation) the map may have.
+    pub max_triangles: usize,
+    /// Most vertices the map may have.
+    pub max_vertices: usize,
+    /// Most decoded texture bytes (RGB8) the map may have.
+    pub max_texture_bytes: usize,
+    /// Skip texture decoding (materials keep their diffuse colour; no missing-file check).
+    pub skip_textures: bool,
+    /// An explicit `metadata.xml`; `None` searches beside the mesh (see [`find_metadata`]).
+    pub metadata_xml: Option<PathBuf>,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        LoadOptions {
+            strict_textures: false,
+            max_triangles: 500_000_000,
+            max_vertices: 500_000_000,
+            max_texture_bytes: 16 << 30,
+            skip_textures: false,
+            metadata_xml: None,
+        }
+    }
+}
+
+impl LoadOptions {
+    /// Caps must be positive and fit in u32 indices.
+    pub fn validate(&self) -> Result<()> {
+        if self.max_triangles == 0 || self.max_vertices == 0 {
+            return Err(Error::invalid("max_triangles and max_vertices must be positive"));
+        }
+        if self.max_vertices > u32::MAX as usize || self.max_triangles > u32::MAX as usize {
+            return Err(Error::invalid("max_triangles / max_vertices must fit in u32"));
+        }
+        Ok(())
+    }
+}
+
+/// Loads a map from an `.obj` file, a `.ply` file or a directory of tiles (all `*.obj`
+/// found recursively, else all `*.ply`, loaded as one mesh in sorted path order).
+pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
+    opts.validate()?;
+    let meta = fs_meta(path)?;
+    let files = if meta.is_dir() { super::tiles::find_tiles(path)? } else { vec![path.to_path_buf()] };
+    let georef = match &opts.metadata_xml {
+        Some(p) => Some(super::metadata::read_metadata_xml(p)?),
+        None => match find_metadata(path) {
+            Some(p) => Some(super::metadata::read_metadata_xml(&p)?),
+            None => None,
+        },
+    };
+    let mut b = Builder::new(opts, georef);
+    for f in &files {
+        let ext = f.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+        match ext.as_str() {
+            "obj" => super::obj::load_obj(f, &mut b)?,
+            "ply" => super::ply::load_ply(f, &mut b)?,
+            _ => return Err(Error::Unsupported(format!("{}: not an .obj or .ply mesh", f.display()))),
+        }
+        b.mesh.stats.files += 1;
+    }
+    b.finish(path)
+}
+
+fn fs_meta(path: &Path) -> Result<std::fs::Metadata> {
+    std::fs::metadata(path).map_err(|e| Error::io(path, e))
+}
+
+/// The `metadata.xml` that georeferences the map at `path`, if any: for a file, the one in its
+/// directory, or for a ContextCapture tile `X/Data/Tile_*/Tile_*.obj` the one in `X`; for a
+/// directory, the one in it, or for a directory named `Data` the one in its parent.
+pub fn find_metadata(path: &Path) -> Option<PathBuf> {
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    if path.is_dir() {
+        dirs.push(path.to_path_buf());
+        if path.file_name().is_some_and(|n| n == "Data") {
+            dirs.extend(path.parent().map(Path::to_path_buf));
+        }
+    } else if let Some(d) = path.parent() {
+        dirs.push(d.to_path_buf());
+        let tile = d.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("Tile"));
+        if let Some(data) = d.parent().filter(|p| tile && p.file_name().is_some_and(|n| n == "Data")) {
+            dirs.extend(data.parent().map(Path::to_path_buf));
+        }
+    }
+    dirs.into_iter().map(|d| d.join("metadata.xml")).find(|p| p.is_file())
+}
+
+/// Streams files into one [`Mesh`]: shifts vertices by the f64 origin, enforces caps, collects
+/// textures (decoded at the end) and materials.
+pub(crate) struct Builder<'a> {
+    pub mesh: Mesh,
+    pub opts: &'a LoadOptions,
+    /// Added to file coordinates to get CRS coordinates.
+    srs_origin: Vector3<f64>,
+    /// Provisional origin, fixed at the first vertex.
+    origin: Option<Vector3<f64>>,
+    /// Texture files by path → index into `tex_paths`.
+    tex_index: HashMap<PathBuf, usize>,
+    tex_paths: Vec<PathBuf>,
+    /// Index of the shared (0, 0) texcoord given to untextured faces of a textured mesh.
+    dummy_uv: Option<u32>,
+    default_material: Option<u16>,
+}
+
+impl<'a> Builder<'a> {
+    pub fn new(opts: &'a LoadOptions, georef: Option<Georef>) -> Self {
+        let srs_origin = georef.as_ref().map(|g| Vector3::from(g.srs_origin)).unwrap_or_else(Vector3::zeros);
+        let mesh = Mesh { georef, ..Mesh::default() };
+        Builder {
+            mesh,
+            opts,
+            srs_origin,
+            origin: None,
+            tex_index: HashMap::new(),
+            tex_paths: Vec::new(),
+            dummy_uv: None,
+            default_material: None,
+        }
+    }
+
+    /// Appends a vertex given in file coordinates; `where_` names the place for errors.
+    #[inline]
+    pub fn push_vertex(&mut self, x: f64, y: f64, z: f64, where_: impl FnOnce() -> Error) -> Result<()> {
+        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+            return Err(where_());
+        }
+        if self.mesh.positions.len() >= self.opts.max_vertices {
+            return Err(Error::ResourceLimit(format!("more than max_vertices = {} vertices", self.opts.max_vertices)));
+        }
+        let w = Vector3::new(x, y, z) + self.srs_origin;
+        let o = *self.origin.get_or_insert_with(|| {
+            if w.amax() >= 1e5 {
+                w.map(f64::round)
+            } else {
+                Vector3::zeros()
+            }
+        });
+        self.mesh.positions.push([(w.x - o.x) as f32, (w.y - o.y) as f32, (w.z - o.z) as f32]);
+        if !self.mesh.colors.is_empty() {
+            self.mesh.colors.push([255; 3]);
+        }
+        Ok(())
+    }
+
+    /// Sets the colour of the last vertex (backfilling white for earlier uncoloured ones).
+    #[inline]
+    pub fn set_last_color(&mut self, c: [u8; 3]) {
+        let n = self.mesh.positions.len();
+        if self.mesh.colors.len() < n {
+            self.mesh.colors.resize(n, [255; 3]);
+        }
+        self.mesh.colors[n - 1] = c;
+    }
+
+    #[inline]
+    pub fn push_texcoord(&mut self, u: f32, v: f32) {
+        self.mesh.texcoords.push([u, v]);
+    }
+
+    /// Caps the triangle count; `extra` more triangles are about to be added.
+    pub fn check_triangles(&self, extra: usize) -> Result<()> {
+        if self.mesh.triangles.len().saturating_add(extra) > self.opts.max_triangles {
+            return Err(Error::ResourceLimit(format!(
+                "more than max_triangles = {} triangles",
+                self.opts.max_triangles
+            )));
+        }
+        Ok(())
+    }
+
+    /// Appends a triangle (global vertex / texcoord indices, already range-checked).
+    #[inline]
+    pub fn push_triangle(&mut self, v: [u32; 3], uv: Option<[u32; 3]>, material: u16) -> Result<()> {
+        if self.mesh.triangles.len() >= self.opts.max_triangles {
+            return Err(Error::ResourceLimit(format!(
+                "more than max_triangles = {} triangles",
+                self.opts.max_triangles
+            )));
+        }
+        match uv {
+            Some(t) => {
+                if self.mesh.tri_texcoords.len() < self.mesh.triangles.len() {
+                    let d = self.dummy_uv();
+                    self.mesh.tri_texcoords.resize(self.mesh.triangles.len(), [d; 3]);
+                }
+                self.mesh.tri_texcoords.push(t);
+            }
+            None => {
+                if !self.mesh.tri_texcoords.is_empty() {
+                    let d = self.dummy_uv();
+                    self.mesh.tri_texcoords.push([d; 3]);
+                }
+            }
+        }
+        self.mesh.triangles.push(v);
+        self.mesh.tri_material.push(material);
+        Ok(())
+    }
+
+    fn dummy_uv(&mut self) -> u32 {
+        if let Some(d) = self.dummy_uv {
+            return d;
+        }
+        let d = self.mesh.texcoords.len() as u32;
+        self.mesh.texcoords.push([0.0, 0.0]);
+        self.dummy_uv = Some(d);
+        d
+    }
+
+    /// Adds a material; its texture (if any) is checked for existence now and decoded at the end.
+    /// A missing texture falls back to the diffuse colour (or errors when strict).
+    pub fn add_material(&mut self, name: String, diffuse: [u8; 3], texture: Option<PathBuf>) -> Result<u16> {
+        let mut tex = None;
+        if let Some(p) = texture.filter(|_| !self.opts.skip_textures) {
+            if p.is_file() {
+                let n = self.tex_paths.len();
+                tex = Some(*self.tex_index.entry(p.clone()).or_insert_with(|| n));
+                if tex == Some(n) {
+                    self.tex_paths.push(p);
+                }
+            } else {
+                self.missing(&p, "texture file not found")?;
+            }
+        }
+        if self.mesh.materials.len() >= u16::MAX as usize {
+            return Err(Error::ResourceLimit(format!("more than {} materials", u16::MAX)));
+        }
+        self.mesh.materials.push(Material { name, diffuse, texture: tex });
+        Ok((self.mesh.materials.len() - 1) as u16)
+    }
+
+    /// The material faces get when none is selected.
+    pub fn default_material(&mut self) -> Result<u16> {
+        if let Some(m) = self.default_material {
+            return Ok(m);
+        }
+        let m = self.add_material("default".into(), Material::default().diffuse, None)?;
+        self.default_material = Some(m);
+        Ok(m)
+    }
+
+    /// Records a missing auxiliary file (texture or MTL), or fails when strict.
+    pub fn missing(&mut self, p: &Path, why: &str) -> Result<()> {
+        if self.opts.strict_textures {
+            return Err(Error::Image(format!("{}: {why}", p.display())));
+        }
+        self.mesh.stats.missing_textures.push(p.display().to_string());
+        Ok(())
+    }
+
+    /// Decodes the textures, re-centres the origin, drops degenerate triangles, checks emptiness.
+    pub fn finish(mut self, path: &Path) -> Result<Mesh> {
+        self.decode_textures()?;
+        self.recentre();
+        drop_degenerate(&mut self.mesh);
+        let m = &mut self.mesh;
+        if m.triangles.is_empty() {
+            return Err(Error::parse(
+                path,
+                0,
+                format!(
+                    "mesh has no triangles ({} vertices, {} degenerate triangles skipped)",
+                    m.positions.len(),
+                    m.stats.degenerate_triangles_skipped
+                ),
+            ));
+        }
+        if m.materials.is_empty() {
+            m.materials.push(Material::default());
+        }
+        if m.materials.len() == 1 {
+            m.tri_material = Vec::new();
+        }
+        m.positions.shrink_to_fit();
+        m.triangles.shrink_to_fit();
+        m.texcoords.shrink_to_fit();
+        m.tri_texcoords.shrink_to_fit();
+        m.colors.shrink_to_fit();
+        m.tri_material.shrink_to_fit();
+        m.validate()?;
+        Ok(self.mesh)
+    }
+
+    /// Re-centres on the rounded bounding-box centre when the map is far from zero.
+    fn recentre(&mut self) {
+        let o = self.origin.unwrap_or_else(Vector3::zeros);
+        let Some((lo, hi)) = bounds_f64(&self.mesh.positions) else { return };
+        let centre_world = o + (lo + hi) * 0.5;
+        let far = (o + lo).amax() >= 1e5 || (o + hi).amax() >= 1e5;
+        let target = if far { centre_world.map(f64::round) } else { Vector3::zeros() };
+        let d = target - o;
+        if d != Vector3::zeros() {
+            for p in &mut self.mesh.positions {
+                *p = [(p[0] as f64 - d.x) as f32, (p[1] as f64 - d.y) as f32, (p[2] as f64 - d.z) as f32];
+            }
+        }
+        self.mesh.origin = target;
+    }
+
+    fn decode_textures(&mut self) -> Result<()> {
+        let paths = std::mem::take(&mut self.tex_paths);
+        if paths.is_empty() {
+            return Ok(());
+        }
+        // Header pass: the byte cap is checked before any pixel is decoded.
+        let mut total: usize = 0;
+        let mut dims = Vec::with_capacity(paths.len());
+        for p in &paths {
+            let d = image::ImageReader::open(p).ok().and_then(|r| r.with_guessed_format().ok()).and_then(|r| r.into_dimensions().ok());
+            if let Some((w, h)) = d {
+                total = total.saturating_add(w as usize * h as usize * 3);
+                if total > self.opts.max_texture_bytes {
+                    return Err(Error::ResourceLimit(format!(
+                        "textures exceed max_texture_bytes = {} at {} ({w}x{h})",
+                        self.opts.max_texture_bytes,
+                        p.display()
+                    )));
+                }
+            }
+            dims.push(d);
+        }
+        let decoded = decode_parallel(&paths);
+        // Undecodable textures fall back like missing ones; indices are remapped.
+        let mut remap = vec![None; paths.len()];
+        for (i, (p, r)) in paths.iter().zip(decoded).enumerate() {
+            match r {
+                Ok(t) => {
+                    remap[i] = Some(self.mesh.textures.len());
+                    self.mesh.textures.push(t);
+                }
+                Err(e) => self.missing(p, &format!("cannot decode texture: {e}"))?,
+            }
+        }
+        for m in &mut self.mesh.materials {
+            m.texture = m.texture.and_then(|t| remap[t]);
+        }
+        Ok(())
+    }
+}
+
+/// Decodes images to RGB8 on up to the available cores (texture decoding dominates the load time
+/// of large textured maps).
+fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, String>> {
+    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(paths.len()).max(1);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut out: Vec<Option<std::result::Result<TextureImage, String>>> = (0..paths.len()).map(|_| None).collect();
+    let results = std::sync::Mutex::new(&mut out);
+    std::thread::scope(|s| {
+        for _ in 0..n {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= paths.len() {
+                    break;
+                }
+                let r = decode_one(&paths[i]);
+                if let Ok(mut g) = results.lock() {
+                    g[i] = Some(r);
+                }
+            });
+        }
+    });
+    out.into_iter().map(|r| r.unwrap_or_else(|| Err("decoder thread failed".into()))).collect()
+}
+
+fn decode_one(p: &Path) -> std::result::Result<TextureImage, String> {
+    let img = image::ImageReader::open(p)
+        .map_err(|e| e.to_string())?
+        .with_guessed_format()
+        .map_err(|e| e.to_string())?
+        .decode()
+        .map_err(|e| e.to_string())?;
+    let rgb = img.into_rgb8();
+    let (width, height) = rgb.dimensions();
+    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    Ok(TextureImage { name, width, height, rgb: rgb.into_raw() })
+}
+
+fn bounds_f64(ps: &[[f32; 3]]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let first = ps.first()?;
+    let (mut lo, mut hi) = (*first, *first);
+    for p in ps {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let f = |a: [f32; 3]| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
+    Some((f(lo), f(hi)))
+}
+
+/// Removes triangles with repeated indices or zero area (in place, keeping order) and counts them.
+fn drop_degenerate(m: &mut Mesh) {
+    let n = m.triangles.len();
+    let has_uv = m.tri_texcoords.len() == n && n > 0;
+    let has_mat = m.tri_material.len() == n && n > 0;
+    let mut k = 0;
+    for i in 0..n {
+        let t = m.triangles[i];
+        if is_degenerate(&m.positions, t) {
+            continue;
+        }
+        m.triangles[k] = t;
+        if has_uv {
+            m.tri_texcoords[k] = m.tri_texcoords[i];
+        }
+        if has_mat {
+            m.tri_material[k] = m.tri_material[i];
+        }
+        k += 1;
+    }
+    m.stats.degenerate_triangles_skipped += n - k;
+    m.triangles.truncate(k);
+    if has_uv {
+        m.tri_texcoords.truncate(k);
+    }
+    if has_mat {
+        m.tri_material.truncate(k);
+    }
+}
+
+#[inline]
+fn is_degenerate(ps: &[[f32; 3]], t: [u32; 3]) -> bool {
+    if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+        return true;
+    }
+    let p = |i: u32| {
+        let a = ps[i as usize];
+        [a[0] as f64, a[1] as f64, a[2] as f64]
+    };
+    let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
+    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+    let cr = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let area2 = cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2];
+    // Zero area up to f32 rounding of the vertices: |u×v| ≤ 1e-12·max(|u|², |v|²).
+    let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    area2 <= 1e-24 * s * s
+}

@@ -1,0 +1,39 @@
+//! Helpers shared by the integration tests: paths to `../shared` and the reference Python.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The crate root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `../shared` beside the checkout (CI lays it there). Override with `RENDERLOC_SHARED`.
+pub fn shared() -> PathBuf {
+    std::env::var_os("RENDERLOC_SHARED").map(PathBuf::from).unwrap_or_else(|| root().join("../shared"))
+}
+
+/// The reference Python (numpy, opencv-python-headless, poselib, pyproj, onnx, onnxruntime, and
+/// Debian's mrcal through system site packages) set up by `make setup`. Override with
+/// `RENDERLOC_PYTHON`. A missing interpreter fails the test: reference tests never skip silently.
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("RENDERLOC_PYTHON").map(PathBuf::from).unwrap_or_else(|| root().join(".venv/bin/python"));
+    assert!(p.exists(), "reference Python {} not found: run `make setup` first", p.display());
+    p
+}
+
+/// Runs `python -c script args…` and returns stdout; panics with stderr on failure.
+pub fn run_python(script: &str, args: &[&str]) -> String {
+    let out = Command::new(python()).arg("-c").arg(script).args(args).output().expect("spawn python");
+    assert!(out.status.success(), "python failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).expect("utf8")
+}
+
+/// A fresh scratch directory under the target dir, unique per test name.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("renderloc-test-{}-{}", name, std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("mkdir scratch");
+    d
+}
