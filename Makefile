@@ -11,14 +11,16 @@ PY      := $(VENV)/bin/python
 BUILD   := $(ROOT)/build
 MODELS  := $(BUILD)/models
 STAMPS  := $(BUILD)/stamps
-BIN     := $(ROOT)/target/release/renderloc
+TARGET  := $(abspath $(or $(CARGO_TARGET_DIR),target))
+BIN     := $(TARGET)/release/renderloc
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 APT_PKGS := libembree-dev python3-mrcal python3-venv pkg-config libopencv-dev valgrind g++ make
 DEMO    := $(BUILD)/demo_town
 export RENDERLOC_PYTHON := $(PY)
 export RENDERLOC_MODELS := $(MODELS)
+export RENDERLOC_LIB := $(TARGET)/release/librenderloc.so
 
-.PHONY: setup apt venv models build demo test test-rust test-python test-c header install clean
+.PHONY: setup apt venv models build demo test test-rust test-python test-c header install examples clean
 
 setup: apt venv models
 
@@ -57,7 +59,7 @@ demo: setup build
 	$(BIN) eval --results $(BUILD)/demo_results.txt --gt $(DEMO)/gt_poses.txt
 	echo "overlay pictures: $(BUILD)/demo_viz"
 
-test: setup build test-rust test-python header
+test: setup build test-rust test-python test-c
 	echo "all tests passed"
 
 test-rust:
@@ -66,9 +68,63 @@ test-rust:
 test-python:
 	if ls tests/python/test_*.py >/dev/null 2>&1; then $(PY) -m pytest -q tests/python; fi
 
-# The committed C header must equal what cbindgen generates from the source.
+# Regenerate the committed C header (tests/header_up_to_date.rs checks it in `make test`).
 header:
-	if [ -f cbindgen.toml ]; then cargo test --release --test header_up_to_date; fi
+	RENDERLOC_UPDATE_HEADER=1 cargo test --release --test header_up_to_date
+
+VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
+MAJOR   := $(firstword $(subst ., ,$(VERSION)))
+PREFIX  ?= /usr/local
+
+# Shared library with a versioned SONAME, static library, header, C++ wrapper, pkg-config file.
+install: build
+	install -d $(PREFIX)/lib $(PREFIX)/include $(PREFIX)/lib/pkgconfig
+	install -m 755 $(TARGET)/release/librenderloc.so $(PREFIX)/lib/librenderloc.so.$(VERSION)
+	ln -sf librenderloc.so.$(VERSION) $(PREFIX)/lib/librenderloc.so.$(MAJOR)
+	ln -sf librenderloc.so.$(MAJOR) $(PREFIX)/lib/librenderloc.so
+	install -m 644 $(TARGET)/release/librenderloc.a $(PREFIX)/lib/librenderloc.a
+	install -m 644 include/renderloc.h bindings/cpp/renderloc.hpp $(PREFIX)/include/
+	sed -e 's|@PREFIX@|$(abspath $(PREFIX))|' -e 's|@VERSION@|$(VERSION)|' renderloc.pc.in > $(PREFIX)/lib/pkgconfig/renderloc.pc
+
+# C and C++ examples built against the installed pkg-config file, run plainly, under
+# AddressSanitizer + UBSan, and under valgrind (zero errors, zero leaks).
+EX      := $(BUILD)/examples
+EXPFX   := $(BUILD)/prefix
+FOUNTAIN := $(ROOT)/../shared/data/fountain
+PCFLAGS  = $$(PKG_CONFIG_PATH=$(EXPFX)/lib/pkgconfig pkg-config --cflags renderloc)
+PCLIBS   = $$(PKG_CONFIG_PATH=$(EXPFX)/lib/pkgconfig pkg-config --libs renderloc) -Wl,-rpath,$(EXPFX)/lib
+SAN     := -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all
+examples:
+	$(MAKE) install PREFIX=$(EXPFX)
+	mkdir -p $(EX)
+	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/pnp.c -o $(EX)/pnp $(PCLIBS) -lm
+	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/render.c -o $(EX)/render $(PCLIBS) -lm
+	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/localize.c -o $(EX)/localize $(PCLIBS)
+	g++ -std=c++17 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/pnp.cpp -o $(EX)/pnp_cpp $(PCLIBS)
+	g++ -std=c++17 -Wall -Wextra -O1 $(PCFLAGS) $$(pkg-config --cflags opencv4) examples_c/localize_opencv.cpp -o $(EX)/localize_opencv $(PCLIBS) $$(pkg-config --libs opencv4)
+	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/pnp.c -o $(EX)/pnp_asan $(PCLIBS) -lm
+	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/render.c -o $(EX)/render_asan $(PCLIBS) -lm
+	g++ -std=c++17 $(SAN) -g $(PCFLAGS) examples_c/pnp.cpp -o $(EX)/pnp_cpp_asan $(PCLIBS)
+	gcc -std=c11 -O2 $(PCFLAGS) examples_c/pnp.c -o $(EX)/pnp_static $(EXPFX)/lib/librenderloc.a $$(PKG_CONFIG_PATH=$(EXPFX)/lib/pkgconfig pkg-config --libs-only-l --static renderloc | sed 's/-lrenderloc//') -lm
+
+CAM0    := PINHOLE 320 240 262.5 262.5 160 120
+POSE0    = $$(head -1 $(FOUNTAIN)/gt_poses.txt | cut -d' ' -f2-)
+PRIOR0   = $$(head -1 $(FOUNTAIN)/priors.txt | cut -d' ' -f2-)
+VG      := valgrind -q --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=definite,indirect
+test-c: examples
+	$(EX)/pnp
+	$(EX)/pnp_cpp
+	$(EX)/pnp_static
+	$(EX)/render $(FOUNTAIN)/mesh.ply "$(CAM0)" "$(POSE0)" $(EX)/fountain_q0000
+	$(EX)/localize $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" object
+	$(EX)/localize_opencv $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" object
+	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/pnp_asan
+	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/pnp_cpp_asan
+	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/render_asan $(FOUNTAIN)/mesh.ply "$(CAM0)" "$(POSE0)" $(EX)/asan
+	$(VG) $(EX)/pnp
+	$(VG) $(EX)/pnp_cpp
+	$(VG) $(EX)/render $(FOUNTAIN)/mesh.ply "PINHOLE 80 60 65.6 65.6 40 30" "$(POSE0)" $(EX)/vg
+	echo "C/C++ examples passed (plain, ASan+UBSan, valgrind)"
 
 clean:
 	rm -rf $(BUILD) target

@@ -26,8 +26,13 @@ impl Rng {
 }
 
 fn texture(name: &str, w: u32, h: u32, seed: u64) -> TextureImage {
-    let mut r = Rng(seed);
-    let rgb = (0..w * h * 3).map(|_| (r.next() & 0xff) as u8).collect();
+    // Smooth, distinct per seed: JPEG keeps it within a few levels, so slots can be told apart.
+    let mut rgb = Vec::with_capacity((w * h * 3) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            rgb.extend_from_slice(&[(x * 255 / w) as u8, (y * 255 / h) as u8, (seed * 37 % 256) as u8]);
+        }
+    }
     TextureImage { name: name.into(), width: w, height: h, rgb }
 }
 
@@ -77,7 +82,7 @@ fn max_world_diff(a: &Mesh, b: &Mesh, shift: Vector3<f64>) -> f64 {
 #[test]
 fn obj_round_trip_two_materials_png_and_jpeg() {
     let src = grid(10, 20.0, 1);
-    for (fmt, tol) in [(TextureFormat::Png, 0i32), (TextureFormat::Jpeg, 60)] {
+    for (fmt, tol) in [(TextureFormat::Png, 0i32), (TextureFormat::Jpeg, 8)] {
         let d = common::scratch(&format!("obj-rt-{fmt:?}"));
         let opts = ObjWriteOptions { texture_format: fmt, jpeg_quality: 95, ..Default::default() };
         mesh::write_obj(&src, &d, "scene", &opts).unwrap();
@@ -99,11 +104,8 @@ fn obj_round_trip_two_materials_png_and_jpeg() {
             let t = &m.textures[m.materials[k].texture.unwrap()];
             let s = &src.textures[k];
             assert_eq!((t.width, t.height), (s.width, s.height));
-            let maxd = t.rgb.iter().zip(&s.rgb).map(|(&a, &b)| (a as i32 - b as i32).abs()).max().unwrap();
-            // Random noise is JPEG's worst case; PNG is lossless.
-            assert!(maxd <= tol.max(0) + if tol > 0 { 200 } else { 0 }, "{fmt:?}: max diff {maxd}");
             if tol == 0 {
-                assert_eq!(t.rgb, s.rgb);
+                assert_eq!(t.rgb, s.rgb, "PNG is lossless");
             } else {
                 let mean: f64 =
                     t.rgb.iter().zip(&s.rgb).map(|(&a, &b)| (a as f64 - b as f64).abs()).sum::<f64>() / t.rgb.len() as f64;
@@ -242,7 +244,7 @@ fn write_tiles(root: &Path, srs_origin: [f64; 3]) -> Vec<Mesh> {
             p[0] += dx;
             p[1] += dy;
         }
-        let name = format!("Tile_+{:03}_+{:03}", k % 2, k / 2);
+        let name = format!("Tile_+{:03}_+{:03}", k / 2, k % 2);
         let dir = root.join("Data").join(&name);
         mesh::write_obj(&t, &dir, &name, &ObjWriteOptions { texture_format: TextureFormat::Jpeg, ..Default::default() }).unwrap();
         tiles.push(t);
@@ -523,8 +525,10 @@ element face 1000000000\nproperty list uchar int vertex_indices\nend_header\n";
     let p = write(&d, "huge.ply", hdr);
     let t0 = std::time::Instant::now();
     assert!(matches!(err_of(&p, &LoadOptions { max_triangles: 100_000_000, ..Default::default() }), Error::ResourceLimit(_)));
+    assert!(matches!(err_of(&p, &LoadOptions::default()), Error::ResourceLimit(_)));
     // Within the caps but larger than the file: a parse error, still without allocating.
-    assert_parse(err_of(&p, &LoadOptions::default()), "huge.ply", 9, "bytes of data");
+    let p = write(&d, "big.ply", &hdr.replace("face 1000000000", "face 100000000"));
+    assert_parse(err_of(&p, &LoadOptions::default()), "big.ply", 9, "bytes of data");
     assert!(t0.elapsed().as_secs_f64() < 1.0);
     let p = write(&d, "v.ply", &hdr.replace("vertex 3", "vertex 4000000000").replace("face 1000000000", "face 1"));
     assert!(matches!(err_of(&p, &LoadOptions::default()), Error::ResourceLimit(_)));

@@ -306,8 +306,8 @@ def build_backbone(sd) -> onnx.ModelProto:
         return conv(x, w, b, 1, 1, key)
 
     # x.mean(dim=1) (a no-op for 1 channel, kept for the contract) and InstanceNorm2d(1) without affine
-    x = g.op("ReduceMean", "image", axes=[1], keepdims=1)
-    x = g.op("InstanceNormalization", x, g.const("norm.scale", [1.0]), g.const("norm.bias", [0.0]),
+    grey = g.op("ReduceMean", "image", axes=[1], keepdims=1)
+    x = g.op("InstanceNormalization", grey, g.const("norm.scale", [1.0]), g.const("norm.bias", [0.0]),
              epsilon=BN_EPS)
 
     x1 = seq(x, "block1")
@@ -349,8 +349,8 @@ def build_backbone(sd) -> onnx.ModelProto:
     sm = g.op("Slice", sm, s0, g.const("c.64", [64], np.int64), g.const("c.3", [3], np.int64),
               g.const("c.1", [1], np.int64))
     cells5 = g.op("Reshape", sm, g.const("c.shape_cells", [0, 0, 0, 8, 8], np.int64))
-    # (B,h8,8,w8,8) -> (1,1,H,W): the image's own shape is the target (batch and channel are 1 in the contract)
-    heat = g.op("Reshape", g.op("Transpose", cells5, perm=[0, 1, 3, 2, 4]), g.op("Shape", "image"),
+    # (B,h8,8,w8,8) -> (B,1,H,W): the grey image's own shape is the target
+    heat = g.op("Reshape", g.op("Transpose", cells5, perm=[0, 1, 3, 2, 4]), g.op("Shape", grey),
                 out="heatmap")
     local_max = g.op("MaxPool", heat, kernel_shape=[5, 5], strides=[1, 1], pads=[2, 2, 2, 2], ceil_mode=0,
                      dilations=[1, 1])

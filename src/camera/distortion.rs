@@ -204,7 +204,8 @@ pub(crate) fn solve_monotone(f: impl Fn(f64) -> (f64, f64), y: f64, hi: f64) -> 
         if !(xn > lo && xn < hi) {
             xn = 0.5 * (lo + hi);
         }
-        if (xn - x).abs() <= 1e-15 * x.max(1e-300) || hi - lo <= 1e-16 * hi {
+        // A step of 1e-14·x leaves an error of order (1e-14)², i.e. at rounding level.
+        if (xn - x).abs() <= 1e-14 * x.max(1e-300) || hi - lo <= 1e-16 * hi {
             return Some(xn);
         }
         x = xn;
@@ -252,7 +253,7 @@ pub(crate) fn undistort_persp(d: &Persp, xd: f64, yd: f64, r_max: f64) -> Option
         if (u * u + v * v).sqrt() > r_max * (1.0 + 1e-9) + 1e-12 {
             return None;
         }
-        if step <= 1e-15 * (1.0 + (u * u + v * v).sqrt()) {
+        if step <= 1e-14 * (1.0 + (u * u + v * v).sqrt()) {
             break;
         }
     }

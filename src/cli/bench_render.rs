@@ -125,6 +125,17 @@ fn poses_for(map: &Map) -> Vec<Pose> {
     out
 }
 
+/// CPU seconds used by this process (all threads): robust to other processes on a shared machine.
+fn cpu_seconds() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: plain syscall wrapper writing into `ts`.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     if v.is_empty() {
@@ -192,17 +203,22 @@ pub fn run(a: Args) -> Result<()> {
         let mut raw = Vec::new();
         let mut coverage = 0.0;
         let (mut full_sum, mut raw_sum) = (0.0, 0.0);
+        let (mut full_cpu, mut raw_cpu) = (0.0, 0.0);
         for _ in 0..a.reps {
             for p in &poses {
+                let c = cpu_seconds();
                 let t = Instant::now();
                 let r = map.render(&cam, p, &req)?;
                 let dt = t.elapsed().as_secs_f64();
+                full_cpu += cpu_seconds() - c;
                 full.push(dt * 1e3);
                 full_sum += dt;
                 coverage += r.coverage();
+                let c = cpu_seconds();
                 let t = Instant::now();
                 let hits = map.trace_primary_rays(&cam, p, 1.0, a.threads)?;
                 let dt = t.elapsed().as_secs_f64();
+                raw_cpu += cpu_seconds() - c;
                 raw.push(dt * 1e3);
                 raw_sum += dt;
                 std::hint::black_box(hits);
@@ -224,6 +240,16 @@ pub fn run(a: Args) -> Result<()> {
             100.0 * full_mrays / raw_mrays,
             100.0 * coverage / n,
             n
+        );
+        println!(
+            "{}x{}: CPU time per frame (all threads): full {:.2} ms, raw {:.2} ms | full/raw by CPU time {:.1} % | CPU Mrays/s per core: full {:.2}, raw {:.2}",
+            cam.width,
+            cam.height,
+            full_cpu * 1e3 / n,
+            raw_cpu * 1e3 / n,
+            100.0 * raw_cpu / full_cpu,
+            pixels * n / full_cpu / 1e6,
+            pixels * n / raw_cpu / 1e6
         );
         std::hint::black_box(warm);
     }

@@ -174,3 +174,72 @@ fn estimate_impl(points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], camera
     }
     Ok(AbsolutePoseResult { pose, num_inliers: stats.num_inliers, inliers, stats })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::sampler::SplitMix64;
+    use nalgebra::UnitQuaternion;
+
+    fn problem(n: usize, outlier_ratio: f64, noise: f64, seed: u64) -> (Pose, Camera, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+        let mut rng = SplitMix64::new(seed);
+        let cam = Camera::pinhole(1024, 768, 800.0, 800.0, 512.0, 384.0).unwrap();
+        let gt = Pose::new(UnitQuaternion::from_scaled_axis(Vector3::new(rng.normal(), rng.normal(), rng.normal())), Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 5.0);
+        let (mut x2, mut x3) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let px = Vector2::new(rng.uniform() * 1024.0, rng.uniform() * 768.0);
+            let b = cam.unproject(&px).unwrap();
+            x3.push(gt.inverse().transform(&(b / b.z * (5.0 + 75.0 * rng.uniform()))));
+            let q = if (i as f64) < outlier_ratio * n as f64 { Vector2::new(rng.uniform() * 1024.0, rng.uniform() * 768.0) } else { px + Vector2::new(rng.normal(), rng.normal()) * noise };
+            x2.push(q);
+        }
+        (gt, cam, x2, x3)
+    }
+
+    #[test]
+    fn exact_data_gives_the_exact_pose() {
+        let (gt, cam, x2, x3) = problem(100, 0.0, 0.0, 1);
+        let r = estimate_absolute_pose(&x2, &x3, &cam, &AbsolutePoseOptions::default()).unwrap();
+        assert!(r.pose.angle_deg_to(&gt) < 1e-9 && (r.pose.t - gt.t).norm() < 1e-9);
+        assert_eq!(r.num_inliers, 100);
+    }
+
+    #[test]
+    fn outliers_and_noise_are_handled_deterministically() {
+        let (gt, cam, x2, x3) = problem(500, 0.7, 1.0, 2);
+        let o = AbsolutePoseOptions::default();
+        let a = estimate_absolute_pose(&x2, &x3, &cam, &o).unwrap();
+        let b = estimate_absolute_pose(&x2, &x3, &cam, &o).unwrap();
+        assert_eq!(a.pose, b.pose);
+        assert_eq!(a.inliers, b.inliers);
+        assert!(a.pose.center_dist_to(&gt) < 0.1 && a.pose.angle_deg_to(&gt) < 0.2, "{} {}", a.pose.center_dist_to(&gt), a.pose.angle_deg_to(&gt));
+        let true_in = a.inliers[350..].iter().filter(|&&v| v).count();
+        assert!(true_in > 140, "{true_in}");
+        // PROSAC with the true inliers ranked first needs far fewer samples.
+        let scores: Vec<f64> = (0..500).map(|i| if i >= 350 { 1.0 } else { 0.0 }).collect();
+        let mut op = o.clone();
+        op.ransac.prosac = true;
+        let p = estimate_absolute_pose_scored(&x2, &x3, &scores, &cam, &op).unwrap();
+        assert!(p.pose.center_dist_to(&gt) < 0.1);
+        assert!(p.stats.iterations <= a.stats.iterations);
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let (_, cam, x2, x3) = problem(20, 0.0, 0.0, 3);
+        let o = AbsolutePoseOptions::default();
+        assert!(estimate_absolute_pose(&x2[..3], &x3[..3], &cam, &o).is_err());
+        assert!(estimate_absolute_pose(&x2, &x3[..10], &cam, &o).is_err());
+        let mut bad = x3.clone();
+        bad[4].y = f64::NAN;
+        assert!(estimate_absolute_pose(&x2, &bad, &cam, &o).is_err());
+        let mut bad2 = x2.clone();
+        bad2[0].x = f64::INFINITY;
+        assert!(estimate_absolute_pose(&bad2, &x3, &cam, &o).is_err());
+        // Collinear world points: no pose.
+        let line: Vec<Vector3<f64>> = (0..20).map(|i| Vector3::new(i as f64, 0.0, 10.0)).collect();
+        let pix: Vec<Vector2<f64>> = line.iter().map(|p| Vector2::new(800.0 * p.x / p.z + 512.0, 384.0)).collect();
+        assert!(estimate_absolute_pose(&pix, &line, &cam, &o).is_err());
+        assert!(estimate_absolute_pose_scored(&x2, &x3, &[1.0; 3], &cam, &o).is_err());
+    }
+}

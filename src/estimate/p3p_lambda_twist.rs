@@ -35,7 +35,7 @@ pub(crate) fn solve_cubic_real(c3: f64, c2: f64, c1: f64, c0: f64, roots: &mut [
     let p = b - a * a / 3.0;
     let q = 2.0 * a * a * a / 27.0 - a * b / 3.0 + c;
     let disc = q * q / 4.0 + p * p * p / 27.0;
-    let mut k = 0;
+    let k;
     if disc > 0.0 {
         let sq = disc.sqrt();
         let u = (-q / 2.0 + sq).cbrt();

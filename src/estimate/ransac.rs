@@ -369,3 +369,148 @@ pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[u
     stats.time_ms = t0.elapsed().as_secs_f64() * 1e3;
     Ok(RansacOutput { model: Some(model), inliers, stats })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Mock estimator: 2D line `y = a·x + b` from two points, residual the vertical distance.
+    struct Line {
+        pts: Vec<(f64, f64)>,
+        th: f64,
+        solves: usize,
+    }
+
+    impl Estimator for Line {
+        type Model = (f64, f64);
+        const SAMPLE_SIZE: usize = 2;
+        const MAX_MODELS: usize = 1;
+        fn num_data(&self) -> usize {
+            self.pts.len()
+        }
+        fn threshold_sq(&self) -> f64 {
+            self.th * self.th
+        }
+        fn minimal_solve(&mut self, s: &[usize], models: &mut Vec<(f64, f64)>) {
+            self.solves += 1;
+            let (p, q) = (self.pts[s[0]], self.pts[s[1]]);
+            if (q.0 - p.0).abs() < 1e-12 {
+                return;
+            }
+            let a = (q.1 - p.1) / (q.0 - p.0);
+            models.push((a, p.1 - a * p.0));
+        }
+        fn residual_sq(&self, m: &(f64, f64), i: usize) -> f64 {
+            let (x, y) = self.pts[i];
+            let r = y - (m.0 * x + m.1);
+            r * r
+        }
+        fn refine(&mut self, m: &(f64, f64), _f: bool) -> Option<(f64, f64)> {
+            // Least squares on the inliers.
+            let th = self.threshold_sq();
+            let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for i in 0..self.pts.len() {
+                if self.residual_sq(m, i) < th {
+                    let (x, y) = self.pts[i];
+                    sx += x;
+                    sy += y;
+                    sxx += x * x;
+                    sxy += x * y;
+                    n += 1.0;
+                }
+            }
+            let d = n * sxx - sx * sx;
+            if n < 2.0 || d.abs() < 1e-12 {
+                return None;
+            }
+            let a = (n * sxy - sx * sy) / d;
+            Some((a, (sy - a * sx) / n))
+        }
+    }
+
+    fn line_data(n: usize, inlier_ratio: f64, seed: u64) -> Vec<(f64, f64)> {
+        let mut rng = SplitMix64::new(seed);
+        (0..n)
+            .map(|i| {
+                let x = rng.uniform() * 10.0;
+                if (i as f64) < inlier_ratio * n as f64 {
+                    (x, 2.0 * x - 1.0 + 0.01 * rng.normal())
+                } else {
+                    (x, rng.uniform() * 40.0 - 10.0)
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn stopping_rule_formula() {
+        assert!((required_iterations(0.5, 3, 0.99, 1.0) - (0.01f64.ln() / 0.875f64.ln())).abs() < 1e-9);
+        assert_eq!(required_iterations(1.0, 3, 0.99, 1.0), 1.0);
+        assert!(required_iterations(0.0, 3, 0.99, 1.0).is_infinite());
+        // SPRT losses raise the count.
+        assert!(required_iterations(0.3, 3, 0.99, 0.9) > required_iterations(0.3, 3, 0.99, 1.0));
+    }
+
+    #[test]
+    fn adaptive_stopping_matches_the_rule_on_a_mock_estimator() {
+        for (ratio, seed) in [(0.5, 1u64), (0.3, 2), (0.8, 3)] {
+            let mut est = Line { pts: line_data(400, ratio, seed), th: 0.05, solves: 0 };
+            let opts = RansacOptions { min_iterations: 0, confidence: 0.99, lo: false, sprt: false, seed, threshold_px: 1.0, ..Default::default() };
+            let out = ransac(&mut est, &opts, None).unwrap();
+            let want = required_iterations(out.stats.inlier_ratio, 2, 0.99, 1.0).ceil() as usize;
+            assert_eq!(out.stats.iterations, want, "ratio {ratio}: stats {:?}", out.stats);
+            assert_eq!(est.solves, out.stats.iterations);
+            assert!((out.stats.inlier_ratio - ratio).abs() < 0.02, "{:?}", out.stats);
+            let m = out.model.unwrap();
+            assert!((m.0 - 2.0).abs() < 0.01 && (m.1 + 1.0).abs() < 0.05);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_result_and_lo_sprt_agree() {
+        let pts = line_data(1000, 0.2, 9);
+        let run = |seed: u64, lo: bool, sprt: bool| {
+            let mut est = Line { pts: pts.clone(), th: 0.05, solves: 0 };
+            let opts = RansacOptions { seed, lo, sprt, threshold_px: 1.0, ..Default::default() };
+            ransac(&mut est, &opts, None).unwrap()
+        };
+        let a = run(5, true, true);
+        let b = run(5, true, true);
+        assert_eq!(a.stats.iterations, b.stats.iterations);
+        assert_eq!(a.inliers, b.inliers);
+        assert_eq!(a.model, b.model);
+        assert!(a.stats.refinements >= 2);
+        for (lo, sprt) in [(false, false), (true, false), (false, true)] {
+            let c = run(6, lo, sprt);
+            assert!((c.stats.inlier_ratio - 0.2).abs() < 0.02, "lo {lo} sprt {sprt}: {:?}", c.stats);
+        }
+        assert!(a.stats.sprt_rejections > 0);
+    }
+
+    #[test]
+    fn too_few_points_and_bad_options_are_errors() {
+        let mut est = Line { pts: vec![(0.0, 0.0)], th: 0.1, solves: 0 };
+        assert!(ransac(&mut est, &RansacOptions::default(), None).is_err());
+        let mut est = Line { pts: line_data(50, 0.5, 1), th: 0.1, solves: 0 };
+        for o in [
+            RansacOptions { confidence: 1.0, ..Default::default() },
+            RansacOptions { threshold_px: f64::NAN, ..Default::default() },
+            RansacOptions { max_iterations: 0, ..Default::default() },
+            RansacOptions { min_iterations: 10, max_iterations: 5, ..Default::default() },
+        ] {
+            assert!(o.validate().is_err());
+            assert!(ransac(&mut est, &o, None).is_err());
+        }
+    }
+
+    #[test]
+    fn prosac_finds_the_model_from_a_good_ordering() {
+        let pts = line_data(500, 0.1, 4);
+        // Inliers are the first 10 %: that order is best-first.
+        let mut est = Line { pts, th: 0.05, solves: 0 };
+        let opts = RansacOptions { prosac: true, threshold_px: 1.0, min_iterations: 0, ..Default::default() };
+        let order: Vec<usize> = (0..500).collect();
+        let out = ransac(&mut est, &opts, Some(&order)).unwrap();
+        assert!((out.stats.inlier_ratio - 0.1).abs() < 0.01);
+    }
+}

@@ -46,7 +46,11 @@ impl Crs {
         let t = s.trim();
         let (scheme, rest) = match t.split_once(':') {
             Some((a, b)) => (a.trim().to_ascii_uppercase(), b.trim()),
-            None => return Err(Error::invalid(format!("CRS {s:?}: expected \"EPSG:code\" or \"ENU:lat,lon[,h]\""))),
+            None => {
+                return Err(Error::invalid(format!(
+                    "CRS {s:?}: expected \"EPSG:code\" or \"ENU:lat,lon[,h]\""
+                )))
+            }
         };
         match scheme.as_str() {
             "EPSG" => {
@@ -54,14 +58,16 @@ impl Crs {
                     Some((h, v)) => (h.trim(), Some(v.trim())),
                     None => (rest, None),
                 };
-                let code: u32 = h.parse().map_err(|_| Error::invalid(format!("CRS {s:?}: EPSG code {h:?} is not a number")))?;
-                let vertical = match v {
-                    Some(v) => Some(
-                        v.parse::<u32>()
-                            .map_err(|_| Error::invalid(format!("CRS {s:?}: vertical EPSG code {v:?} is not a number")))?,
-                    ),
-                    None => None,
-                };
+                let code: u32 = h
+                    .parse()
+                    .map_err(|_| Error::invalid(format!("CRS {s:?}: EPSG code {h:?} is not a number")))?;
+                let vertical =
+                    match v {
+                        Some(v) => Some(v.parse::<u32>().map_err(|_| {
+                            Error::invalid(format!("CRS {s:?}: vertical EPSG code {v:?} is not a number"))
+                        })?),
+                        None => None,
+                    };
                 let mut crs = Crs::from_epsg(code)?;
                 if let Crs::Projected { vertical_epsg, .. } = &mut crs {
                     *vertical_epsg = vertical;
@@ -71,15 +77,21 @@ impl Crs {
             "ENU" => {
                 let parts: Vec<&str> = rest.split(',').map(str::trim).collect();
                 if !(parts.len() == 2 || parts.len() == 3) {
-                    return Err(Error::invalid(format!("CRS {s:?}: expected \"ENU:lat,lon\" or \"ENU:lat,lon,h\"")));
+                    return Err(Error::invalid(format!(
+                        "CRS {s:?}: expected \"ENU:lat,lon\" or \"ENU:lat,lon,h\""
+                    )));
                 }
                 let mut v = [0.0f64; 3];
                 for (i, p) in parts.iter().enumerate() {
-                    v[i] = p.parse().map_err(|_| Error::invalid(format!("CRS {s:?}: {p:?} is not a number")))?;
+                    v[i] = p
+                        .parse()
+                        .map_err(|_| Error::invalid(format!("CRS {s:?}: {p:?} is not a number")))?;
                 }
                 Crs::enu(Ellipsoid::WGS84, Geodetic::new(v[0], v[1], v[2])?)
             }
-            _ => Err(Error::Unsupported(format!("CRS {s:?}: only EPSG:code and ENU:lat,lon[,h] are supported"))),
+            _ => Err(Error::Unsupported(format!(
+                "CRS {s:?}: only EPSG:code and ENU:lat,lon[,h] are supported"
+            ))),
         }
     }
 
@@ -109,7 +121,11 @@ impl Crs {
                 )))
             }
         };
-        Ok(Crs::Projected { epsg: code, vertical_epsg: None, tm })
+        Ok(Crs::Projected {
+            epsg: code,
+            vertical_epsg: None,
+            tm,
+        })
     }
 
     /// A local ENU frame about `origin`.
@@ -170,7 +186,11 @@ impl fmt::Display for Crs {
     /// The string [`Crs::parse`] reads back.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Crs::Projected { epsg, vertical_epsg: Some(v), .. } => write!(f, "EPSG:{epsg}+{v}"),
+            Crs::Projected {
+                epsg,
+                vertical_epsg: Some(v),
+                ..
+            } => write!(f, "EPSG:{epsg}+{v}"),
             Crs::Projected { epsg, .. } => write!(f, "EPSG:{epsg}"),
             Crs::Enu(e) => {
                 let o = e.origin();
@@ -187,7 +207,11 @@ mod tests {
     #[test]
     fn parses_the_table() {
         match Crs::parse("EPSG:32650").unwrap() {
-            Crs::Projected { epsg: 32650, tm, vertical_epsg: None } => {
+            Crs::Projected {
+                epsg: 32650,
+                tm,
+                vertical_epsg: None,
+            } => {
                 assert_eq!((tm.lon0_deg, tm.k0, tm.false_northing_m), (117.0, 0.9996, 0.0));
             }
             other => panic!("{other:?}"),

@@ -26,12 +26,21 @@ impl Geodetic {
     /// Finite values, `|lat| ≤ 90°`, `|lon| ≤ 360°`, `|h| ≤ 10⁷ m` (beyond that it is not a position
     /// on or near the Earth and the ECEF inversion is not specified for it).
     pub fn validate(&self) -> Result<()> {
-        crate::error::ensure_finite("geodetic position (lat, lon, h)", &[self.lat_deg, self.lon_deg, self.h_m])?;
+        crate::error::ensure_finite(
+            "geodetic position (lat, lon, h)",
+            &[self.lat_deg, self.lon_deg, self.h_m],
+        )?;
         if self.lat_deg.abs() > 90.0 {
-            return Err(Error::invalid(format!("latitude {}° is outside [-90, 90]", self.lat_deg)));
+            return Err(Error::invalid(format!(
+                "latitude {}° is outside [-90, 90]",
+                self.lat_deg
+            )));
         }
         if self.lon_deg.abs() > 360.0 {
-            return Err(Error::invalid(format!("longitude {}° is outside [-360, 360]", self.lon_deg)));
+            return Err(Error::invalid(format!(
+                "longitude {}° is outside [-360, 360]",
+                self.lon_deg
+            )));
         }
         if self.h_m.abs() > 1e7 {
             return Err(Error::invalid(format!("height {} m is outside ±10000 km", self.h_m)));
@@ -46,7 +55,11 @@ pub fn geodetic_to_ecef(ell: &Ellipsoid, g: &Geodetic) -> Result<Vector3<f64>> {
     let (sp, cp) = g.lat_deg.to_radians().sin_cos();
     let (sl, cl) = g.lon_deg.to_radians().sin_cos();
     let n = ell.a_m / (1.0 - ell.e2() * sp * sp).sqrt();
-    Ok(Vector3::new((n + g.h_m) * cp * cl, (n + g.h_m) * cp * sl, (n * (1.0 - ell.e2()) + g.h_m) * sp))
+    Ok(Vector3::new(
+        (n + g.h_m) * cp * cl,
+        (n + g.h_m) * cp * sl,
+        (n * (1.0 - ell.e2()) + g.h_m) * sp,
+    ))
 }
 
 /// ECEF → geodetic. Bowring's iteration on the parametric latitude: it converges to machine
@@ -57,7 +70,9 @@ pub fn ecef_to_geodetic(ell: &Ellipsoid, x: &Vector3<f64>) -> Result<Geodetic> {
     let r = x.norm();
     if !(r > 1e5) || r > 2e7 {
         // Near the centre the geodetic latitude is ill-defined; far away it is not a terrestrial point.
-        return Err(Error::invalid(format!("ECEF position {x:?} is not within 10⁵…2·10⁷ m of the Earth's centre")));
+        return Err(Error::invalid(format!(
+            "ECEF position {x:?} is not within 10⁵…2·10⁷ m of the Earth's centre"
+        )));
     }
     let (a, b, e2) = (ell.a_m, ell.b_m(), ell.e2());
     let ep2 = e2 / (1.0 - e2);
@@ -79,7 +94,11 @@ pub fn ecef_to_geodetic(ell: &Ellipsoid, x: &Vector3<f64>) -> Result<Geodetic> {
     let n = a / (1.0 - e2 * sp * sp).sqrt();
     // This form of the height is well-conditioned at every latitude (no division by cos φ).
     let h = p * cp + x.z * sp - a * a / n;
-    Ok(Geodetic { lat_deg: lat.to_degrees(), lon_deg: lon.to_degrees(), h_m: h })
+    Ok(Geodetic {
+        lat_deg: lat.to_degrees(),
+        lon_deg: lon.to_degrees(),
+        h_m: h,
+    })
 }
 
 /// The rotation taking ECEF vectors to East-North-Up vectors at (lat, lon) (degrees).
@@ -109,7 +128,12 @@ impl LocalEnu {
     /// The ENU frame at `origin` on `ellipsoid`.
     pub fn new(ellipsoid: Ellipsoid, origin: Geodetic) -> Result<Self> {
         let origin_ecef = geodetic_to_ecef(&ellipsoid, &origin)?;
-        Ok(LocalEnu { ellipsoid, origin, origin_ecef, enu_from_ecef: enu_from_ecef_rotation(origin.lat_deg, origin.lon_deg) })
+        Ok(LocalEnu {
+            ellipsoid,
+            origin,
+            origin_ecef,
+            enu_from_ecef: enu_from_ecef_rotation(origin.lat_deg, origin.lon_deg),
+        })
     }
 
     /// The origin.
@@ -194,9 +218,13 @@ mod tests {
         let f = LocalEnu::new(Ellipsoid::WGS84, o).unwrap();
         assert!(f.geodetic_to_enu(&o).unwrap().norm() < 1e-9);
         // A point slightly north is +y, east is +x, above is +z.
-        let n = f.geodetic_to_enu(&Geodetic::new(30.5001, 114.3, 20.0).unwrap()).unwrap();
+        let n = f
+            .geodetic_to_enu(&Geodetic::new(30.5001, 114.3, 20.0).unwrap())
+            .unwrap();
         assert!(n.y > 11.0 && n.x.abs() < 1e-6);
-        let ea = f.geodetic_to_enu(&Geodetic::new(30.5, 114.3001, 20.0).unwrap()).unwrap();
+        let ea = f
+            .geodetic_to_enu(&Geodetic::new(30.5, 114.3001, 20.0).unwrap())
+            .unwrap();
         assert!(ea.x > 9.0 && ea.y.abs() < 1e-3);
         let u = f.geodetic_to_enu(&Geodetic::new(30.5, 114.3, 120.0).unwrap()).unwrap();
         assert!((u - Vector3::new(0.0, 0.0, 100.0)).norm() < 1e-8);
@@ -210,8 +238,14 @@ mod tests {
     #[test]
     fn bad_input_is_invalid_argument() {
         assert!(matches!(Geodetic::new(90.5, 0.0, 0.0), Err(Error::InvalidArgument(_))));
-        assert!(matches!(Geodetic::new(f64::NAN, 0.0, 0.0), Err(Error::InvalidArgument(_))));
-        assert!(matches!(Geodetic::new(0.0, f64::INFINITY, 0.0), Err(Error::InvalidArgument(_))));
+        assert!(matches!(
+            Geodetic::new(f64::NAN, 0.0, 0.0),
+            Err(Error::InvalidArgument(_))
+        ));
+        assert!(matches!(
+            Geodetic::new(0.0, f64::INFINITY, 0.0),
+            Err(Error::InvalidArgument(_))
+        ));
         let e = Ellipsoid::WGS84;
         assert!(ecef_to_geodetic(&e, &Vector3::new(f64::NAN, 0.0, 0.0)).is_err());
         assert!(ecef_to_geodetic(&e, &Vector3::zeros()).is_err());

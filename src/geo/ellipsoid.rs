@@ -13,14 +13,22 @@ pub struct Ellipsoid {
 
 impl Ellipsoid {
     /// WGS84 (EPSG:7030): a = 6378137 m, 1/f = 298.257223563.
-    pub const WGS84: Ellipsoid = Ellipsoid { a_m: 6_378_137.0, f: 1.0 / 298.257_223_563 };
+    pub const WGS84: Ellipsoid = Ellipsoid {
+        a_m: 6_378_137.0,
+        f: 1.0 / 298.257_223_563,
+    };
     /// CGCS2000 (EPSG:1024), the GRS80 shape: a = 6378137 m, 1/f = 298.257222101.
-    pub const CGCS2000: Ellipsoid = Ellipsoid { a_m: 6_378_137.0, f: 1.0 / 298.257_222_101 };
+    pub const CGCS2000: Ellipsoid = Ellipsoid {
+        a_m: 6_378_137.0,
+        f: 1.0 / 298.257_222_101,
+    };
 
     /// A validated ellipsoid: `a > 0` finite and `0 ≤ f < 1`.
     pub fn new(a_m: f64, f: f64) -> Result<Self> {
         if !(a_m.is_finite() && a_m > 0.0 && f.is_finite() && (0.0..1.0).contains(&f)) {
-            return Err(Error::invalid(format!("ellipsoid a = {a_m} m, f = {f}: need a > 0 and 0 ≤ f < 1")));
+            return Err(Error::invalid(format!(
+                "ellipsoid a = {a_m} m, f = {f}: need a > 0 and 0 ≤ f < 1"
+            )));
         }
         Ok(Ellipsoid { a_m, f })
     }

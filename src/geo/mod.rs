@@ -1,1 +1,22 @@
-//! (in progress)
+//! Geodesy and sensor priors.
+//!
+//! - [`ellipsoid`]: WGS84 and CGCS2000 reference ellipsoids.
+//! - [`ecef`]: geodetic ↔ ECEF ↔ local East-North-Up about an origin.
+//! - [`tmerc`]: Transverse Mercator (UTM, Gauss–Krüger) by Krüger's n-series to order 6.
+//! - [`crs`]: map CRSs parsed from `EPSG:code` and `ENU:lat,lon[,h]` strings.
+//! - [`orientation`]: the yaw/pitch/roll convention for priors (world ENU, compass yaw).
+//! - [`prior`]: a prior world-to-camera pose in map coordinates from GNSS, compass and gravity.
+
+pub mod crs;
+pub mod ecef;
+pub mod ellipsoid;
+pub mod orientation;
+pub mod prior;
+pub mod tmerc;
+
+pub use crs::Crs;
+pub use ecef::{ecef_to_geodetic, geodetic_to_ecef, Geodetic, LocalEnu};
+pub use ellipsoid::Ellipsoid;
+pub use orientation::{pose_from_center_ypr, rotation_from_ypr_deg, ypr_deg_from_rotation};
+pub use prior::{prior_pose, PriorKind, SensorPrior};
+pub use tmerc::TransverseMercator;

@@ -69,7 +69,11 @@ pub fn ypr_deg_from_rotation(q_cw: &UnitQuaternion<f64>) -> (f64, f64, f64) {
         // Gimbal lock: put everything into yaw; the right axis is then (cos ψ, −sin ψ, 0).
         ((-right.y).atan2(right.x), 0.0)
     };
-    (wrap_deg(yaw.to_degrees()), pitch.to_degrees(), wrap_deg(roll.to_degrees()))
+    (
+        wrap_deg(yaw.to_degrees()),
+        pitch.to_degrees(),
+        wrap_deg(roll.to_degrees()),
+    )
 }
 
 /// The world-to-camera pose of a camera at `center` (world ENU coordinates) with the given attitude.
@@ -87,7 +91,9 @@ pub fn pitch_roll_deg_from_up(up_cam: &Vector3<f64>) -> Result<(f64, f64)> {
     crate::error::ensure_finite("up vector", up_cam.as_slice())?;
     let n = up_cam.norm();
     if !(n > 1e-12) {
-        return Err(crate::error::Error::invalid(format!("up/gravity vector {up_cam:?} has zero length")));
+        return Err(crate::error::Error::invalid(format!(
+            "up/gravity vector {up_cam:?} has zero length"
+        )));
     }
     let u = up_cam / n;
     let h = u.x.hypot(u.y);

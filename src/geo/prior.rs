@@ -11,8 +11,9 @@
 //!   pitch up positive, roll clockwise as seen from behind; each defaults to 0) or from `gravity`.
 //! - `gravity` is an accelerometer reading at rest in the **device** frame: the measured specific
 //!   force, which points **up** (away from the Earth), as Android's `TYPE_GRAVITY` and
-//!   `TYPE_ACCELEROMETER` and iOS's `CMAccelerometerData` negated… (iOS reports −g, i.e. pointing
-//!   down: negate it first). Only its direction is used. It is turned into the camera frame by
+//!   `TYPE_ACCELEROMETER` report it (a phone lying face up reads ≈ (0, 0, +9.81)). iOS's
+//!   `CMAccelerometerData` / `CMDeviceMotion.gravity` use the opposite sign: negate them first.
+//!   Only its direction is used. It is turned into the camera frame by
 //!   `device_to_camera` (`v_cam = device_to_camera · v_dev`); then with `u` the unit up vector in
 //!   camera axes, `u = (−sin φ cos θ, −cos φ cos θ, sin θ)`, so pitch θ = atan2(u_z, |u_xy|) and roll
 //!   φ = atan2(−u_x, −u_y). With the default identity mounting the device frame *is* the OpenCV
@@ -91,10 +92,16 @@ impl SensorPrior {
         crate::error::ensure_finite("prior latitude/longitude", &[self.latitude_deg, self.longitude_deg])?;
         crate::error::ensure_finite("prior heading", &[self.heading_deg])?;
         if self.latitude_deg.abs() > 90.0 {
-            return Err(Error::invalid(format!("prior latitude {}° is outside [-90, 90]", self.latitude_deg)));
+            return Err(Error::invalid(format!(
+                "prior latitude {}° is outside [-90, 90]",
+                self.latitude_deg
+            )));
         }
         if self.longitude_deg.abs() > 360.0 {
-            return Err(Error::invalid(format!("prior longitude {}° is outside [-360, 360]", self.longitude_deg)));
+            return Err(Error::invalid(format!(
+                "prior longitude {}° is outside [-360, 360]",
+                self.longitude_deg
+            )));
         }
         if let Some(a) = self.altitude_m {
             crate::error::ensure_finite("prior altitude", &[a])?;
@@ -145,16 +152,23 @@ pub enum PriorKind {
 
 impl Default for PriorKind {
     fn default() -> Self {
-        PriorKind::Phone { height_above_ground_m: 1.5 }
+        PriorKind::Phone {
+            height_above_ground_m: 1.5,
+        }
     }
 }
 
 impl PriorKind {
     /// A finite height within ±10 km.
     pub fn validate(&self) -> Result<()> {
-        if let PriorKind::Phone { height_above_ground_m: h } = self {
+        if let PriorKind::Phone {
+            height_above_ground_m: h,
+        } = self
+        {
             if !(h.is_finite() && h.abs() <= 1e4) {
-                return Err(Error::invalid(format!("phone height above ground {h} m must be finite and within ±10 km")));
+                return Err(Error::invalid(format!(
+                    "phone height above ground {h} m must be finite and within ±10 km"
+                )));
             }
         }
         Ok(())
@@ -191,7 +205,10 @@ pub fn prior_pose(
             ))
         })?;
         if !z.is_finite() {
-            return Err(Error::Numerical(format!("surface height at map ({}, {}) is {z}", center.x, center.y)));
+            return Err(Error::Numerical(format!(
+                "surface height at map ({}, {}) is {z}",
+                center.x, center.y
+            )));
         }
         center.z = z + height_above_ground_m;
     }
@@ -215,18 +232,29 @@ mod tests {
     fn phone_prior_on_utm_corrects_convergence() {
         let crs = Crs::parse("EPSG:32650").unwrap();
         // 2° east of the central meridian 117°E at 40°N: γ ≈ 2·sin 40° ≈ 1.29°.
-        let s = SensorPrior { latitude_deg: 40.0, longitude_deg: 119.0, heading_deg: 0.0, ..Default::default() };
+        let s = SensorPrior {
+            latitude_deg: 40.0,
+            longitude_deg: 119.0,
+            heading_deg: 0.0,
+            ..Default::default()
+        };
         let origin = Vector3::new(600_000.0, 4_400_000.0, 10.0);
         let p = prior_pose(&s, &crs, origin, PriorKind::default(), &flat(5.0)).unwrap();
         let Crs::Projected { tm, .. } = crs else { panic!() };
         let (e, n) = tm.forward(40.0, 119.0).unwrap();
         let c = p.center();
-        assert!((c - Vector3::new(e - origin.x, n - origin.y, 6.5)).norm() < 1e-9, "{c:?}");
+        assert!(
+            (c - Vector3::new(e - origin.x, n - origin.y, 6.5)).norm() < 1e-9,
+            "{c:?}"
+        );
         let gamma = tm.convergence_deg(40.0, 119.0).unwrap();
         assert!((gamma - 1.2856).abs() < 0.01, "{gamma}");
         // The camera looks true north, which in the grid is bearing −γ.
         let (yaw, pitch, roll) = ypr_deg_from_rotation(&p.q);
-        assert!((yaw + gamma).abs() < 1e-9 && pitch.abs() < 1e-9 && roll.abs() < 1e-9, "{yaw} {pitch} {roll}");
+        assert!(
+            (yaw + gamma).abs() < 1e-9 && pitch.abs() < 1e-9 && roll.abs() < 1e-9,
+            "{yaw} {pitch} {roll}"
+        );
         // And the true-north direction, projected: a point 100 m north along the meridian lies
         // straight ahead of the camera.
         let (e2, n2) = tm.forward(40.0 + 100.0 / 111_000.0, 119.0).unwrap();
@@ -289,7 +317,10 @@ mod tests {
             Err(Error::PriorOutsideMap(_))
         ));
         let s_no_alt = SensorPrior { altitude_m: None, ..s };
-        assert!(matches!(prior_pose(&s_no_alt, &crs, origin, PriorKind::Uav, &never), Err(Error::InvalidArgument(_))));
+        assert!(matches!(
+            prior_pose(&s_no_alt, &crs, origin, PriorKind::Uav, &never),
+            Err(Error::InvalidArgument(_))
+        ));
         let nan_surface = |_: f64, _: f64| -> Result<Option<f64>> { Ok(Some(f64::NAN)) };
         assert!(prior_pose(&s, &crs, origin, PriorKind::default(), &nan_surface).is_err());
     }
@@ -297,29 +328,81 @@ mod tests {
     #[test]
     fn bad_sensor_input_is_invalid_argument() {
         let crs = Crs::parse("EPSG:32650").unwrap();
-        let ok = SensorPrior { latitude_deg: 40.0, longitude_deg: 117.0, ..Default::default() };
+        let ok = SensorPrior {
+            latitude_deg: 40.0,
+            longitude_deg: 117.0,
+            ..Default::default()
+        };
         assert!(prior_pose(&ok, &crs, Vector3::zeros(), PriorKind::default(), &flat(0.0)).is_ok());
         let bad = [
-            SensorPrior { latitude_deg: f64::NAN, ..ok },
-            SensorPrior { latitude_deg: 90.5, ..ok },
-            SensorPrior { heading_deg: f64::NAN, ..ok },
-            SensorPrior { gravity: Some([0.0; 3]), ..ok },
-            SensorPrior { gravity: Some([0.0, f64::NAN, 1.0]), ..ok },
-            SensorPrior { gravity: Some([0.0, -1.0, 0.0]), pitch_deg: Some(1.0), ..ok },
-            SensorPrior { pitch_deg: Some(91.0), ..ok },
-            SensorPrior { roll_deg: Some(f64::INFINITY), ..ok },
-            SensorPrior { altitude_m: Some(f64::NAN), ..ok },
+            SensorPrior {
+                latitude_deg: f64::NAN,
+                ..ok
+            },
+            SensorPrior {
+                latitude_deg: 90.5,
+                ..ok
+            },
+            SensorPrior {
+                heading_deg: f64::NAN,
+                ..ok
+            },
+            SensorPrior {
+                gravity: Some([0.0; 3]),
+                ..ok
+            },
+            SensorPrior {
+                gravity: Some([0.0, f64::NAN, 1.0]),
+                ..ok
+            },
+            SensorPrior {
+                gravity: Some([0.0, -1.0, 0.0]),
+                pitch_deg: Some(1.0),
+                ..ok
+            },
+            SensorPrior {
+                pitch_deg: Some(91.0),
+                ..ok
+            },
+            SensorPrior {
+                roll_deg: Some(f64::INFINITY),
+                ..ok
+            },
+            SensorPrior {
+                altitude_m: Some(f64::NAN),
+                ..ok
+            },
         ];
         for b in bad {
             let r = prior_pose(&b, &crs, Vector3::zeros(), PriorKind::default(), &flat(0.0));
             assert!(matches!(r, Err(Error::InvalidArgument(_))), "{b:?}: {r:?}");
         }
-        let r = prior_pose(&ok, &crs, Vector3::new(f64::NAN, 0.0, 0.0), PriorKind::default(), &flat(0.0));
+        let r = prior_pose(
+            &ok,
+            &crs,
+            Vector3::new(f64::NAN, 0.0, 0.0),
+            PriorKind::default(),
+            &flat(0.0),
+        );
         assert!(matches!(r, Err(Error::InvalidArgument(_))));
-        let r = prior_pose(&ok, &crs, Vector3::zeros(), PriorKind::Phone { height_above_ground_m: f64::NAN }, &flat(0.0));
+        let r = prior_pose(
+            &ok,
+            &crs,
+            Vector3::zeros(),
+            PriorKind::Phone {
+                height_above_ground_m: f64::NAN,
+            },
+            &flat(0.0),
+        );
         assert!(matches!(r, Err(Error::InvalidArgument(_))));
         // Far outside the zone: the projection refuses.
-        let far = SensorPrior { longitude_deg: 10.0, ..ok };
-        assert!(matches!(prior_pose(&far, &crs, Vector3::zeros(), PriorKind::default(), &flat(0.0)), Err(Error::InvalidArgument(_))));
+        let far = SensorPrior {
+            longitude_deg: 10.0,
+            ..ok
+        };
+        assert!(matches!(
+            prior_pose(&far, &crs, Vector3::zeros(), PriorKind::default(), &flat(0.0)),
+            Err(Error::InvalidArgument(_))
+        ));
     }
 }

@@ -81,7 +81,11 @@ fn taupf(tau: f64, e: f64) -> f64 {
 /// Inverse of [`taupf`] by Newton's method (Karney 2011 eq. 19–21); 2–3 steps reach full precision.
 fn tauf(taup: f64, e: f64) -> f64 {
     let e2m = 1.0 - e * e;
-    let mut tau = if taup.abs() > 70.0 { taup * eatanhe(1.0, e).exp() } else { taup / e2m };
+    let mut tau = if taup.abs() > 70.0 {
+        taup * eatanhe(1.0, e).exp()
+    } else {
+        taup / e2m
+    };
     let stol = f64::EPSILON.sqrt() / 10.0 * taup.abs().max(1.0);
     for _ in 0..8 {
         let taupa = taupf(tau, e);
@@ -117,7 +121,15 @@ impl TransverseMercator {
     ) -> Result<Self> {
         crate::error::ensure_finite(
             "transverse Mercator parameters",
-            &[lon0_deg, lat0_deg, k0, false_easting_m, false_northing_m, ellipsoid.a_m, ellipsoid.f],
+            &[
+                lon0_deg,
+                lat0_deg,
+                k0,
+                false_easting_m,
+                false_northing_m,
+                ellipsoid.a_m,
+                ellipsoid.f,
+            ],
         )?;
         Ellipsoid::new(ellipsoid.a_m, ellipsoid.f)?;
         if !(k0 > 0.0 && k0 <= 2.0) || lat0_deg.abs() >= 90.0 || lon0_deg.abs() > 360.0 {
@@ -153,7 +165,14 @@ impl TransverseMercator {
             return Err(Error::invalid(format!("UTM zone {zone} is outside 1…60")));
         }
         let lon0 = 6.0 * zone as f64 - 183.0;
-        TransverseMercator::new(ellipsoid, lon0, 0.0, 0.9996, 500_000.0, if north { 0.0 } else { 10_000_000.0 })
+        TransverseMercator::new(
+            ellipsoid,
+            lon0,
+            0.0,
+            0.9996,
+            500_000.0,
+            if north { 0.0 } else { 10_000_000.0 },
+        )
     }
 
     /// A Gauss–Krüger grid: scale 1 on the central meridian, origin on the equator.
@@ -169,7 +188,9 @@ impl TransverseMercator {
     fn check_lat_lon(&self, lat_deg: f64, lon_deg: f64) -> Result<f64> {
         crate::error::ensure_finite("latitude/longitude", &[lat_deg, lon_deg])?;
         if lat_deg.abs() > 90.0 || lon_deg.abs() > 360.0 {
-            return Err(Error::invalid(format!("latitude {lat_deg}°, longitude {lon_deg}° out of range")));
+            return Err(Error::invalid(format!(
+                "latitude {lat_deg}°, longitude {lon_deg}° out of range"
+            )));
         }
         let dlon = ang_diff_deg(self.lon0_deg, lon_deg);
         // The projection is singular 90° from the central meridian; beyond ~60° it is useless anyway.
@@ -187,7 +208,11 @@ impl TransverseMercator {
         let lam = dlon_deg.to_radians();
         let (sl, cl) = lam.sin_cos();
         let (xip, etap, taup) = if lat_deg.abs() == 90.0 {
-            (lat_deg.signum() * std::f64::consts::FRAC_PI_2, 0.0, f64::INFINITY * lat_deg.signum())
+            (
+                lat_deg.signum() * std::f64::consts::FRAC_PI_2,
+                0.0,
+                f64::INFINITY * lat_deg.signum(),
+            )
         } else {
             let taup = taupf(lat_deg.to_radians().tan(), self.e);
             (taup.atan2(cl), (sl / taup.hypot(cl)).asinh(), taup)
@@ -206,7 +231,10 @@ impl TransverseMercator {
         let dlon = self.check_lat_lon(lat_deg, lon_deg)?;
         let (xi, eta, ..) = self.xi_eta(lat_deg, dlon);
         let ka = self.k0 * self.a_rect;
-        Ok((self.false_easting_m + ka * eta, self.false_northing_m + ka * (xi - self.xi0)))
+        Ok((
+            self.false_easting_m + ka * eta,
+            self.false_northing_m + ka * (xi - self.xi0),
+        ))
     }
 
     /// (easting, northing) in metres → geodetic (lat, lon) in degrees, lon in (−180, 180].
@@ -310,10 +338,19 @@ mod tests {
     #[test]
     fn round_trip_and_convergence_by_finite_differences() {
         let tm = TransverseMercator::gauss_kruger(Ellipsoid::CGCS2000, 114.0, 500_000.0).unwrap();
-        for &(lat, lon) in &[(30.0, 112.5), (22.3, 115.9), (-33.0, 111.0), (60.0, 118.0), (0.0, 116.0)] {
+        for &(lat, lon) in &[
+            (30.0, 112.5),
+            (22.3, 115.9),
+            (-33.0, 111.0),
+            (60.0, 118.0),
+            (0.0, 116.0),
+        ] {
             let (e, n) = tm.forward(lat, lon).unwrap();
             let (la, lo) = tm.inverse(e, n).unwrap();
-            assert!((la - lat).abs() < 1e-11 && (lo - lon).abs() < 1e-11, "{lat},{lon} -> {la},{lo}");
+            assert!(
+                (la - lat).abs() < 1e-11 && (lo - lon).abs() < 1e-11,
+                "{lat},{lon} -> {la},{lo}"
+            );
             // A small step due true north, seen in the grid: its grid bearing is −γ.
             let d = 1e-6;
             let (e2, n2) = tm.forward(lat + d, lon).unwrap();

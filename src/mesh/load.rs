@@ -397,6 +397,7 @@ fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, S
             });
         }
     });
+    drop(results);
     out.into_iter().map(|r| r.unwrap_or_else(|| Err("decoder thread failed".into()))).collect()
 }
 

@@ -11,7 +11,7 @@ pub fn write_color(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(
         return Err(Error::invalid(format!("colour buffer of {} bytes for {width}x{height}", rgb.len())));
     }
     image::save_buffer(path, rgb, width, height, image::ExtendedColorType::Rgb8)
-        .map_err(|e| Error::Image(format!("{}: {e}", path.display())))
+        .map_err(|e| crate::error::Error::Image(format!("{}: {e}", path.display())))
 }
 
 /// Writes a depth map (`w*h` f32, NaN = no hit) to `.exr` (float32, channel "Y") or `.npy`.
@@ -33,7 +33,7 @@ fn write_exr(path: &Path, w: usize, h: usize, depth: &[f32]) -> Result<()> {
     let mut layer = Layer::new((w, h), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, channels);
     layer.attributes.layer_name = None;
     let image = Image::from_layer(layer);
-    image.write().to_file(path).map_err(|e| Error::Image(format!("{}: {e}", path.display())))
+    image.write().to_file(path).map_err(|e| crate::error::Error::Image(format!("{}: {e}", path.display())))
 }
 
 fn write_npy(path: &Path, w: usize, h: usize, depth: &[f32]) -> Result<()> {
@@ -77,7 +77,7 @@ fn read_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
         .first_valid_layer()
         .all_attributes()
         .from_file(path)
-        .map_err(|e| Error::Image(format!("{}: {e}", path.display())))?;
+        .map_err(|e| crate::error::Error::Image(format!("{}: {e}", path.display())))?;
     let size = img.layer_data.size;
     let (_, values) = img.layer_data.channel_data.pixels;
     Ok((size.width() as u32, size.height() as u32, values))

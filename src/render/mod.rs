@@ -35,6 +35,9 @@ pub struct RenderRequest {
     pub threads: usize,
     /// Trilinear mip-mapping by pixel footprint (false: bilinear on the full-resolution level).
     pub mipmaps: bool,
+    /// Blend the two mip levels around the footprint (trilinear) instead of sampling the nearest
+    /// level bilinearly; smoother level transitions at twice the texture reads.
+    pub trilinear: bool,
     /// Colour where nothing is hit.
     pub background: [u8; 3],
 }
@@ -49,6 +52,7 @@ impl Default for RenderRequest {
             scale: 1.0,
             threads: 0,
             mipmaps: true,
+            trilinear: false,
             background: [0, 0, 0],
         }
     }

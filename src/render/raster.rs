@@ -304,11 +304,12 @@ impl ShadeCtx<'_> {
 struct Shader<'a> {
     map: &'a Map,
     mipmaps: bool,
+    trilinear: bool,
 }
 
 impl<'a> Shader<'a> {
     fn new(map: &'a Map, req: &RenderRequest) -> Self {
-        Shader { map, mipmaps: req.mipmaps }
+        Shader { map, mipmaps: req.mipmaps, trilinear: req.trilinear }
     }
 
     #[inline]
@@ -328,11 +329,11 @@ impl<'a> Shader<'a> {
                 let lod = if self.mipmaps {
                     let density = self.map.tri_lod.get(prim).copied().unwrap_or(0.0);
                     // Footprint side on the surface: t·angle stretched by 1/sqrt(cos) (area-preserving).
-                    density + (hit.t * pixel_angle / cos.sqrt()).log2()
+                    density + fast_log2(hit.t * pixel_angle / cos.sqrt())
                 } else {
                     0.0
                 };
-                let s = chain.sample(tex, tu, tv, lod);
+                let s = chain.sample(tex, tu, tv, lod, self.trilinear);
                 return [to_u8(s[0]), to_u8(s[1]), to_u8(s[2])];
             }
         }
@@ -351,4 +352,28 @@ impl<'a> Shader<'a> {
 #[inline(always)]
 fn to_u8(x: f32) -> u8 {
     (x + 0.5).clamp(0.0, 255.0) as u8
+}
+
+/// log2 to about ±0.005 (exponent plus a quadratic on the mantissa): enough to pick a mip level.
+#[inline(always)]
+fn fast_log2(x: f32) -> f32 {
+    if !(x > 0.0) {
+        return f32::NEG_INFINITY;
+    }
+    let b = x.to_bits();
+    let e = ((b >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((b & 0x007f_ffff) | 0x3f80_0000);
+    e as f32 + (-0.344_848_43 * m + 2.024_665_8) * m - 1.674_877_6
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn fast_log2_is_close() {
+        for i in 1..2000 {
+            let x = i as f32 * 0.0137;
+            assert!((super::fast_log2(x) - x.log2()).abs() < 0.006, "{x}");
+        }
+        assert_eq!(super::fast_log2(0.0), f32::NEG_INFINITY);
+    }
 }

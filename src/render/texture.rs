@@ -74,12 +74,17 @@ impl MipChain {
     }
 
     /// Samples at texture coordinates (u right, v up) with level of detail `lod` (log2 of the
-    /// texels per pixel at level 0; ≤ 0 means full resolution). Returns RGB in 0..=255 as f32.
+    /// texels per pixel at level 0; ≤ 0 means full resolution). `trilinear` blends the two
+    /// levels around `lod`; otherwise the nearest level is sampled bilinearly. Returns RGB in
+    /// 0..=255 as f32.
     #[inline]
-    pub fn sample(&self, base: &TextureImage, u: f32, v: f32, lod: f32) -> [f32; 3] {
+    pub fn sample(&self, base: &TextureImage, u: f32, v: f32, lod: f32, trilinear: bool) -> [f32; 3] {
         let max_level = self.levels.len() as f32;
         let lod = if lod.is_finite() { lod.clamp(0.0, max_level) } else { 0.0 };
-        let l0 = lod.floor();
+        if !trilinear {
+            return bilinear(self.view(base, (lod + 0.5) as usize), u, v);
+        }
+        let l0 = lod as usize as f32; // lod ≥ 0: truncation is floor
         let f = lod - l0;
         let a = bilinear(self.view(base, l0 as usize), u, v);
         if f < 1.0 / 64.0 || l0 >= max_level {
@@ -90,24 +95,43 @@ impl MipChain {
     }
 }
 
+/// Floor of a finite f32 as i32 (saturating), without a libm call.
+#[inline(always)]
+fn floor_i(x: f32) -> i32 {
+    let t = x as i32;
+    t - ((t as f32) > x) as i32
+}
+
 #[inline]
 fn bilinear(t: View<'_>, u: f32, v: f32) -> [f32; 3] {
     if t.w == 0 || t.h == 0 {
         return [0.0; 3];
     }
-    // Row 0 of the image is the top (v = 1); texel centres at half-integers.
+    // Repeat addressing: bring (u, v) into [0, 1) first so the texel maths stays in small
+    // integers. Row 0 of the image is the top (v = 1); texel centres at half-integers.
+    let (u, v) = if u.is_finite() && v.is_finite() { (u, v) } else { (0.0, 0.0) };
+    let u = u - floor_i(u.clamp(-1e6, 1e6)) as f32;
+    let v = v - floor_i(v.clamp(-1e6, 1e6)) as f32;
     let x = u * t.w as f32 - 0.5;
     let y = (1.0 - v) * t.h as f32 - 0.5;
-    let (x, y) = if x.is_finite() && y.is_finite() { (x, y) } else { (0.0, 0.0) };
-    let xf = x.floor();
-    let yf = y.floor();
-    let fx = x - xf;
-    let fy = y - yf;
-    let wrap = |i: f32, n: usize| -> usize { (i as i64).rem_euclid(n as i64) as usize };
-    let x0 = wrap(xf, t.w);
-    let x1 = if x0 + 1 == t.w { 0 } else { x0 + 1 };
-    let y0 = wrap(yf, t.h);
-    let y1 = if y0 + 1 == t.h { 0 } else { y0 + 1 };
+    let xi = floor_i(x);
+    let yi = floor_i(y);
+    let fx = x - xi as f32;
+    let fy = y - yi as f32;
+    let (w, h) = (t.w as i32, t.h as i32);
+    let wrap = |i: i32, n: i32| -> usize {
+        (if i < 0 {
+            i + n
+        } else if i >= n {
+            i - n
+        } else {
+            i
+        }) as usize
+    };
+    let x0 = wrap(xi, w);
+    let x1 = wrap(xi + 1, w);
+    let y0 = wrap(yi, h);
+    let y1 = wrap(yi + 1, h);
     let px = |xx: usize, yy: usize| -> [f32; 3] {
         let i = (yy * t.w + xx) * 3;
         match t.rgb.get(i..i + 3) {
@@ -161,23 +185,26 @@ mod tests {
         let t = checker(8);
         let m = MipChain::build(&t);
         // Texel (0, 0) is the top-left texel: u = 0.5/8, v = 1 − 0.5/8.
-        let c = m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 0.0);
+        let c = m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 0.0, false);
         assert_eq!(c, [255.0, 0.0, 0.0]);
-        let c = m.sample(&t, 1.5 / 8.0, 1.0 - 0.5 / 8.0, 0.0);
+        let c = m.sample(&t, 1.5 / 8.0, 1.0 - 0.5 / 8.0, 0.0, false);
         assert_eq!(c, [0.0, 0.0, 255.0]);
         // Between two texels: the mean.
-        let c = m.sample(&t, 1.0 / 8.0, 1.0 - 0.5 / 8.0, 0.0);
+        let c = m.sample(&t, 1.0 / 8.0, 1.0 - 0.5 / 8.0, 0.0, false);
         assert!((c[0] - 127.5).abs() < 1e-3);
         // Far away (lod 1 and beyond): grey, no aliasing.
-        let c = m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 2.0);
+        let c = m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 2.0, false);
         assert!((c[0] - 128.0).abs() < 1e-3);
         // Half-way to level 1 is half-way in value.
-        let c = m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 0.5);
+        let c = m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 0.5, true);
         assert!((c[0] - (255.0 + 128.0) / 2.0).abs() < 1e-3);
         // Repeat addressing and non-finite input stay in range.
-        let c = m.sample(&t, 1.0 + 0.5 / 8.0, 2.0 - 0.5 / 8.0, 0.0);
+        // Nearest-level sampling: lod 0.4 stays on level 0, lod 0.6 reads level 1.
+        assert_eq!(m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 0.4, false), [255.0, 0.0, 0.0]);
+        assert_eq!(m.sample(&t, 0.5 / 8.0, 1.0 - 0.5 / 8.0, 0.6, false)[0], 128.0);
+        let c = m.sample(&t, 1.0 + 0.5 / 8.0, 2.0 - 0.5 / 8.0, 0.0, false);
         assert_eq!(c, [255.0, 0.0, 0.0]);
-        let c = m.sample(&t, f32::NAN, 0.0, f32::NAN);
+        let c = m.sample(&t, f32::NAN, 0.0, f32::NAN, false);
         assert!(c.iter().all(|v| (0.0..=255.0).contains(v)));
     }
 }

@@ -14,3 +14,10 @@ pub mod geom;
 pub mod facade;
 pub mod buildings;
 pub mod props;
+pub mod town;
+pub mod queries;
+pub mod dataset;
+
+pub use dataset::{generate_dataset, SynthOptions, SynthStats};
+pub use queries::PriorNoise;
+pub use town::{generate as generate_town, Town, TownSize};

@@ -1,0 +1,391 @@
+"""renderloc for Python: a ctypes binding of the renderloc C ABI.
+
+The shared library is found through, in order: the environment variable RENDERLOC_LIB (a path to
+librenderloc.so), this package's folder, then the system (ctypes.util.find_library / the dynamic
+loader's path).
+
+Conventions as in the C header: poses are world-to-camera (x_cam = R·X + t, q = (w, x, y, z));
+pixels in the COLMAP convention (centre of the top-left pixel at (0.5, 0.5)). OpenCV helpers
+convert to OpenCV's rvec/tvec and its pixel convention.
+"""
+import ctypes as C
+import ctypes.util
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Error", "Camera", "Pose", "Map", "Localizer", "LocalizerConfig", "estimate_absolute_pose", "version"]
+
+
+def _load():
+    cands = []
+    if os.environ.get("RENDERLOC_LIB"):
+        cands.append(os.environ["RENDERLOC_LIB"])
+    here = Path(__file__).resolve().parent
+    cands += [str(here / "librenderloc.so"), str(here / "librenderloc.so.0")]
+    found = ctypes.util.find_library("renderloc")
+    if found:
+        cands.append(found)
+    cands.append("librenderloc.so.0")
+    errs = []
+    for c in cands:
+        try:
+            return C.CDLL(c)
+        except OSError as e:
+            errs.append(f"{c}: {e}")
+    raise ImportError("librenderloc not found (set RENDERLOC_LIB):\n  " + "\n  ".join(errs))
+
+
+_lib = _load()
+
+MAX_PARAMS = 16
+
+
+class _Camera(C.Structure):
+    _fields_ = [("model", C.c_int32), ("width", C.c_uint32), ("height", C.c_uint32), ("num_params", C.c_uint32),
+                ("params", C.c_double * MAX_PARAMS)]
+
+
+class _Pose(C.Structure):
+    _fields_ = [("q", C.c_double * 4), ("t", C.c_double * 3)]
+
+
+class _Image(C.Structure):
+    _fields_ = [("data", C.POINTER(C.c_uint8)), ("width", C.c_uint32), ("height", C.c_uint32), ("stride_bytes", C.c_size_t),
+                ("format", C.c_int32)]
+
+
+class _LocalizerConfig(C.Structure):
+    _fields_ = [("struct_size", C.c_uint32), ("profile", C.c_int32), ("models_dir", C.c_char_p), ("height_from_map", C.c_int32),
+                ("height_above_ground_m", C.c_double), ("num_seeds", C.c_uint32), ("seed_radius_m", C.c_double),
+                ("seed_yaw_range_deg", C.c_double), ("seed_pitch_range_deg", C.c_double), ("iterations", C.c_uint32),
+                ("coarse_scale", C.c_double), ("fine_scale", C.c_double), ("coarse_matcher", C.c_int32),
+                ("fine_matcher", C.c_int32), ("max_keypoints", C.c_uint32), ("pnp_threshold_px", C.c_double),
+                ("min_inliers", C.c_uint32), ("min_inlier_ratio", C.c_double), ("max_center_jump_m", C.c_double),
+                ("threads", C.c_uint32), ("rng_seed", C.c_uint64)]
+
+
+class _Result(C.Structure):
+    _fields_ = [("struct_size", C.c_uint32), ("outcome", C.c_int32), ("pose", _Pose), ("prior", _Pose), ("inliers", C.c_uint32),
+                ("inlier_ratio", C.c_double), ("confidence", C.c_double), ("has_covariance", C.c_int32),
+                ("covariance", C.c_double * 36), ("time_total_ms", C.c_double), ("time_render_ms", C.c_double),
+                ("time_extract_ms", C.c_double), ("time_match_ms", C.c_double), ("time_estimate_ms", C.c_double)]
+
+
+class _RansacStats(C.Structure):
+    _fields_ = [("iterations", C.c_uint32), ("num_inliers", C.c_uint32), ("inlier_ratio", C.c_double), ("refinements", C.c_uint32),
+                ("model_score", C.c_double), ("time_ms", C.c_double)]
+
+
+class _RansacConfig(C.Structure):
+    _fields_ = [("struct_size", C.c_uint32), ("threshold_px", C.c_double), ("max_iterations", C.c_uint32),
+                ("min_iterations", C.c_uint32), ("confidence", C.c_double), ("seed", C.c_uint64), ("local_optimization", C.c_int32)]
+
+
+_P = C.POINTER
+_sig = {
+    "rl_version": ([], C.c_char_p),
+    "rl_status_name": ([C.c_int32], C.c_char_p),
+    "rl_last_error_message": ([C.c_char_p, C.c_size_t], C.c_size_t),
+    "rl_camera_parse": ([C.c_char_p, _P(_Camera)], C.c_int32),
+    "rl_camera_from_opencv": ([_P(C.c_double), _P(C.c_double), C.c_size_t, C.c_uint32, C.c_uint32, _P(_Camera)], C.c_int32),
+    "rl_camera_from_mrcal": ([C.c_char_p, _P(_Camera)], C.c_int32),
+    "rl_camera_project": ([_P(_Camera), _P(_Pose), _P(C.c_double), C.c_size_t, _P(C.c_double)], C.c_int32),
+    "rl_map_load": ([C.c_char_p, _P(C.c_void_p)], C.c_int32),
+    "rl_map_free": ([C.c_void_p], None),
+    "rl_map_render": ([C.c_void_p, _P(_Camera), _P(_Pose), _P(C.c_uint8), C.c_size_t, _P(C.c_float)], C.c_int32),
+    "rl_map_surface_height": ([C.c_void_p, C.c_double, C.c_double, _P(C.c_double)], C.c_int32),
+    "rl_localizer_config_default": ([_P(_LocalizerConfig), C.c_size_t, C.c_int32], C.c_int32),
+    "rl_localizer_new": ([_P(_LocalizerConfig), _P(C.c_void_p)], C.c_int32),
+    "rl_localizer_free": ([C.c_void_p], None),
+    "rl_localize": ([C.c_void_p, C.c_void_p, _P(_Image), _P(_Camera), _P(_Pose), _P(_Result)], C.c_int32),
+    "rl_ransac_config_default": ([_P(_RansacConfig)], C.c_int32),
+    "rl_estimate_absolute_pose": ([_P(C.c_double), _P(C.c_double), C.c_size_t, _P(_Camera), _P(_RansacConfig), _P(_Pose),
+                                   _P(C.c_uint8), _P(_RansacStats)], C.c_int32),
+}
+for _name, (_args, _res) in _sig.items():
+    _f = getattr(_lib, _name)
+    _f.argtypes = _args
+    _f.restype = _res
+
+
+class Error(RuntimeError):
+    """A renderloc error: `status` (negative code), `status_name` and the message."""
+
+    def __init__(self, status, message):
+        self.status = status
+        self.status_name = _lib.rl_status_name(status).decode()
+        super().__init__(f"{self.status_name}: {message}")
+
+
+def _check(status):
+    if status != 0:
+        n = _lib.rl_last_error_message(None, 0)
+        buf = C.create_string_buffer(n + 1)
+        _lib.rl_last_error_message(buf, n + 1)
+        raise Error(status, buf.value.decode(errors="replace"))
+
+
+def version():
+    return _lib.rl_version().decode()
+
+
+def _dptr(a):
+    return a.ctypes.data_as(_P(C.c_double))
+
+
+class Camera:
+    """A camera (COLMAP model, size, parameters in COLMAP order and pixel convention)."""
+
+    def __init__(self, raw):
+        self._c = raw
+
+    @classmethod
+    def from_colmap(cls, text):
+        c = _Camera()
+        _check(_lib.rl_camera_parse(text.encode(), C.byref(c)))
+        return cls(c)
+
+    @classmethod
+    def from_opencv(cls, K, dist, width, height):
+        """From OpenCV's K (OpenCV pixel convention) and distCoeffs (0, 4, 5, 8… values)."""
+        K = np.ascontiguousarray(K, dtype=np.float64).reshape(9)
+        d = np.ascontiguousarray(np.asarray(dist if dist is not None else [], dtype=np.float64).ravel())
+        c = _Camera()
+        _check(_lib.rl_camera_from_opencv(_dptr(K), _dptr(d) if d.size else None, d.size, int(width), int(height), C.byref(c)))
+        return cls(c)
+
+    @classmethod
+    def from_mrcal(cls, path):
+        c = _Camera()
+        _check(_lib.rl_camera_from_mrcal(str(path).encode(), C.byref(c)))
+        return cls(c)
+
+    @property
+    def width(self):
+        return self._c.width
+
+    @property
+    def height(self):
+        return self._c.height
+
+    @property
+    def model_id(self):
+        return self._c.model
+
+    @property
+    def params(self):
+        return np.array(self._c.params[: self._c.num_params])
+
+    def project(self, pose, X):
+        """World points (n×3) → pixels (n×2, COLMAP convention; NaN where not visible)."""
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+        out = np.empty((X.shape[0], 2))
+        p = pose._raw()
+        _check(_lib.rl_camera_project(C.byref(self._c), C.byref(p), _dptr(X), X.shape[0], _dptr(out)))
+        return out
+
+
+class Pose:
+    """World-to-camera pose: q = (w, x, y, z), t."""
+
+    def __init__(self, q, t):
+        q = np.asarray(q, dtype=np.float64).reshape(4)
+        n = np.linalg.norm(q)
+        if not np.isfinite(n) or n < 1e-12:
+            raise ValueError("zero or non-finite quaternion")
+        self.q = q / n
+        self.t = np.asarray(t, dtype=np.float64).reshape(3)
+
+    def _raw(self):
+        p = _Pose()
+        p.q[:] = self.q.tolist()
+        p.t[:] = self.t.tolist()
+        return p
+
+    @classmethod
+    def _from_raw(cls, p):
+        return cls(list(p.q), list(p.t))
+
+    @property
+    def R(self):
+        w, x, y, z = self.q
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+    @property
+    def center(self):
+        return -self.R.T @ self.t
+
+    def matrix(self):
+        """4×4 world-to-camera matrix."""
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t
+        return m
+
+    @classmethod
+    def from_matrix(cls, m):
+        m = np.asarray(m, dtype=np.float64)
+        return cls(_rot_to_quat(m[:3, :3]), m[:3, 3])
+
+    def to_opencv(self):
+        """(rvec, tvec) as cv2.solvePnP / cv2.projectPoints use them."""
+        R = self.R
+        angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))
+        if angle < 1e-12:
+            return np.zeros(3), self.t.copy()
+        w, x, y, z = self.q
+        axis = np.array([x, y, z]) / np.linalg.norm([x, y, z])
+        return axis * 2 * np.arctan2(np.linalg.norm([x, y, z]), w), self.t.copy()
+
+    @classmethod
+    def from_opencv(cls, rvec, tvec):
+        r = np.asarray(rvec, dtype=np.float64).reshape(3)
+        a = np.linalg.norm(r)
+        q = [1, 0, 0, 0] if a < 1e-15 else [np.cos(a / 2), *(np.sin(a / 2) * r / a)]
+        return cls(q, np.asarray(tvec, dtype=np.float64).reshape(3))
+
+
+def _rot_to_quat(R):
+    tr = np.trace(R)
+    if tr > 0:
+        s = np.sqrt(tr + 1) * 2
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = np.sqrt(1 + R[i, i] - R[j, j] - R[k, k]) * 2
+        q = [0.0] * 4
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    return q
+
+
+class Map:
+    """A loaded map; immutable, shareable between threads."""
+
+    def __init__(self, path):
+        h = C.c_void_p()
+        _check(_lib.rl_map_load(str(path).encode(), C.byref(h)))
+        self._h = h
+
+    def __del__(self):
+        h = getattr(self, "_h", None)
+        if h:
+            _lib.rl_map_free(h)
+            self._h = None
+
+    def surface_height(self, x, y):
+        z = C.c_double()
+        _check(_lib.rl_map_surface_height(self._h, float(x), float(y), C.byref(z)))
+        return z.value
+
+    def render(self, camera, pose):
+        """(rgb uint8 H×W×3, depth float32 H×W with NaN where nothing is hit)."""
+        h, w = camera.height, camera.width
+        rgb = np.empty((h, w, 3), np.uint8)
+        depth = np.empty((h, w), np.float32)
+        p = pose._raw()
+        _check(_lib.rl_map_render(self._h, C.byref(camera._c), C.byref(p), rgb.ctypes.data_as(_P(C.c_uint8)), w * 3,
+                                  depth.ctypes.data_as(_P(C.c_float))))
+        return rgb, depth
+
+
+class LocalizerConfig:
+    PHONE, UAV = 0, 1
+
+    def __init__(self, profile=0, **fields):
+        self._c = _LocalizerConfig()
+        _check(_lib.rl_localizer_config_default(C.byref(self._c), C.sizeof(_LocalizerConfig), profile))
+        self._dir = None
+        for k, v in fields.items():
+            setattr(self, k, v)
+
+    def __setattr__(self, k, v):
+        if k.startswith("_"):
+            return object.__setattr__(self, k, v)
+        if k == "models_dir":
+            self._dir = str(v).encode()
+            self._c.models_dir = self._dir
+            return
+        if k not in dict(_LocalizerConfig._fields_):
+            raise AttributeError(k)
+        setattr(self._c, k, v)
+
+    def __getattr__(self, k):
+        return getattr(self._c, k)
+
+
+OUTCOMES = {0: "localized", 1: "not localized: no matches", 2: "not localized: too few inliers", 3: "not localized: seeds disagree",
+            4: "not localized: pose jumped"}
+
+
+class Localizer:
+    """One per thread. `localize(image, camera, prior)` takes a numpy image: H×W×3 BGR (as cv2.imread
+    returns; `rgb=True` for RGB) or H×W grey."""
+
+    def __init__(self, map, config=None):
+        self.map = map
+        cfg = config or LocalizerConfig()
+        h = C.c_void_p()
+        _check(_lib.rl_localizer_new(C.byref(cfg._c), C.byref(h)))
+        self._h = h
+
+    def __del__(self):
+        h = getattr(self, "_h", None)
+        if h:
+            _lib.rl_localizer_free(h)
+            self._h = None
+
+    def localize(self, image, camera, prior, rgb=False):
+        img = np.ascontiguousarray(image, dtype=np.uint8) if image.dtype != np.uint8 or image.strides[-1] != 1 else image
+        if img.ndim == 2:
+            fmt = 2
+        elif img.ndim == 3 and img.shape[2] == 3:
+            fmt = 0 if rgb else 1
+        else:
+            raise ValueError("image must be H×W×3 (BGR/RGB) or H×W uint8")
+        view = _Image(img.ctypes.data_as(_P(C.c_uint8)), img.shape[1], img.shape[0], img.strides[0], fmt)
+        res = _Result()
+        res.struct_size = C.sizeof(_Result)
+        p = prior._raw()
+        _check(_lib.rl_localize(self._h, self.map._h, C.byref(view), C.byref(camera._c), C.byref(p), C.byref(res)))
+        out = {
+            "localized": res.outcome == 0,
+            "outcome": OUTCOMES.get(res.outcome, str(res.outcome)),
+            "pose": Pose._from_raw(res.pose) if res.outcome == 0 else None,
+            "prior": Pose._from_raw(res.prior),
+            "inliers": res.inliers,
+            "inlier_ratio": res.inlier_ratio,
+            "confidence": res.confidence,
+            "covariance": np.array(res.covariance[:]).reshape(6, 6) if res.has_covariance else None,
+            "time_ms": res.time_total_ms,
+        }
+        return out
+
+
+def estimate_absolute_pose(x2d, X3d, camera, threshold_px=None, seed=0, max_iterations=None):
+    """LO-RANSAC absolute pose. x2d: n×2 pixels (COLMAP convention), X3d: n×3. Returns (Pose, inlier mask, stats dict)."""
+    x2 = np.ascontiguousarray(x2d, dtype=np.float64).reshape(-1, 2)
+    x3 = np.ascontiguousarray(X3d, dtype=np.float64).reshape(-1, 3)
+    if x2.shape[0] != x3.shape[0]:
+        raise ValueError("x2d and X3d must have the same length")
+    cfg = _RansacConfig()
+    _check(_lib.rl_ransac_config_default(C.byref(cfg)))
+    if threshold_px is not None:
+        cfg.threshold_px = threshold_px
+    if max_iterations is not None:
+        cfg.max_iterations = max_iterations
+    cfg.seed = seed
+    pose = _Pose()
+    mask = np.zeros(x2.shape[0], np.uint8)
+    st = _RansacStats()
+    _check(_lib.rl_estimate_absolute_pose(_dptr(x2), _dptr(x3), x2.shape[0], C.byref(camera._c), C.byref(cfg), C.byref(pose),
+                                          mask.ctypes.data_as(_P(C.c_uint8)), C.byref(st)))
+    stats = {k: getattr(st, k) for k, _ in _RansacStats._fields_}
+    return Pose._from_raw(pose), mask.astype(bool), stats

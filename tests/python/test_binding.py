@@ -1,0 +1,115 @@
+"""The Python binding against real OpenCV and Debian's mrcal."""
+import os
+import tempfile
+
+import cv2
+import numpy as np
+import pytest
+
+import renderloc as rl
+from conftest import ROOT, SHARED
+
+
+def test_version_matches_cargo():
+    toml = (ROOT / "Cargo.toml").read_text()
+    assert f'version = "{rl.version()}"' in toml
+
+
+def test_camera_from_opencv_projects_like_cv2():
+    rng = np.random.default_rng(1)
+    K = np.array([[600.0, 0, 319.3], [0, 610.0, 241.1], [0, 0, 1]])
+    for dist in ([], [0.1, -0.05, 0.001, -0.002], [0.1, -0.05, 0.001, -0.002, 0.01], [0.1, -0.05, 0.001, -0.002, 0.01, 0.02, -0.01, 0.005]):
+        cam = rl.Camera.from_opencv(K, dist, 640, 480)
+        rvec = rng.normal(size=3) * 0.3
+        tvec = rng.normal(size=3)
+        pose = rl.Pose.from_opencv(rvec, tvec)
+        # Points in front of the camera, within the image.
+        xc = np.stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50), np.ones(50)], 1) * rng.uniform(1, 10, (50, 1))
+        X = (pose.R.T @ (xc - tvec).T).T
+        ours = cam.project(pose, X)
+        ref, _ = cv2.projectPoints(X, rvec, tvec, K, np.array(dist, dtype=np.float64) if dist else None)
+        # COLMAP pixels = OpenCV pixels + 0.5.
+        assert np.abs(ours - 0.5 - ref.reshape(-1, 2)).max() < 1e-6, dist
+
+
+def test_pose_conversions_round_trip():
+    rvec, tvec = np.array([0.2, -0.4, 1.1]), np.array([1.0, 2.0, 3.0])
+    p = rl.Pose.from_opencv(rvec, tvec)
+    R, _ = cv2.Rodrigues(rvec)
+    assert np.abs(p.R - R).max() < 1e-12
+    r2, t2 = p.to_opencv()
+    assert np.abs(r2 - rvec).max() < 1e-12 and np.abs(t2 - tvec).max() < 1e-12
+    q = rl.Pose.from_matrix(p.matrix())
+    assert np.abs(q.R - R).max() < 1e-12
+
+
+def test_mrcal_cameramodel_is_read():
+    import mrcal
+    m = mrcal.cameramodel(intrinsics=("LENSMODEL_OPENCV5", np.array([500.0, 510.0, 320.0, 240.0, 0.1, -0.02, 0.001, 0.002, 0.003])),
+                          imagersize=np.array([640, 480]))
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "cam.cameramodel")
+        m.write(path)
+        cam = rl.Camera.from_mrcal(path)
+    assert (cam.width, cam.height) == (640, 480)
+    pose = rl.Pose([1, 0, 0, 0], [0, 0, 0])
+    rng = np.random.default_rng(2)
+    v = np.stack([rng.uniform(-0.3, 0.3, 20), rng.uniform(-0.3, 0.3, 20), np.ones(20)], 1)
+    ours = cam.project(pose, v)
+    ref = mrcal.project(v, *m.intrinsics())
+    assert np.abs(ours - 0.5 - ref).max() < 1e-6
+
+
+def test_absolute_pose_matches_ground_truth_like_opencv():
+    rng = np.random.default_rng(3)
+    K = np.array([[700.0, 0, 400], [0, 700, 300], [0, 0, 1]])
+    cam = rl.Camera.from_opencv(K, [], 800, 600)
+    rvec, tvec = np.array([0.1, 0.2, -0.1]), np.array([0.3, -0.2, 5.0])
+    R, _ = cv2.Rodrigues(rvec)
+    n = 300
+    uv = np.stack([rng.uniform(0, 800, n), rng.uniform(0, 600, n)], 1)
+    d = rng.uniform(2, 20, n)
+    xc = np.concatenate([(uv - [400, 300]) / 700, np.ones((n, 1))], 1) * d[:, None]
+    X = (R.T @ (xc - tvec).T).T
+    uv = uv + rng.normal(scale=0.5, size=uv.shape)
+    bad = rng.choice(n, n // 2, replace=False)
+    uv[bad] = np.stack([rng.uniform(0, 800, len(bad)), rng.uniform(0, 600, len(bad))], 1)
+    pose, mask, stats = rl.estimate_absolute_pose(uv + 0.5, X, cam, threshold_px=4.0, seed=1)
+    ok, rv, tv, inl = cv2.solvePnPRansac(X, uv, K, None, reprojectionError=4.0, iterationsCount=1000)
+    assert ok
+    assert np.linalg.norm(pose.center - (-R.T @ tvec)) < 0.05
+    cv_center = -cv2.Rodrigues(rv)[0].T @ tv.ravel()
+    assert np.linalg.norm(pose.center - (-R.T @ tvec)) <= np.linalg.norm(cv_center - (-R.T @ tvec)) + 0.02
+    assert abs(int(mask.sum()) - len(inl)) <= 0.1 * n
+    assert stats["num_inliers"] == int(mask.sum())
+
+
+def test_bad_input_raises_with_status():
+    with pytest.raises(rl.Error) as e:
+        rl.Camera.from_colmap("PINHOLE 640 480 0 500 320 240")
+    assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT"
+    with pytest.raises(rl.Error) as e:
+        rl.Camera.from_colmap("BOGUS 640 480 1")
+    assert e.value.status_name == "RL_ERR_UNSUPPORTED"
+    with pytest.raises(rl.Error) as e:
+        rl.Map("/nonexistent/map.ply")
+    assert e.value.status_name in ("RL_ERR_IO", "RL_ERR_INVALID_ARGUMENT")
+    cam = rl.Camera.from_colmap("PINHOLE 640 480 500 500 320 240")
+    with pytest.raises(rl.Error):
+        rl.estimate_absolute_pose(np.zeros((2, 2)), np.zeros((2, 3)), cam)
+    with pytest.raises(rl.Error):
+        rl.estimate_absolute_pose(np.full((10, 2), np.nan), np.zeros((10, 3)), cam)
+
+
+def test_map_render_and_height_on_fountain():
+    m = rl.Map(SHARED / "data" / "fountain" / "mesh.ply")
+    cam = rl.Camera.from_colmap("PINHOLE 320 240 262.5 262.5 160 120")
+    line = (SHARED / "data" / "fountain" / "gt_poses.txt").read_text().split("\n")[0].split()
+    pose = rl.Pose([float(v) for v in line[1:5]], [float(v) for v in line[5:8]])
+    rgb, depth = m.render(cam, pose)
+    assert rgb.shape == (240, 320, 3) and depth.shape == (240, 320)
+    assert np.isfinite(depth).mean() > 0.3
+    c = pose.center
+    with pytest.raises(rl.Error) as e:
+        m.surface_height(c[0] + 1e6, c[1])
+    assert e.value.status_name == "RL_ERR_OUTSIDE_MAP"
