@@ -54,7 +54,7 @@ build: $(STAMPS)/apt
 
 demo: setup build
 	[ -f $(DEMO)/gt_poses.txt ] || $(BIN) synth --out $(DEMO) --size small --seed 1
-	$(BIN) localize --map $(DEMO)/map --queries $(DEMO)/queries --intrinsics $(DEMO)/queries_intrinsics.txt \
+	$(BIN) localize --map $(DEMO)/map/town.obj --queries $(DEMO)/queries --intrinsics $(DEMO)/queries_intrinsics.txt \
 	  --priors $(DEMO)/priors.txt --out $(BUILD)/demo_results.txt --viz $(BUILD)/demo_viz --gt $(DEMO)/gt_poses.txt
 	$(BIN) eval --results $(BUILD)/demo_results.txt --gt $(DEMO)/gt_poses.txt
 	echo "overlay pictures: $(BUILD)/demo_viz"

@@ -810,11 +810,19 @@ mod tests {
 
     #[test]
     fn embree_errors_are_mapped() {
-        // An unknown ISA in the config string makes Embree report through the callback.
-        match Device::with_config("isa=definitely_not_an_isa") {
-            Err(Error::Embree(m)) => assert!(!m.is_empty()),
-            Err(e) => panic!("wrong error kind {e}"),
-            Ok(_) => panic!("bad config accepted"),
+        let dev = Device::new().unwrap();
+        assert!(dev.check("fresh device").is_ok());
+        // An invalid geometry type makes Embree call the error callback.
+        let g = unsafe { ffi::rtcNewGeometry(dev.inner.raw, 12345) };
+        if !g.is_null() {
+            unsafe { ffi::rtcReleaseGeometry(g) };
         }
+        match dev.check("rtcNewGeometry") {
+            Err(Error::Embree(m)) => assert!(m.contains("rtcNewGeometry") && m.contains("invalid"), "{m}"),
+            other => panic!("expected an Embree error, got {other:?}"),
+        }
+        // The error is taken: the device is usable again.
+        assert!(dev.check("after").is_ok());
+        assert!(Scene::new(&dev, quad(), &SceneOptions::default()).is_ok());
     }
 }

@@ -44,7 +44,7 @@ pub fn parse_poses_str(text: &str, source: &str) -> Result<Vec<(String, Pose)>> 
                 .parse::<f64>()
                 .map_err(|_| Error::parse(source, lineno, format!("field {} is not a number: {s:?}", i + 2)))?;
         }
-        let pose = Pose::from_wxyz([v[0], v[1], v[2], v[3]], [v[4], v[5], v[6]])
+        let pose = pose_from_fields(&v)
             .map_err(|e| Error::parse(source, lineno, format!("pose of {:?}: {}", tok[0], inner_msg(&e))))?;
         let name = tok[0].to_string();
         if !seen.insert(name.clone()) {
@@ -145,6 +145,18 @@ fn read_text(path: &Path) -> Result<String> {
     })
 }
 
+/// A pose from `qw qx qy qz tx ty tz`. A quaternion already unit to within a few ulps is kept
+/// bit for bit, so that write → read → write is the identity; others are normalised.
+fn pose_from_fields(v: &[f64; 7]) -> Result<Pose> {
+    let pose = Pose::from_wxyz([v[0], v[1], v[2], v[3]], [v[4], v[5], v[6]])?;
+    let n2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + v[3] * v[3];
+    if (n2 - 1.0).abs() <= 4.0 * f64::EPSILON {
+        let q = nalgebra::Quaternion::new(v[0], v[1], v[2], v[3]);
+        return Ok(Pose::new(nalgebra::UnitQuaternion::new_unchecked(q), pose.t));
+    }
+    Ok(pose)
+}
+
 /// Non-blank, non-comment lines with their 1-based numbers.
 fn records(text: &str) -> impl Iterator<Item = (usize, &str)> {
     text.lines().enumerate().filter_map(|(i, l)| {
@@ -220,11 +232,8 @@ mod tests {
         for ((n0, p0), (n1, p1)) in poses.iter().zip(&back) {
             assert_eq!(n0, n1);
             assert_eq!(p0.t, p1.t);
-            // Written values are read back exactly; re-normalisation changes at most an ulp.
-            let (a, b) = (p0.wxyz(), p1.wxyz());
-            for k in 0..4 {
-                assert!((a[k] - b[k]).abs() <= 2.0 * f64::EPSILON, "{a:?} vs {b:?}");
-            }
+            // Unit quaternions are read back bit for bit.
+            assert_eq!(p0.wxyz(), p1.wxyz());
         }
         // Reading what was written and writing again gives the same text.
         let s2 = poses_to_string(&back).unwrap();
@@ -322,5 +331,28 @@ mod tests {
         ));
         assert_eq!(l, 2);
         assert!(m.contains("duplicate"));
+    }
+
+    #[test]
+    fn random_garbage_never_panics() {
+        let toks = [
+            "a", "q/b.jpg", "1", "0", "-0.5", "nan", "inf", "1e309", "x", "#", "PINHOLE", "OPENCV", "640", "-1",
+            "4294967296", "\u{feff}", "é", "\t", "\r",
+        ];
+        let mut s: u64 = 99;
+        for _ in 0..3000 {
+            let mut text = String::new();
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let n = (s >> 59) as usize;
+            for _ in 0..n {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let t = toks[(s >> 33) as usize % toks.len()];
+                text.push_str(t);
+                text.push(if (s >> 20) % 7 == 0 { '\n' } else { ' ' });
+            }
+            // Errors are fine; a panic is not.
+            let _ = parse_poses_str(&text, "fuzz");
+            let _ = parse_intrinsics_str(&text, "fuzz");
+        }
     }
 }

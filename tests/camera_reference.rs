@@ -31,22 +31,42 @@ impl Rng {
 
 /// Random pixels inside the image and `frac` of the valid region, with points on their rays.
 fn samples(cam: &Camera, rng: &mut Rng, n: usize, frac: f64) -> Vec<(Vector3<f64>, Vector2<f64>)> {
+    samples_capped(cam, rng, n, frac, f64::INFINITY)
+}
+
+/// As [`samples`], with the unprojected pixels also within distorted radius `rd_cap`.
+fn samples_capped(
+    cam: &Camera,
+    rng: &mut Rng,
+    n: usize,
+    frac: f64,
+    rd_cap: f64,
+) -> Vec<(Vector3<f64>, Vector2<f64>)> {
     let vr = cam.valid_region();
     let (fx, fy) = cam.focal();
     let (cx, cy) = cam.principal_point();
     let mut out = Vec::new();
     while out.len() < n {
-        let q = Vector2::new(rng.range(0.0, cam.width as f64), rng.range(0.0, cam.height as f64));
+        let q = Vector2::new(
+            rng.range(0.0, cam.width as f64),
+            rng.range(0.0, cam.height as f64),
+        );
         if ((q.x - cx) / fx).hypot((q.y - cy) / fy) > frac * vr.max_distorted {
             continue;
         }
-        let b = cam.unproject(&q).expect("unproject inside the valid region");
+        let b = cam
+            .unproject(&q)
+            .expect("unproject inside the valid region");
         if b.z <= 0.05 {
             continue; // OpenCV's and mrcal's perspective maps need z > 0
         }
         // Independent pixel for the unprojection check; the 3-D point is from another pixel.
-        let q2 = Vector2::new(rng.range(0.0, cam.width as f64), rng.range(0.0, cam.height as f64));
-        if ((q2.x - cx) / fx).hypot((q2.y - cy) / fy) > frac * vr.max_distorted {
+        let q2 = Vector2::new(
+            rng.range(0.0, cam.width as f64),
+            rng.range(0.0, cam.height as f64),
+        );
+        let rd2 = ((q2.x - cx) / fx).hypot((q2.y - cy) / fy);
+        if rd2 > frac * vr.max_distorted || rd2 > rd_cap {
             continue;
         }
         match cam.unproject(&q2) {
@@ -58,11 +78,16 @@ fn samples(cam: &Camera, rng: &mut Rng, n: usize, frac: f64) -> Vec<(Vector3<f64
 }
 
 fn nums(line: &str) -> Vec<f64> {
-    line.split_whitespace().map(|t| t.parse::<f64>().unwrap_or_else(|_| panic!("number {t:?}"))).collect()
+    line.split_whitespace()
+        .map(|t| t.parse::<f64>().unwrap_or_else(|_| panic!("number {t:?}")))
+        .collect()
 }
 
 fn fmt_list(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(" ")
+    v.iter()
+        .map(|x| format!("{x:?}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 const CV_SCRIPT: &str = r#"
@@ -83,7 +108,10 @@ for c in range(ncam):
     z = np.zeros((3, 1))
     if kind == 'fisheye':
         proj, _ = cv2.fisheye.projectPoints(X.reshape(-1, 1, 3), z, z, K, D)
-        und = cv2.fisheye.undistortPoints(q.reshape(-1, 1, 2), K, D, criteria=crit)
+        # cv2.fisheye marks points whose Newton step never drops below eps as invalid, so
+        # its eps must be reachable (1e-13 rad in theta).
+        fcrit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-13)
+        und = cv2.fisheye.undistortPoints(q.reshape(-1, 1, 2), K, D, criteria=fcrit)
     else:
         proj, _ = cv2.projectPoints(X, z, z, K, D)
         und = cv2.undistortPointsIter(q.reshape(-1, 1, 2), K, D, None, None, crit)
@@ -119,18 +147,48 @@ fn opencv_project_and_undistort_every_model() {
         } else {
             Camera::from_opencv(&k, &d, cam.width, cam.height).unwrap()
         };
-        let pts = samples(&cv_cam, &mut rng, n, frac);
+        // cv2.fisheye.undistortPoints clamps θ_d to π/2 (its domain, not ours): its
+        // unprojection is compared below that; its projection everywhere.
+        let rd_cap = if cam.model == CameraModel::OpenCvFisheye {
+            1.55
+        } else {
+            f64::INFINITY
+        };
+        let pts = samples_capped(&cv_cam, &mut rng, n, frac, rd_cap);
         for (x, _) in &pts {
             let a = cam.project(x).unwrap();
             let b = cv_cam.project(x).unwrap();
-            assert!((a - b).norm() < 1e-9, "{s}: from_opencv(to_opencv) changes the projection");
+            assert!(
+                (a - b).norm() < 1e-9,
+                "{s}: from_opencv(to_opencv) changes the projection"
+            );
         }
-        let kind = if cam.model == CameraModel::OpenCvFisheye { "fisheye" } else { "std" };
+        let kind = if cam.model == CameraModel::OpenCvFisheye {
+            "fisheye"
+        } else {
+            "std"
+        };
         let kt = k.transpose(); // row-major for numpy
-        writeln!(input, "{kind}\n{}\n{}\n{}", fmt_list(kt.as_slice()), fmt_list(&d), pts.len()).unwrap();
+        writeln!(
+            input,
+            "{kind}\n{}\n{}\n{}",
+            fmt_list(kt.as_slice()),
+            fmt_list(&d),
+            pts.len()
+        )
+        .unwrap();
         for (x, q) in &pts {
             // OpenCV pixels: centre of the top-left pixel at (0, 0).
-            writeln!(input, "{:?} {:?} {:?} {:?} {:?}", x.x, x.y, x.z, q.x - 0.5, q.y - 0.5).unwrap();
+            writeln!(
+                input,
+                "{:?} {:?} {:?} {:?} {:?}",
+                x.x,
+                x.y,
+                x.z,
+                q.x - 0.5,
+                q.y - 0.5
+            )
+            .unwrap();
         }
         all.push((s, cv_cam, pts));
     }
@@ -146,13 +204,24 @@ fn opencv_project_and_undistort_every_model() {
             let ours = cam.project(x).unwrap();
             let e_px = (ours - Vector2::new(v[0] + 0.5, v[1] + 0.5)).norm();
             let ref_ray = Vector3::new(v[2], v[3], 1.0);
-            let e_rad = cam.unproject(q).unwrap().angle(&ref_ray);
+            let e_rad = cam
+                .unproject(q)
+                .unwrap()
+                .cross(&ref_ray)
+                .norm()
+                .atan2(cam.unproject(q).unwrap().dot(&ref_ray));
             worst_px = worst_px.max(e_px);
             worst_rad = worst_rad.max(e_rad);
         }
         eprintln!("{s}: max |proj - cv2| = {worst_px:.3e} px, max angle(unproj, cv2) = {worst_rad:.3e} rad");
-        assert!(worst_px <= PROJ_TOL_PX, "{s}: projection off by {worst_px} px");
-        assert!(worst_rad <= UNPROJ_TOL_RAD, "{s}: unprojection off by {worst_rad} rad");
+        assert!(
+            worst_px <= PROJ_TOL_PX,
+            "{s}: projection off by {worst_px} px"
+        );
+        assert!(
+            worst_rad <= UNPROJ_TOL_RAD,
+            "{s}: unprojection off by {worst_rad} rad"
+        );
     }
     assert!(lines.next().is_none(), "extra python output");
 }
@@ -173,7 +242,11 @@ print(' '.join(repr(float(x)) for x in N.ravel()))
     let v = nums(out.trim());
     let k = Matrix3::from_row_slice(&v);
     let cam = Camera::from_opencv(&k, &[], 641, 481).unwrap();
-    assert_eq!(cam.principal_point(), (320.5, 240.5), "the image centre in COLMAP pixels is (W/2, H/2)");
+    assert_eq!(
+        cam.principal_point(),
+        (320.5, 240.5),
+        "the image centre in COLMAP pixels is (W/2, H/2)"
+    );
 }
 
 const MRCAL_READ_OURS: &str = r#"
@@ -216,7 +289,16 @@ fn mrcal_reads_our_files_and_agrees_on_projection() {
         let pts = samples(&cam, &mut rng, 100, 0.9);
         let mut data = String::new();
         for (x, q) in &pts {
-            writeln!(data, "{:?} {:?} {:?} {:?} {:?}", x.x, x.y, x.z, q.x - 0.5, q.y - 0.5).unwrap();
+            writeln!(
+                data,
+                "{:?} {:?} {:?} {:?} {:?}",
+                x.x,
+                x.y,
+                x.z,
+                q.x - 0.5,
+                q.y - 0.5
+            )
+            .unwrap();
         }
         let dpath = dir.join(format!("ours{i}.txt"));
         std::fs::write(&dpath, data).unwrap();
@@ -236,22 +318,42 @@ fn mrcal_reads_our_files_and_agrees_on_projection() {
         let (k, d) = model.camera.to_opencv();
         let mut want = vec![k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]];
         want.extend_from_slice(&d[..ni - 4]);
-        assert_eq!(&rest[..ni], &want[..], "{s}: intrinsics as mrcal reads them");
-        assert_eq!(&rest[ni..ni + 2], &[model.camera.width as f64, model.camera.height as f64]);
+        assert_eq!(
+            &rest[..ni],
+            &want[..],
+            "{s}: intrinsics as mrcal reads them"
+        );
+        assert_eq!(
+            &rest[ni..ni + 2],
+            &[model.camera.width as f64, model.camera.height as f64]
+        );
         for (a, b) in rest[ni + 2..].iter().zip(model.rt_cam_ref.iter()) {
             assert!((a - b).abs() < 1e-12, "{s}: extrinsics");
         }
         let (mut worst_px, mut worst_rad) = (0.0_f64, 0.0_f64);
         for (x, q) in &pts {
             let v = nums(lines.next().unwrap());
-            let e_px = (model.camera.project(x).unwrap() - Vector2::new(v[0] + 0.5, v[1] + 0.5)).norm();
-            let e_rad = model.camera.unproject(q).unwrap().angle(&Vector3::new(v[2], v[3], v[4]));
+            let e_px =
+                (model.camera.project(x).unwrap() - Vector2::new(v[0] + 0.5, v[1] + 0.5)).norm();
+            let (ours, theirs) = (
+                model.camera.unproject(q).unwrap(),
+                Vector3::new(v[2], v[3], v[4]),
+            );
+            let e_rad = ours.cross(&theirs).norm().atan2(ours.dot(&theirs));
             worst_px = worst_px.max(e_px);
             worst_rad = worst_rad.max(e_rad);
         }
-        eprintln!("{s} ({lm}): max |proj - mrcal| = {worst_px:.3e} px, max angle = {worst_rad:.3e} rad");
-        assert!(worst_px <= PROJ_TOL_PX, "{s}: projection off by {worst_px} px");
-        assert!(worst_rad <= UNPROJ_TOL_RAD, "{s}: unprojection off by {worst_rad} rad");
+        eprintln!(
+            "{s} ({lm}): max |proj - mrcal| = {worst_px:.3e} px, max angle = {worst_rad:.3e} rad"
+        );
+        assert!(
+            worst_px <= PROJ_TOL_PX,
+            "{s}: projection off by {worst_px} px"
+        );
+        assert!(
+            worst_rad <= UNPROJ_TOL_RAD,
+            "{s}: unprojection off by {worst_rad} rad"
+        );
     }
 }
 
@@ -301,14 +403,21 @@ fn we_read_files_written_by_mrcal() {
         got.extend_from_slice(&d);
         got.resize(intr.len().max(got.len()), 0.0);
         for (a, b) in got.iter().zip(intr.iter()) {
-            assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{}: {got:?} vs {intr:?}", tok[2]);
+            assert!(
+                (a - b).abs() <= 1e-12 * (1.0 + b.abs()),
+                "{}: {got:?} vs {intr:?}",
+                tok[2]
+            );
         }
         assert_eq!(cam.principal_point(), (intr[2] + 0.5, intr[3] + 0.5));
         for (a, b) in m.rt_cam_ref.iter().zip(rt.iter()) {
             assert!((a - b).abs() < 1e-12);
         }
         let region = nums(lines.next().unwrap());
-        let ours = m.valid_intrinsics_region.as_ref().expect("valid_intrinsics_region");
+        let ours = m
+            .valid_intrinsics_region
+            .as_ref()
+            .expect("valid_intrinsics_region");
         assert_eq!(ours.len() * 2, region.len());
         for (p, r) in ours.iter().zip(region.chunks(2)) {
             assert!((p[0] - (r[0] + 0.5)).abs() < 1e-9 && (p[1] - (r[1] + 0.5)).abs() < 1e-9);
@@ -324,7 +433,11 @@ fn we_read_files_written_by_mrcal() {
             worst = worst.max(e);
         }
         eprintln!("{}: max |proj - mrcal| = {worst:.3e} px", tok[2]);
-        assert!(worst <= PROJ_TOL_PX, "{}: projection off by {worst} px", tok[2]);
+        assert!(
+            worst <= PROJ_TOL_PX,
+            "{}: projection off by {worst} px",
+            tok[2]
+        );
         models += 1;
     }
     assert_eq!(models, 4);
@@ -343,7 +456,9 @@ m.write(sys.argv[1])
         &[path.to_str().unwrap()],
     );
     match Camera::from_mrcal_file(&path) {
-        Err(renderloc::Error::Unsupported(m)) => assert!(m.contains("LENSMODEL_STEREOGRAPHIC"), "{m}"),
+        Err(renderloc::Error::Unsupported(m)) => {
+            assert!(m.contains("LENSMODEL_STEREOGRAPHIC"), "{m}")
+        }
         other => panic!("expected Unsupported, got {other:?}"),
     }
 }

@@ -101,7 +101,8 @@ fn features_unexpected_contract_lists_expected_names() {
 #[test]
 #[cfg_attr(debug_assertions, ignore = "tract in debug is slow: run with --release")]
 fn features_blank_small_and_huge_images() {
-    let mut xf = XFeat::new(&backbone(), XFeatOptions { max_image_side: 640, threads: 1, ..Default::default() }).unwrap();
+    let mut xf =
+        XFeat::new(&backbone(), XFeatOptions { max_image_side: 640, threads: 1, ..Default::default() }).unwrap();
     // blank → no keypoints, and matching empty sets → no matches
     let blank = vec![128u8; 320 * 240 * 3];
     let f = xf.extract(&ImageView::packed(&blank, 320, 240, PixelFormat::Bgr8).unwrap()).unwrap();
@@ -147,7 +148,14 @@ fn features_blank_small_and_huge_images() {
     other.dim = 32;
     other.descriptors.truncate(other.len() * 32);
     assert!(lg.match_pair(&ft, &other).is_err());
-    let bad = Features { keypoints: vec![[f32::NAN, 1.0]], scores: vec![1.0], descriptors: vec![0.125; 64], dim: 64, image_width: 10, image_height: 10 };
+    let bad = Features {
+        keypoints: vec![[f32::NAN, 1.0]],
+        scores: vec![1.0],
+        descriptors: vec![0.125; 64],
+        dim: 64,
+        image_width: 10,
+        image_height: 10,
+    };
     assert!(lg.match_pair(&bad, &ft).is_err());
 }
 
@@ -155,7 +163,8 @@ fn features_blank_small_and_huge_images() {
 #[cfg_attr(debug_assertions, ignore = "tract in debug is slow: run with --release")]
 fn features_generic_lightglue_reads_lighterglue_contract() {
     // OnnxLightGlue recognises the `scores` log-assignment contract and gives LighterGlue's matches
-    let mut xf = XFeat::new(&backbone(), XFeatOptions { max_keypoints: 256, threads: 1, ..Default::default() }).unwrap();
+    let mut xf =
+        XFeat::new(&backbone(), XFeatOptions { max_keypoints: 256, threads: 1, ..Default::default() }).unwrap();
     let a = texture(320, 256, 5);
     // the second image: the first shifted by (7, 4) px
     let b: Vec<u8> = (0..320 * 256)

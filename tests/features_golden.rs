@@ -101,7 +101,12 @@ fn features_golden_xfeat_matches_pytorch() {
         let img = load_rgb(path).unwrap();
         let f = xf.extract(&img.view().unwrap()).unwrap();
         let (share, maxd, _) = compare(&f, &golden);
-        println!("{tag}: ours {} golden {} within 0.5 px {:.4} max |Δdesc| {maxd:.2e}", f.len(), golden.kp.len(), share);
+        println!(
+            "{tag}: ours {} golden {} within 0.5 px {:.4} max |Δdesc| {maxd:.2e}",
+            f.len(),
+            golden.kp.len(),
+            share
+        );
         assert!(share >= 0.98, "{tag}: only {share} of the golden keypoints reproduced");
         assert!(maxd <= 1e-3, "{tag}: descriptors differ by {maxd}");
         assert!((f.len() as f64 - golden.kp.len() as f64).abs() <= 0.02 * golden.kp.len() as f64);
@@ -120,10 +125,7 @@ fn features_golden_xfeat_matches_pytorch() {
         let lgm = lg.match_pair(&feats[a], &feats[b]).unwrap();
         println!("{a}/{b}: MNN {} (golden {mnn_ref}), LighterGlue {} (golden {lg_ref})", mnn.len(), lgm.len());
         for (got, want) in [(mnn.len(), mnn_ref), (lgm.len(), lg_ref)] {
-            assert!(
-                (got as f64 - want as f64).abs() <= 0.02 * want as f64,
-                "{a}/{b}: {got} matches, golden {want}"
-            );
+            assert!((got as f64 - want as f64).abs() <= 0.02 * want as f64, "{a}/{b}: {got} matches, golden {want}");
         }
         assert!(lgm.iter().all(|m| m.score > 0.1 && m.score <= 1.0));
     }

@@ -59,7 +59,8 @@ fn features_superpoint_contract_extractor() {
     f.validate().unwrap();
     assert!(f.scores.windows(2).all(|w| w[0] >= w[1]));
     // the same network through our XFeat path
-    let mut xf = XFeat::new(&models.join("xfeat_backbone_dyn.onnx"), XFeatOptions { threads: 1, ..Default::default() }).unwrap();
+    let mut xf =
+        XFeat::new(&models.join("xfeat_backbone_dyn.onnx"), XFeatOptions { threads: 1, ..Default::default() }).unwrap();
     let prep = prepare(&img.view().unwrap(), Planes::Gray, 1600, 32).unwrap();
     let b = xf.backbone(&prep).unwrap();
     for (i, k) in f.keypoints.iter().enumerate() {
@@ -79,15 +80,28 @@ fn features_superpoint_contract_extractor() {
     common::run_python(GEN, &[src.to_str().unwrap(), rn.to_str().unwrap(), "64", "1"]);
     let err = OnnxExtractor::new(&rn, 1600, 1024, 1).unwrap_err();
     assert!(err.to_string().contains("`keypoints`") && err.to_string().contains("desc"), "{err}");
-    std::fs::write(d.join("renamed.onnx.manifest"), "# SuperPoint-like\nkeypoints = kp\nscores = sc\ndescriptors = desc\n").unwrap();
+    std::fs::write(
+        d.join("renamed.onnx.manifest"),
+        "# SuperPoint-like\nkeypoints = kp\nscores = sc\ndescriptors = desc\n",
+    )
+    .unwrap();
     let mut ex = OnnxExtractor::new(&rn, 1600, 1024, 1).unwrap();
     let g = ex.extract(&img.view().unwrap()).unwrap();
     assert_eq!(g.len(), 64);
     assert_eq!(&g.keypoints[..10], &f.keypoints[..10]);
     // a non-640×480 image is resized to the fixed model size, keypoints come back in its pixels
     let small = renderloc::features::image::OwnedImage {
-        data: img.data.chunks_exact(3).step_by(2).flat_map(|p| [p[0], p[1], p[2]]).collect::<Vec<u8>>()
-            .chunks_exact(320 * 3).step_by(2).flatten().copied().collect(),
+        data: img
+            .data
+            .chunks_exact(3)
+            .step_by(2)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect::<Vec<u8>>()
+            .chunks_exact(320 * 3)
+            .step_by(2)
+            .flatten()
+            .copied()
+            .collect(),
         width: 320,
         height: 240,
         format: img.format,

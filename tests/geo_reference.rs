@@ -5,7 +5,7 @@
 mod common;
 
 use nalgebra::Vector3;
-use renderloc::geo::{geodetic_to_ecef, Crs, Ellipsoid, Geodetic, LocalEnu};
+use renderloc::geo::{geodetic_to_ecef, prior_pose, Crs, Ellipsoid, Geodetic, LocalEnu, PriorKind, SensorPrior};
 use std::fmt::Write as _;
 
 /// SplitMix64 → uniform [0, 1).
@@ -33,15 +33,17 @@ for line in open(sys.argv[1]):
     if t[0] == 'F':
         code, lat, lon = int(t[1]), float(t[2]), float(t[3])
         if code not in tf:
-            tf[code] = pyproj.Transformer.from_crs(4326 if code > 32000 else 4490, code, always_xy=True)
-            pj[code] = pyproj.Proj(pyproj.CRS.from_epsg(code))
+            c = pyproj.CRS.from_epsg(code)
+            tf[code] = pyproj.Transformer.from_crs(c.geodetic_crs, c, always_xy=True)
+            pj[code] = pyproj.Proj(c)
         e, n = tf[code].transform(lon, lat)
         f = pj[code].get_factors(lon, lat)
         out.append('%r %r %r %r' % (e, n, f.meridian_convergence, f.meridional_scale))
     elif t[0] == 'I':
         code, e, n = int(t[1]), float(t[2]), float(t[3])
         if code not in ti:
-            ti[code] = pyproj.Transformer.from_crs(code, 4326 if code > 32000 else 4490, always_xy=True)
+            c = pyproj.CRS.from_epsg(code)
+            ti[code] = pyproj.Transformer.from_crs(c, c.geodetic_crs, always_xy=True)
         lon, lat = ti[code].transform(e, n)
         out.append('%r %r' % (lat, lon))
     elif t[0] == 'C':
@@ -56,6 +58,14 @@ for line in open(sys.argv[1]):
             '+step +proj=cart +ellps=WGS84 +step +proj=topocentric +ellps=WGS84 '
             '+lat_0=%r +lon_0=%r +h_0=%r' % (lat0, lon0, h0))
         out.append('%r %r %r' % p.transform(lat, lon, h))
+    elif t[0] == 'P':
+        code, lat, lon, az, dist = int(t[1]), float(t[2]), float(t[3]), float(t[4]), float(t[5])
+        c = pyproj.CRS.from_epsg(code)
+        lon2, lat2, _ = c.get_geod().fwd(lon, lat, az, dist)
+        tr = pyproj.Transformer.from_crs(c.geodetic_crs, c, always_xy=True)
+        e1, n1 = tr.transform(lon, lat)
+        e2, n2 = tr.transform(lon2, lat2)
+        out.append('%r %r %r %r' % (e1, n1, e2, n2))
 print('\n'.join(out))
 "#;
 
@@ -85,6 +95,7 @@ const ZONES: &[(u32, f64, f64, (f64, f64))] = &[
     (4527, 117.0, 1.5, (18.0, 54.0)), // 3° zone 39 with the zone number in the false easting
     (4499, 123.0, 3.0, (18.0, 54.0)), // 6° zone 21
     (4508, 111.0, 3.0, (18.0, 54.0)), // 6° CM 111E
+    (25832, 9.0, 3.0, (35.0, 72.0)),  // ETRS89 / UTM 32N (GRS80)
 ];
 
 const N_PER_ZONE: usize = 150;
@@ -246,4 +257,61 @@ fn ecef_and_enu_match_proj() {
         pts.len(),
         enu_pts.len()
     );
+}
+
+/// A prior's heading is relative to true north: in the grid, the camera must look along the
+/// projected geodesic that PROJ traces from the camera along that azimuth (so the meridian
+/// convergence, up to several degrees at zone edges, is corrected).
+#[test]
+fn prior_heading_follows_true_north_in_the_grid() {
+    let mut rng = Rng(4242);
+    let mut req = String::new();
+    let mut cases = Vec::new();
+    for &(code, cm, half, lat) in ZONES {
+        for _ in 0..10 {
+            let (la, lo) = (
+                rng.range(lat.0, lat.1.min(70.0)),
+                wrap(cm + rng.range(-half - 0.5, half + 0.5)),
+            );
+            let heading = rng.range(-180.0, 180.0);
+            writeln!(req, "P {code} {la:?} {lo:?} {heading:?} 10.0").unwrap();
+            cases.push((code, la, lo, heading));
+        }
+    }
+    let refs = run_reference(&req, "prior-heading");
+    let (mut max_err, mut max_conv) = (0.0f64, 0.0f64);
+    for ((code, la, lo, heading), r) in cases.iter().zip(&refs) {
+        let crs = Crs::from_epsg(*code).unwrap();
+        let origin = Vector3::new(r[0].round(), r[1].round(), 0.0);
+        let sensor = SensorPrior {
+            latitude_deg: *la,
+            longitude_deg: *lo,
+            altitude_m: Some(100.0),
+            heading_deg: *heading,
+            pitch_deg: Some(0.0),
+            ..Default::default()
+        };
+        let never = |_: f64, _: f64| -> renderloc::Result<Option<f64>> { Ok(None) };
+        let pose = prior_pose(&sensor, &crs, origin, PriorKind::Uav, &never).unwrap();
+        let c = pose.center() + origin;
+        assert!(
+            (c.x - r[0]).hypot(c.y - r[1]) < 1e-3,
+            "EPSG:{code} centre {c:?} vs {r:?}"
+        );
+        let f = pose.forward();
+        assert!(f.z.abs() < 1e-9);
+        let ours = f.x.atan2(f.y).to_degrees();
+        let proj = (r[2] - r[0]).atan2(r[3] - r[1]).to_degrees();
+        let mut d = ours - proj;
+        d -= 360.0 * (d / 360.0).round();
+        assert!(
+            d.abs() < 1e-4,
+            "EPSG:{code} at {la},{lo} heading {heading}: grid bearing {ours} vs PROJ {proj}"
+        );
+        max_err = max_err.max(d.abs());
+        let mut conv = heading - proj;
+        conv -= 360.0 * (conv / 360.0).round();
+        max_conv = max_conv.max(conv.abs());
+    }
+    eprintln!("prior grid bearing vs PROJ: max error {max_err:.3e}° (convergence corrected up to {max_conv:.3}°)");
 }

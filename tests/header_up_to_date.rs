@@ -7,9 +7,10 @@ use std::path::PathBuf;
 fn generate() -> String {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let config = cbindgen::Config::from_file(root.join("cbindgen.toml")).expect("cbindgen.toml");
-    let bindings = cbindgen::Builder::new()
-        .with_crate(&root)
-        .with_config(config)
+    // Only the C ABI module: the rest of the crate has public constants that are not C API.
+    let mut builder = cbindgen::Builder::new().with_config(config);
+    builder = builder.with_src(root.join("src/ffi/mod.rs"));
+    let bindings = builder
         .generate()
         .expect("cbindgen generates the header");
     let mut out = Vec::new();

@@ -7,7 +7,9 @@ mod common;
 use std::path::Path;
 
 use nalgebra::Vector3;
-use renderloc::mesh::{self, Georef, LoadOptions, Material, Mesh, ObjWriteOptions, TextureFormat, TextureImage};
+use renderloc::mesh::{
+    self, Georef, LoadOptions, Material, Mesh, ObjWriteOptions, TextureFormat, TextureImage,
+};
 use renderloc::Error;
 
 /// Deterministic pseudo-random numbers (SplitMix64).
@@ -30,10 +32,19 @@ fn texture(name: &str, w: u32, h: u32, seed: u64) -> TextureImage {
     let mut rgb = Vec::with_capacity((w * h * 3) as usize);
     for y in 0..h {
         for x in 0..w {
-            rgb.extend_from_slice(&[(x * 255 / w) as u8, (y * 255 / h) as u8, (seed * 37 % 256) as u8]);
+            rgb.extend_from_slice(&[
+                (x * 255 / w) as u8,
+                (y * 255 / h) as u8,
+                (seed * 37 % 256) as u8,
+            ]);
         }
     }
-    TextureImage { name: name.into(), width: w, height: h, rgb }
+    TextureImage {
+        name: name.into(),
+        width: w,
+        height: h,
+        rgb,
+    }
 }
 
 /// An `n`×`n` height-field grid (2 n² triangles) of `size_m` metres with per-vertex UVs; the left
@@ -48,14 +59,21 @@ fn grid(n: usize, size_m: f64, seed: u64) -> Mesh {
             let z = 3.0 * (x * 0.05).sin() + 0.5 * r.f();
             m.positions.push([x as f32, y as f32, z as f32]);
             m.texcoords.push([i as f32 / n as f32, j as f32 / n as f32]);
-            m.colors.push([(r.next() & 0xff) as u8, (r.next() & 0xff) as u8, (r.next() & 0xff) as u8]);
+            m.colors.push([
+                (r.next() & 0xff) as u8,
+                (r.next() & 0xff) as u8,
+                (r.next() & 0xff) as u8,
+            ]);
         }
     }
     let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
     for j in 0..n {
         for i in 0..n {
             let mat = u16::from(i >= n / 2);
-            for t in [[id(i, j), id(i + 1, j), id(i + 1, j + 1)], [id(i, j), id(i + 1, j + 1), id(i, j + 1)]] {
+            for t in [
+                [id(i, j), id(i + 1, j), id(i + 1, j + 1)],
+                [id(i, j), id(i + 1, j + 1), id(i, j + 1)],
+            ] {
                 m.triangles.push(t);
                 m.tri_texcoords.push(t);
                 m.tri_material.push(mat);
@@ -64,8 +82,16 @@ fn grid(n: usize, size_m: f64, seed: u64) -> Mesh {
     }
     m.textures = vec![texture("a", 16, 8, seed + 1), texture("b", 8, 12, seed + 2)];
     m.materials = vec![
-        Material { name: "left".into(), diffuse: [200, 10, 10], texture: Some(0) },
-        Material { name: "right".into(), diffuse: [10, 200, 10], texture: Some(1) },
+        Material {
+            name: "left".into(),
+            diffuse: [200, 10, 10],
+            texture: Some(0),
+        },
+        Material {
+            name: "right".into(),
+            diffuse: [10, 200, 10],
+            texture: Some(1),
+        },
     ];
     m
 }
@@ -76,7 +102,9 @@ fn world(m: &Mesh, i: usize) -> Vector3<f64> {
 
 fn max_world_diff(a: &Mesh, b: &Mesh, shift: Vector3<f64>) -> f64 {
     assert_eq!(a.positions.len(), b.positions.len());
-    (0..a.positions.len()).map(|i| (world(a, i) - world(b, i) - shift).amax()).fold(0.0, f64::max)
+    (0..a.positions.len())
+        .map(|i| (world(a, i) - world(b, i) - shift).amax())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -84,7 +112,11 @@ fn obj_round_trip_two_materials_png_and_jpeg() {
     let src = grid(10, 20.0, 1);
     for (fmt, tol) in [(TextureFormat::Png, 0i32), (TextureFormat::Jpeg, 8)] {
         let d = common::scratch(&format!("obj-rt-{fmt:?}"));
-        let opts = ObjWriteOptions { texture_format: fmt, jpeg_quality: 95, ..Default::default() };
+        let opts = ObjWriteOptions {
+            texture_format: fmt,
+            jpeg_quality: 95,
+            ..Default::default()
+        };
         mesh::write_obj(&src, &d, "scene", &opts).unwrap();
         let m = mesh::load(&d.join("scene.obj"), &LoadOptions::default()).unwrap();
         assert_eq!(m.positions, src.positions, "positions round-trip exactly");
@@ -107,15 +139,23 @@ fn obj_round_trip_two_materials_png_and_jpeg() {
             if tol == 0 {
                 assert_eq!(t.rgb, s.rgb, "PNG is lossless");
             } else {
-                let mean: f64 =
-                    t.rgb.iter().zip(&s.rgb).map(|(&a, &b)| (a as f64 - b as f64).abs()).sum::<f64>() / t.rgb.len() as f64;
+                let mean: f64 = t
+                    .rgb
+                    .iter()
+                    .zip(&s.rgb)
+                    .map(|(&a, &b)| (a as f64 - b as f64).abs())
+                    .sum::<f64>()
+                    / t.rgb.len() as f64;
                 assert!(mean < tol as f64, "JPEG mean abs diff {mean}");
             }
         }
         assert!(m.stats.missing_textures.is_empty());
         assert_eq!(m.stats.files, 1);
         assert_eq!(m.origin, Vector3::zeros());
-        assert!(m.georef.is_none(), "no metadata.xml for an un-georeferenced mesh at the origin");
+        assert!(
+            m.georef.is_none(),
+            "no metadata.xml for an un-georeferenced mesh at the origin"
+        );
     }
 }
 
@@ -167,7 +207,12 @@ fn ply_variants() {
 property float red\nproperty float green\nproperty float blue\nproperty float u\nproperty float v\n\
 element face 1\nproperty list uchar uint vertex_index\nelement edge 1\nproperty int vertex1\nproperty int vertex2\nend_header\n",
     );
-    let vs = [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0]];
+    let vs = [
+        [0.0, 0.0, 1.0],
+        [1.0, 0.0, 1.0],
+        [1.0, 1.0, 1.0],
+        [0.0, 1.0, 1.0],
+    ];
     for (i, v) in vs.iter().enumerate() {
         for c in v {
             b.extend_from_slice(&(*c as f64).to_be_bytes());
@@ -193,7 +238,9 @@ element face 1\nproperty list uchar uint vertex_index\nelement edge 1\nproperty 
 
     // ASCII with MeshLab wedge texcoords + texnumber and two TextureFiles.
     for (i, n) in ["t0.png", "t1.png"].iter().enumerate() {
-        image::RgbImage::from_pixel(2, 2, image::Rgb([i as u8 * 100, 0, 0])).save(d.join(n)).unwrap();
+        image::RgbImage::from_pixel(2, 2, image::Rgb([i as u8 * 100, 0, 0]))
+            .save(d.join(n))
+            .unwrap();
     }
     let a = "ply\nformat ascii 1.0\ncomment TextureFile t0.png\ncomment TextureFile t1.png\nelement vertex 4\n\
 property float x\nproperty float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\n\
@@ -215,19 +262,39 @@ property list uchar float texcoord\nproperty int texnumber\nend_header\n0 0 0\n1
 fn obj_features() {
     let d = common::scratch("obj-features");
     std::fs::create_dir_all(d.join("mat/tex")).unwrap();
-    image::RgbImage::from_fn(4, 2, |x, y| image::Rgb([x as u8 * 50, y as u8 * 100, 7])).save(d.join("mat/tex/a.jpg")).unwrap();
-    std::fs::write(d.join("mat/m.mtl"), "newmtl A\nKd 1 1 1\nmap_Kd -s 1 1 1 tex/a.jpg\nnewmtl B\nKd 0 0 1\n").unwrap();
+    image::RgbImage::from_fn(4, 2, |x, y| image::Rgb([x as u8 * 50, y as u8 * 100, 7]))
+        .save(d.join("mat/tex/a.jpg"))
+        .unwrap();
+    std::fs::write(
+        d.join("mat/m.mtl"),
+        "newmtl A\nKd 1 1 1\nmap_Kd -s 1 1 1 tex/a.jpg\nnewmtl B\nKd 0 0 1\n",
+    )
+    .unwrap();
     let obj = "mtllib mat/m.mtl\no thing\nv 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 1 1 0 0 0 1\nv 0 1 0 1 1 1\nvn 0 0 1\n\
 vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl A\nf 1/1 2/2 3/3 4/4\nusemtl B\nf -4//1 -2//1 -1//1\nusemtl C\nf 1 2 4\n";
     std::fs::write(d.join("a.obj"), obj).unwrap();
     let m = mesh::load(&d.join("a.obj"), &LoadOptions::default()).unwrap();
-    assert_eq!(m.triangles, vec![[0, 1, 2], [0, 2, 3], [0, 2, 3], [0, 1, 3]]);
-    assert_eq!(m.colors, vec![[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255]]);
+    assert_eq!(
+        m.triangles,
+        vec![[0, 1, 2], [0, 2, 3], [0, 2, 3], [0, 1, 3]]
+    );
+    assert_eq!(
+        m.colors,
+        vec![[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255]]
+    );
     assert_eq!(m.tri_texcoords.len(), 4);
     assert_eq!(&m.tri_texcoords[..2], &[[0, 1, 2], [0, 2, 3]]);
     let dummy = m.tri_texcoords[2][0] as usize;
-    assert_eq!(m.texcoords[dummy], [0.0, 0.0], "untextured faces share a (0,0) texcoord");
-    let names: Vec<&str> = m.tri_material.iter().map(|&k| m.materials[k as usize].name.as_str()).collect();
+    assert_eq!(
+        m.texcoords[dummy],
+        [0.0, 0.0],
+        "untextured faces share a (0,0) texcoord"
+    );
+    let names: Vec<&str> = m
+        .tri_material
+        .iter()
+        .map(|&k| m.materials[k as usize].name.as_str())
+        .collect();
     assert_eq!(names, ["A", "A", "B", "C"]);
     assert_eq!(m.materials[m.tri_material[2] as usize].diffuse, [0, 0, 255]);
     let t = &m.textures[m.materials[m.tri_material[0] as usize].texture.unwrap()];
@@ -246,10 +313,26 @@ fn write_tiles(root: &Path, srs_origin: [f64; 3]) -> Vec<Mesh> {
         }
         let name = format!("Tile_+{:03}_+{:03}", k / 2, k % 2);
         let dir = root.join("Data").join(&name);
-        mesh::write_obj(&t, &dir, &name, &ObjWriteOptions { texture_format: TextureFormat::Jpeg, ..Default::default() }).unwrap();
+        mesh::write_obj(
+            &t,
+            &dir,
+            &name,
+            &ObjWriteOptions {
+                texture_format: TextureFormat::Jpeg,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         tiles.push(t);
     }
-    mesh::write_metadata_xml(&root.join("metadata.xml"), &Georef { srs: "EPSG:32650".into(), srs_origin }).unwrap();
+    mesh::write_metadata_xml(
+        &root.join("metadata.xml"),
+        &Georef {
+            srs: "EPSG:32650".into(),
+            srs_origin,
+        },
+    )
+    .unwrap();
     tiles
 }
 
@@ -261,8 +344,14 @@ fn tiled_folder_loads_as_one_map() {
     for path in [root.clone(), root.join("Data")] {
         let m = mesh::load(&path, &LoadOptions::default()).unwrap();
         assert_eq!(m.stats.files, 4);
-        assert_eq!(m.positions.len(), tiles.iter().map(|t| t.positions.len()).sum::<usize>());
-        assert_eq!(m.triangles.len(), tiles.iter().map(|t| t.triangles.len()).sum::<usize>());
+        assert_eq!(
+            m.positions.len(),
+            tiles.iter().map(|t| t.positions.len()).sum::<usize>()
+        );
+        assert_eq!(
+            m.triangles.len(),
+            tiles.iter().map(|t| t.triangles.len()).sum::<usize>()
+        );
         assert_eq!(m.materials.len(), 8);
         assert_eq!(m.textures.len(), 8);
         assert_eq!(m.georef.as_ref().unwrap().srs, "EPSG:32650");
@@ -279,15 +368,57 @@ fn tiled_folder_loads_as_one_map() {
             off += t.positions.len();
         }
         assert!(worst <= 1e-3, "tiled world vertices off by {worst} m");
-        assert!(m.origin.x > 499_999.0 && m.origin.y > 3_399_999.0, "origin near the map: {:?}", m.origin);
+        assert!(
+            m.origin.x > 499_999.0 && m.origin.y > 3_399_999.0,
+            "origin near the map: {:?}",
+            m.origin
+        );
         let (lo, hi) = m.bounds().unwrap();
         assert!((hi - lo).amax() < 30.0);
         // Material/texture of a tile-2 triangle is tile 2's own.
         let t2 = tiles[0].triangles.len() + tiles[1].triangles.len();
         assert_eq!(m.tri_material[t2] as usize, 4);
     }
+    // A folder with a single PLY (no OBJ) loads that PLY.
+    let single = root.join("single");
+    std::fs::create_dir_all(single.join("sub")).unwrap();
+    mesh::write_ply(&tiles[0], &single.join("sub/only.ply"), true).unwrap();
+    let m = mesh::load(&single, &LoadOptions::default()).unwrap();
+    assert_eq!(
+        (m.stats.files, m.triangles.len()),
+        (1, tiles[0].triangles.len())
+    );
+    assert!(m.georef.is_none());
+    // Mixed tiles: an untextured PLY, then one with per-vertex UVs; the first gets the shared
+    // (0, 0) texcoord, the second keeps its own.
+    let mixed = root.join("mixed");
+    std::fs::create_dir_all(&mixed).unwrap();
+    let mut plain = tiles[1].clone();
+    plain.texcoords.clear();
+    plain.tri_texcoords.clear();
+    mesh::write_ply(&plain, &mixed.join("a.ply"), false).unwrap();
+    mesh::write_ply(&tiles[0], &mixed.join("b.ply"), true).unwrap();
+    let m = mesh::load(&mixed, &LoadOptions::default()).unwrap();
+    let na = plain.triangles.len();
+    assert_eq!(m.tri_texcoords.len(), m.triangles.len());
+    assert!(m.tri_texcoords[..na]
+        .iter()
+        .all(|t| m.texcoords[t[0] as usize] == [0.0, 0.0]));
+    for (k, t) in m.tri_texcoords[na..].iter().enumerate() {
+        let src = tiles[0].tri_texcoords[k];
+        for c in 0..3 {
+            assert_eq!(
+                m.texcoords[t[c] as usize],
+                tiles[0].texcoords[src[c] as usize]
+            );
+        }
+    }
     // A single tile file finds the metadata.xml at the export root.
-    let one = mesh::load(&root.join("Data/Tile_+001_+001/Tile_+001_+001.obj"), &LoadOptions::default()).unwrap();
+    let one = mesh::load(
+        &root.join("Data/Tile_+001_+001/Tile_+001_+001.obj"),
+        &LoadOptions::default(),
+    )
+    .unwrap();
     assert_eq!(one.georef.as_ref().unwrap().srs_origin, s);
 }
 
@@ -298,26 +429,51 @@ fn georeferenced_offset_matches_unoffset_scene() {
     let s = Vector3::new(500000.0, 3400000.0, 50.0);
     let base = grid(20, 300.0, 3);
     let d = common::scratch("georef");
-    mesh::write_obj(&base, &d.join("plain"), "scene", &ObjWriteOptions::default()).unwrap();
+    mesh::write_obj(
+        &base,
+        &d.join("plain"),
+        "scene",
+        &ObjWriteOptions::default(),
+    )
+    .unwrap();
     let plain = mesh::load(&d.join("plain/scene.obj"), &LoadOptions::default()).unwrap();
     assert_eq!(plain.origin, Vector3::zeros());
 
     let mut off = base.clone();
     off.origin = s;
-    off.georef = Some(Georef { srs: "EPSG:32650".into(), srs_origin: [s.x, s.y, s.z] });
+    off.georef = Some(Georef {
+        srs: "EPSG:32650".into(),
+        srs_origin: [s.x, s.y, s.z],
+    });
     mesh::write_obj(&off, &d.join("rel"), "scene", &ObjWriteOptions::default()).unwrap();
     assert!(d.join("rel/metadata.xml").is_file());
-    mesh::write_obj(&off, &d.join("abs"), "scene", &ObjWriteOptions { world_coords: true, ..Default::default() }).unwrap();
+    mesh::write_obj(
+        &off,
+        &d.join("abs"),
+        "scene",
+        &ObjWriteOptions {
+            world_coords: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert!(!d.join("abs/metadata.xml").exists());
     mesh::write_ply(&off, &d.join("abs.ply"), true).unwrap();
     for p in ["rel/scene.obj", "abs/scene.obj", "abs.ply"] {
         let m = mesh::load(&d.join(p), &LoadOptions::default()).unwrap();
         let diff = max_world_diff(&m, &plain, s);
         assert!(diff <= 1e-3, "{p}: world vertices differ by {diff} m");
-        assert!(m.origin.amax() > 1e5, "{p}: origin {:?} must absorb the offset", m.origin);
+        assert!(
+            m.origin.amax() > 1e5,
+            "{p}: origin {:?} must absorb the offset",
+            m.origin
+        );
         let (lo, hi) = m.bounds().unwrap();
         let c = (lo + hi) / 2.0 - m.origin;
-        assert!(c.amax() <= 1.0, "{p}: origin is the rounded bbox centre (centre offset {c:?})");
+        assert!(
+            c.amax() <= 1.0,
+            "{p}: origin is the rounded bbox centre (centre offset {c:?})"
+        );
         // Surface heights in the CRS agree.
         assert!((hi.z - s.z - plain.bounds().unwrap().1.z).abs() <= 1e-3);
     }
@@ -332,7 +488,10 @@ fn fountain_mesh_loads() {
     let m = mesh::load(&p, &LoadOptions::default()).unwrap();
     let dt = t0.elapsed();
     assert_eq!(m.positions.len(), 278880);
-    assert_eq!(m.triangles.len() + m.stats.degenerate_triangles_skipped, 557035);
+    assert_eq!(
+        m.triangles.len() + m.stats.degenerate_triangles_skipped,
+        557035
+    );
     assert_eq!(m.colors.len(), 278880);
     assert!(m.colors.iter().any(|c| c != &m.colors[0]), "colours vary");
     assert_eq!(m.origin, Vector3::zeros());
@@ -377,7 +536,11 @@ fn large_mesh_bytes_per_triangle() {
 
 fn err_of(path: &Path, opts: &LoadOptions) -> Error {
     match mesh::load(path, opts) {
-        Ok(m) => panic!("{} loaded ({} triangles) but should fail", path.display(), m.triangles.len()),
+        Ok(m) => panic!(
+            "{} loaded ({} triangles) but should fail",
+            path.display(),
+            m.triangles.len()
+        ),
         Err(e) => e,
     }
 }
@@ -394,29 +557,67 @@ const QUAD: &str = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n";
 fn missing_texture_falls_back_or_fails_when_strict() {
     let d = common::scratch("missing-tex");
     write(&d, "m.mtl", "newmtl A\nKd 0.5 0.25 1\nmap_Kd gone.jpg\n");
-    let p = write(&d, "a.obj", &format!("mtllib m.mtl\n{QUAD}vt 0 0\nusemtl A\nf 1/1 2/1 3/1\n"));
+    let p = write(
+        &d,
+        "a.obj",
+        &format!("mtllib m.mtl\n{QUAD}vt 0 0\nusemtl A\nf 1/1 2/1 3/1\n"),
+    );
     let m = mesh::load(&p, &LoadOptions::default()).unwrap();
     assert_eq!(m.materials[0].texture, None);
-    assert_eq!(m.materials[0].diffuse, [128, 64, 255], "fallback = diffuse colour");
+    assert_eq!(
+        m.materials[0].diffuse,
+        [128, 64, 255],
+        "fallback = diffuse colour"
+    );
     assert_eq!(m.stats.missing_textures.len(), 1);
     assert!(m.stats.missing_textures[0].ends_with("gone.jpg"));
-    let e = err_of(&p, &LoadOptions { strict_textures: true, ..Default::default() });
+    let e = err_of(
+        &p,
+        &LoadOptions {
+            strict_textures: true,
+            ..Default::default()
+        },
+    );
     assert!(e.to_string().contains("gone.jpg"), "{e}");
     // A corrupt texture is treated like a missing one.
     write(&d, "gone.jpg", "not a jpeg");
     let m = mesh::load(&p, &LoadOptions::default()).unwrap();
     assert!(m.textures.is_empty() && m.stats.missing_textures.len() == 1);
-    assert!(err_of(&p, &LoadOptions { strict_textures: true, ..Default::default() }).to_string().contains("gone.jpg"));
+    assert!(err_of(
+        &p,
+        &LoadOptions {
+            strict_textures: true,
+            ..Default::default()
+        }
+    )
+    .to_string()
+    .contains("gone.jpg"));
     // A missing MTL too.
-    let p = write(&d, "b.obj", &format!("mtllib nope.mtl\n{QUAD}usemtl A\nf 1 2 3\n"));
+    let p = write(
+        &d,
+        "b.obj",
+        &format!("mtllib nope.mtl\n{QUAD}usemtl A\nf 1 2 3\n"),
+    );
     let m = mesh::load(&p, &LoadOptions::default()).unwrap();
     assert!(m.stats.missing_textures[0].ends_with("nope.mtl"));
-    assert!(err_of(&p, &LoadOptions { strict_textures: true, ..Default::default() }).to_string().contains("nope.mtl"));
+    assert!(err_of(
+        &p,
+        &LoadOptions {
+            strict_textures: true,
+            ..Default::default()
+        }
+    )
+    .to_string()
+    .contains("nope.mtl"));
 }
 
 fn assert_parse(e: Error, file: &str, line: usize, msg: &str) {
     match &e {
-        Error::Parse { path, line: l, msg: m } => {
+        Error::Parse {
+            path,
+            line: l,
+            msg: m,
+        } => {
             assert!(path.ends_with(file), "{e}");
             assert_eq!(*l, line, "{e}");
             assert!(m.contains(msg), "{e}");
@@ -440,9 +641,17 @@ fn malformed_obj_and_ply_name_file_and_line() {
     // ASCII PLY: line of the bad value.
     let hdr = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
 element face 1\nproperty list uchar int vertex_indices\nend_header\n";
-    let p = write(&d, "a.ply", &format!("{hdr}0 0 0\n1 0 oops\n0 1 0\n3 0 1 2\n"));
+    let p = write(
+        &d,
+        "a.ply",
+        &format!("{hdr}0 0 0\n1 0 oops\n0 1 0\n3 0 1 2\n"),
+    );
     assert_parse(err_of(&p, &o), "a.ply", 11, "element vertex #1");
-    let p = write(&d, "b.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty floot x\nend_header\n");
+    let p = write(
+        &d,
+        "b.ply",
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty floot x\nend_header\n",
+    );
     assert_parse(err_of(&p, &o), "b.ply", 4, "bad property type");
     let p = write(&d, "c.ply", "plx\n");
     assert_parse(err_of(&p, &o), "c.ply", 1, "not a PLY");
@@ -466,7 +675,12 @@ element face 2\nproperty list uchar int vertex_indices\nend_header\n"
     std::fs::write(d.join("t.ply"), &b).unwrap();
     let e = err_of(&d.join("t.ply"), &o);
     let off = hlen + 36 + 13 + 1 + 4;
-    assert_parse(e, "t.ply", 0, &format!("element face #1, byte offset {off}"));
+    assert_parse(
+        e,
+        "t.ply",
+        0,
+        &format!("element face #1, byte offset {off}"),
+    );
 }
 
 #[test]
@@ -479,7 +693,11 @@ fn nan_vertices_empty_meshes_and_bad_indices_fail() {
     assert_parse(err_of(&p, &o), "b.obj", 2, "not finite");
     let hdr = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
 element face 1\nproperty list uchar int vertex_indices\nend_header\n";
-    let p = write(&d, "a.ply", &format!("{hdr}0 0 0\n1 0 0\n0 nan 0\n3 0 1 2\n"));
+    let p = write(
+        &d,
+        "a.ply",
+        &format!("{hdr}0 0 0\n1 0 0\n0 nan 0\n3 0 1 2\n"),
+    );
     assert_parse(err_of(&p, &o), "a.ply", 12, "not finite");
     // Empty: no faces at all, only vertices, an empty file, an empty directory.
     let p = write(&d, "e.obj", QUAD);
@@ -488,7 +706,10 @@ element face 1\nproperty list uchar int vertex_indices\nend_header\n";
     assert_parse(err_of(&p, &o), "f.obj", 0, "no triangles");
     std::fs::create_dir_all(d.join("empty")).unwrap();
     assert!(matches!(err_of(&d.join("empty"), &o), Error::Parse { .. }));
-    assert!(matches!(err_of(&d.join("nothere.obj"), &o), Error::Io { .. }));
+    assert!(matches!(
+        err_of(&d.join("nothere.obj"), &o),
+        Error::Io { .. }
+    ));
     // Only degenerate faces → empty.
     let p = write(&d, "g.obj", &format!("{QUAD}f 1 1 2\n"));
     assert_parse(err_of(&p, &o), "g.obj", 0, "1 degenerate");
@@ -524,26 +745,109 @@ fn resource_limits_fail_fast_from_the_header() {
 element face 1000000000\nproperty list uchar int vertex_indices\nend_header\n";
     let p = write(&d, "huge.ply", hdr);
     let t0 = std::time::Instant::now();
-    assert!(matches!(err_of(&p, &LoadOptions { max_triangles: 100_000_000, ..Default::default() }), Error::ResourceLimit(_)));
-    assert!(matches!(err_of(&p, &LoadOptions::default()), Error::ResourceLimit(_)));
+    assert!(matches!(
+        err_of(
+            &p,
+            &LoadOptions {
+                max_triangles: 100_000_000,
+                ..Default::default()
+            }
+        ),
+        Error::ResourceLimit(_)
+    ));
+    assert!(matches!(
+        err_of(&p, &LoadOptions::default()),
+        Error::ResourceLimit(_)
+    ));
     // Within the caps but larger than the file: a parse error, still without allocating.
-    let p = write(&d, "big.ply", &hdr.replace("face 1000000000", "face 100000000"));
-    assert_parse(err_of(&p, &LoadOptions::default()), "big.ply", 9, "bytes of data");
+    let p = write(
+        &d,
+        "big.ply",
+        &hdr.replace("face 1000000000", "face 100000000"),
+    );
+    assert_parse(
+        err_of(&p, &LoadOptions::default()),
+        "big.ply",
+        9,
+        "bytes of data",
+    );
     assert!(t0.elapsed().as_secs_f64() < 1.0);
-    let p = write(&d, "v.ply", &hdr.replace("vertex 3", "vertex 4000000000").replace("face 1000000000", "face 1"));
-    assert!(matches!(err_of(&p, &LoadOptions::default()), Error::ResourceLimit(_)));
+    let p = write(
+        &d,
+        "v.ply",
+        &hdr.replace("vertex 3", "vertex 4000000000")
+            .replace("face 1000000000", "face 1"),
+    );
+    assert!(matches!(
+        err_of(&p, &LoadOptions::default()),
+        Error::ResourceLimit(_)
+    ));
     // OBJ: counted while streaming.
     let p = write(&d, "a.obj", &format!("{QUAD}f 1 2 3 4\nf 1 2 3\n"));
-    assert!(matches!(err_of(&p, &LoadOptions { max_triangles: 2, ..Default::default() }), Error::ResourceLimit(_)));
-    assert!(mesh::load(&p, &LoadOptions { max_triangles: 3, ..Default::default() }).is_ok());
-    assert!(matches!(err_of(&p, &LoadOptions { max_vertices: 3, ..Default::default() }), Error::ResourceLimit(_)));
+    assert!(matches!(
+        err_of(
+            &p,
+            &LoadOptions {
+                max_triangles: 2,
+                ..Default::default()
+            }
+        ),
+        Error::ResourceLimit(_)
+    ));
+    assert!(mesh::load(
+        &p,
+        &LoadOptions {
+            max_triangles: 3,
+            ..Default::default()
+        }
+    )
+    .is_ok());
+    assert!(matches!(
+        err_of(
+            &p,
+            &LoadOptions {
+                max_vertices: 3,
+                ..Default::default()
+            }
+        ),
+        Error::ResourceLimit(_)
+    ));
     // Texture bytes, from the image header.
     image::RgbImage::new(64, 64).save(d.join("t.png")).unwrap();
     write(&d, "m.mtl", "newmtl A\nmap_Kd t.png\n");
-    let p = write(&d, "b.obj", &format!("mtllib m.mtl\n{QUAD}vt 0 0\nusemtl A\nf 1/1 2/1 3/1\n"));
-    assert!(matches!(err_of(&p, &LoadOptions { max_texture_bytes: 64 * 64 * 3 - 1, ..Default::default() }), Error::ResourceLimit(_)));
-    assert_eq!(mesh::load(&p, &LoadOptions { max_texture_bytes: 64 * 64 * 3, ..Default::default() }).unwrap().texture_bytes(), 64 * 64 * 3);
-    assert!(LoadOptions { max_triangles: 0, ..Default::default() }.validate().is_err());
+    let p = write(
+        &d,
+        "b.obj",
+        &format!("mtllib m.mtl\n{QUAD}vt 0 0\nusemtl A\nf 1/1 2/1 3/1\n"),
+    );
+    assert!(matches!(
+        err_of(
+            &p,
+            &LoadOptions {
+                max_texture_bytes: 64 * 64 * 3 - 1,
+                ..Default::default()
+            }
+        ),
+        Error::ResourceLimit(_)
+    ));
+    assert_eq!(
+        mesh::load(
+            &p,
+            &LoadOptions {
+                max_texture_bytes: 64 * 64 * 3,
+                ..Default::default()
+            }
+        )
+        .unwrap()
+        .texture_bytes(),
+        64 * 64 * 3
+    );
+    assert!(LoadOptions {
+        max_triangles: 0,
+        ..Default::default()
+    }
+    .validate()
+    .is_err());
 }
 
 #[test]
@@ -551,12 +855,30 @@ fn writers_reject_inconsistent_meshes() {
     let d = common::scratch("write-bad");
     let mut m = grid(2, 1.0, 5);
     m.triangles[0][1] = 999;
-    assert!(matches!(mesh::write_obj(&m, &d, "x", &ObjWriteOptions::default()), Err(Error::InvalidArgument(_))));
-    assert!(matches!(mesh::write_ply(&m, &d.join("x.ply"), true), Err(Error::InvalidArgument(_))));
+    assert!(matches!(
+        mesh::write_obj(&m, &d, "x", &ObjWriteOptions::default()),
+        Err(Error::InvalidArgument(_))
+    ));
+    assert!(matches!(
+        mesh::write_ply(&m, &d.join("x.ply"), true),
+        Err(Error::InvalidArgument(_))
+    ));
     let mut m = grid(2, 1.0, 5);
     m.positions[0][0] = f32::NAN;
-    assert!(matches!(mesh::write_obj(&m, &d, "x", &ObjWriteOptions::default()), Err(Error::InvalidArgument(_))));
+    assert!(matches!(
+        mesh::write_obj(&m, &d, "x", &ObjWriteOptions::default()),
+        Err(Error::InvalidArgument(_))
+    ));
     let m = grid(2, 1.0, 5);
-    assert!(mesh::write_obj(&m, &d, "x", &ObjWriteOptions { jpeg_quality: 0, ..Default::default() }).is_err());
+    assert!(mesh::write_obj(
+        &m,
+        &d,
+        "x",
+        &ObjWriteOptions {
+            jpeg_quality: 0,
+            ..Default::default()
+        }
+    )
+    .is_err());
     assert!(mesh::write_obj(&m, &d, "a/b", &ObjWriteOptions::default()).is_err());
 }

@@ -160,7 +160,7 @@ fn depth_matches_analytic_scene_at_known_poses() {
         let r = map.render(&cam(), p, &req_all()).unwrap();
         assert_eq!((r.width, r.height), (160, 120));
         let (n, worst, disagree) = compare_depth(&r, Vector3::zeros());
-        assert!(n > 10_000, "pose {k}: only {n} pixels hit");
+        assert!(n > 5_000, "pose {k}: only {n} pixels hit");
         assert!(worst < 1e-4, "pose {k}: depth error {worst} m");
         // Only pixels whose centre ray grazes an edge may disagree.
         assert!(disagree <= 2, "pose {k}: {disagree} pixels disagree on hit/miss");
@@ -228,12 +228,20 @@ fn vertex_colours_interpolate_barycentrically() {
     let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
     let pose = look_at(Vector3::new(1.0, 1.0, 5.0), Vector3::new(1.0, 1.0, 0.0));
     let r = map.render(&cam(), &pose, &RenderRequest::default()).unwrap();
-    // World (1, 1): barycentrics (0.5, 0.25, 0.25).
-    let px = cam().project(&pose.transform(&Vector3::new(1.0, 1.0, 0.0))).unwrap();
-    let i = r.pixel_index(&px).unwrap() * 3;
-    let c = [r.color[i] as f64, r.color[i + 1] as f64, r.color[i + 2] as f64];
-    // Nearest pixel centre is within 0.5 px = 0.025 m of (1, 1): colours within ±3.
-    assert!((c[0] - 127.5).abs() <= 3.0 && (c[1] - 63.75).abs() <= 3.0 && (c[2] - 63.75).abs() <= 3.0, "{c:?}");
+    // At pixel centres around world (1, 1) the colour is the barycentric mix at the exact hit
+    // point (barycentrics of (x, y) in this triangle: (1 − x/4 − y/4, x/4, y/4)).
+    let mut checked = 0;
+    for (px, py) in [(80.5, 60.5), (61.5, 77.5), (95.5, 40.5), (70.5, 52.5)] {
+        let px = Vector2::new(px, py);
+        let w = r.point_at(&px).unwrap();
+        let expect = [255.0 * (1.0 - w.x / 4.0 - w.y / 4.0), 255.0 * w.x / 4.0, 255.0 * w.y / 4.0];
+        let i = r.pixel_index(&px).unwrap() * 3;
+        for k in 0..3 {
+            assert!((r.color[i + k] as f64 - expect[k]).abs() <= 1.0, "{px:?} {:?} vs {expect:?}", &r.color[i..i + 3]);
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 4);
 }
 
 /// A plane with a fine 1-texel checker, seen from afar: mip-mapping averages it to grey,

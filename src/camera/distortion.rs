@@ -109,10 +109,14 @@ impl Persp {
 
     /// Inverts the radial part only: the r in [0, r_max] with f(r) = rd.
     pub fn undistort_radius(&self, rd: f64, r_max: f64) -> Option<f64> {
-        solve_monotone(|r| {
-            let (f, df, _) = self.radial(r);
-            (f, df)
-        }, rd, r_max)
+        solve_monotone(
+            |r| {
+                let (f, df, _) = self.radial(r);
+                (f, df)
+            },
+            rd,
+            r_max,
+        )
     }
 }
 
@@ -129,7 +133,8 @@ impl Fisheye {
         let k = &self.k;
         let t2 = t * t;
         let poly = 1.0 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3])));
-        let dpoly = 1.0 + t2 * (3.0 * k[0] + t2 * (5.0 * k[1] + t2 * (7.0 * k[2] + t2 * 9.0 * k[3])));
+        let dpoly =
+            1.0 + t2 * (3.0 * k[0] + t2 * (5.0 * k[1] + t2 * (7.0 * k[2] + t2 * 9.0 * k[3])));
         (t * poly, dpoly)
     }
 
@@ -295,7 +300,10 @@ thread_local! {
 fn cached(fisheye: bool, coeffs: [f64; 8], compute: impl FnOnce() -> Valid) -> Valid {
     let hit = CACHE.with(|c| {
         let c = c.borrow();
-        c.0.iter().flatten().find(|e| e.fisheye == fisheye && e.coeffs == coeffs).map(|e| e.valid)
+        c.0.iter()
+            .flatten()
+            .find(|e| e.fisheye == fisheye && e.coeffs == coeffs)
+            .map(|e| e.valid)
     });
     if let Some(v) = hit {
         return v;
@@ -304,7 +312,11 @@ fn cached(fisheye: bool, coeffs: [f64; 8], compute: impl FnOnce() -> Valid) -> V
     CACHE.with(|c| {
         let mut c = c.borrow_mut();
         let slot = c.1;
-        c.0[slot] = Some(CacheEntry { fisheye, coeffs, valid });
+        c.0[slot] = Some(CacheEntry {
+            fisheye,
+            coeffs,
+            valid,
+        });
         c.1 = (slot + 1) % CACHE_SIZE;
     });
     valid
@@ -316,7 +328,10 @@ pub(crate) fn valid_persp(d: &Persp) -> Valid {
     let key = [k[0], k[1], k[2], k[3], k[4], k[5], d.p1, d.p2];
     cached(false, key, || {
         let (a, b) = d.compute_valid();
-        Valid { max_undistorted: a, max_distorted: b }
+        Valid {
+            max_undistorted: a,
+            max_distorted: b,
+        }
     })
 }
 
@@ -326,6 +341,9 @@ pub(crate) fn valid_fisheye(d: &Fisheye) -> Valid {
     let key = [k[0], k[1], k[2], k[3], 0.0, 0.0, 0.0, 0.0];
     cached(true, key, || {
         let (a, b) = d.compute_valid();
-        Valid { max_undistorted: a, max_distorted: b }
+        Valid {
+            max_undistorted: a,
+            max_distorted: b,
+        }
     })
 }

@@ -121,7 +121,9 @@ impl Camera {
     /// Validated constructor: parameter count, finite values, positive focal lengths and size.
     pub fn new(model: CameraModel, width: u32, height: u32, params: Vec<f64>) -> Result<Self> {
         if width == 0 || height == 0 {
-            return Err(Error::invalid(format!("camera size {width}x{height} must be positive")));
+            return Err(Error::invalid(format!(
+                "camera size {width}x{height} must be positive"
+            )));
         }
         if params.len() != model.num_params() {
             return Err(Error::invalid(format!(
@@ -132,10 +134,17 @@ impl Camera {
             )));
         }
         crate::error::ensure_finite("camera parameters", &params)?;
-        let cam = Camera { model, width, height, params };
+        let cam = Camera {
+            model,
+            width,
+            height,
+            params,
+        };
         let (fx, fy) = cam.focal();
         if !(fx > 0.0 && fy > 0.0) {
-            return Err(Error::invalid(format!("focal length must be positive, got {fx}, {fy}")));
+            return Err(Error::invalid(format!(
+                "focal length must be positive, got {fx}, {fy}"
+            )));
         }
         Ok(cam)
     }
@@ -149,14 +158,23 @@ impl Camera {
     pub fn parse(s: &str) -> Result<Self> {
         let tok: Vec<&str> = s.split_whitespace().collect();
         if tok.len() < 3 {
-            return Err(Error::invalid(format!("camera {s:?}: expected \"MODEL W H params…\"")));
+            return Err(Error::invalid(format!(
+                "camera {s:?}: expected \"MODEL W H params…\""
+            )));
         }
         let model = CameraModel::from_name(tok[0])?;
-        let w: u32 = tok[1].parse().map_err(|_| Error::invalid(format!("camera width {:?}", tok[1])))?;
-        let h: u32 = tok[2].parse().map_err(|_| Error::invalid(format!("camera height {:?}", tok[2])))?;
+        let w: u32 = tok[1]
+            .parse()
+            .map_err(|_| Error::invalid(format!("camera width {:?}", tok[1])))?;
+        let h: u32 = tok[2]
+            .parse()
+            .map_err(|_| Error::invalid(format!("camera height {:?}", tok[2])))?;
         let mut params = Vec::with_capacity(tok.len() - 3);
         for p in &tok[3..] {
-            params.push(p.parse::<f64>().map_err(|_| Error::invalid(format!("camera parameter {p:?}")))?);
+            params.push(
+                p.parse::<f64>()
+                    .map_err(|_| Error::invalid(format!("camera parameter {p:?}")))?,
+            );
         }
         Camera::new(model, w, h, params)
     }
@@ -255,7 +273,10 @@ impl Camera {
     }
 
     /// [`Camera::project`] and the Jacobian d pixel / d p_cam (2×3).
-    pub fn project_with_jacobian(&self, p_cam: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+    pub fn project_with_jacobian(
+        &self,
+        p_cam: &Vector3<f64>,
+    ) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
         let i = self.intrinsics()?;
         let (x, y, z) = (p_cam.x, p_cam.y, p_cam.z);
         let (pd, j) = match i.lens {
@@ -297,7 +318,11 @@ impl Camera {
                     if !(z > 0.0) {
                         return None;
                     }
-                    let s = if rho == 0.0 { 1.0 / z } else { d.theta_d(theta).0 / rho };
+                    let s = if rho == 0.0 {
+                        1.0 / z
+                    } else {
+                        d.theta_d(theta).0 / rho
+                    };
                     let a = Matrix2x3::new(1.0 / z, 0.0, -x / (z * z), 0.0, 1.0 / z, -y / (z * z));
                     ((x * s, y * s), a)
                 } else {
@@ -389,7 +414,13 @@ impl Camera {
     pub fn valid_region(&self) -> ValidRegion {
         let lens = match self.intrinsics() {
             Some(i) => i.lens,
-            None => return ValidRegion { max_undistorted: 0.0, max_distorted: 0.0, max_angle_rad: 0.0 },
+            None => {
+                return ValidRegion {
+                    max_undistorted: 0.0,
+                    max_distorted: 0.0,
+                    max_angle_rad: 0.0,
+                }
+            }
         };
         match lens {
             Lens::Pinhole => ValidRegion {
@@ -428,7 +459,8 @@ impl Camera {
     /// Whether the model has a distortion that changes the projection: any non-zero
     /// coefficient, and always for OPENCV_FISHEYE (equidistant even with zero coefficients).
     pub fn has_distortion(&self) -> bool {
-        self.model == CameraModel::OpenCvFisheye || self.distortion_params().iter().any(|&k| k != 0.0)
+        self.model == CameraModel::OpenCvFisheye
+            || self.distortion_params().iter().any(|&k| k != 0.0)
     }
 
     /// Whether the camera projects exactly like a pinhole (no effective distortion).
@@ -467,9 +499,23 @@ impl Camera {
         let (fx, fy, cx, cy, lens) = match self.model {
             CameraModel::SimplePinhole => (p[0], p[0], p[1], p[2], Lens::Pinhole),
             CameraModel::Pinhole => (p[0], p[1], p[2], p[3], Lens::Pinhole),
-            CameraModel::SimpleRadial => (p[0], p[0], p[1], p[2], persp([p[3], z, z, z, z, z], z, z)),
-            CameraModel::Radial => (p[0], p[0], p[1], p[2], persp([p[3], p[4], z, z, z, z], z, z)),
-            CameraModel::OpenCv => (p[0], p[1], p[2], p[3], persp([p[4], p[5], z, z, z, z], p[6], p[7])),
+            CameraModel::SimpleRadial => {
+                (p[0], p[0], p[1], p[2], persp([p[3], z, z, z, z, z], z, z))
+            }
+            CameraModel::Radial => (
+                p[0],
+                p[0],
+                p[1],
+                p[2],
+                persp([p[3], p[4], z, z, z, z], z, z),
+            ),
+            CameraModel::OpenCv => (
+                p[0],
+                p[1],
+                p[2],
+                p[3],
+                persp([p[4], p[5], z, z, z, z], p[6], p[7]),
+            ),
             CameraModel::FullOpenCv => (
                 p[0],
                 p[1],
@@ -477,11 +523,23 @@ impl Camera {
                 p[3],
                 persp([p[4], p[5], p[8], p[9], p[10], p[11]], p[6], p[7]),
             ),
-            CameraModel::OpenCvFisheye => {
-                (p[0], p[1], p[2], p[3], Lens::Fisheye(Fisheye { k: [p[4], p[5], p[6], p[7]] }))
-            }
+            CameraModel::OpenCvFisheye => (
+                p[0],
+                p[1],
+                p[2],
+                p[3],
+                Lens::Fisheye(Fisheye {
+                    k: [p[4], p[5], p[6], p[7]],
+                }),
+            ),
         };
-        Some(Intrinsics { fx, fy, cx, cy, lens })
+        Some(Intrinsics {
+            fx,
+            fy,
+            cx,
+            cy,
+            lens,
+        })
     }
 
     /// The same camera for an image scaled by `s` (focal lengths and principal point scaled in

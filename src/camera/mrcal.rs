@@ -90,7 +90,9 @@ impl<'a> Parser<'a> {
         if depth > 64 {
             return Err(self.err("nesting too deep"));
         }
-        let c = self.peek().ok_or_else(|| self.err("unexpected end of file"))?;
+        let c = self
+            .peek()
+            .ok_or_else(|| self.err("unexpected end of file"))?;
         let line = self.line;
         let v = match c {
             b'{' => {
@@ -130,7 +132,11 @@ impl<'a> Parser<'a> {
                     match self.peek() {
                         Some(b',') => self.i += 1,
                         Some(x) if x == close => {}
-                        _ => return Err(self.err(format!("expected ',' or '{}' in list", close as char))),
+                        _ => {
+                            return Err(
+                                self.err(format!("expected ',' or '{}' in list", close as char))
+                            )
+                        }
                     }
                 }
                 Val::List(items)
@@ -162,12 +168,16 @@ impl<'a> Parser<'a> {
                         _ => out.push(x),
                     }
                 }
-                Val::Str(String::from_utf8(out).map_err(|_| Error::parse(self.path, line, "string is not UTF-8"))?)
+                Val::Str(
+                    String::from_utf8(out)
+                        .map_err(|_| Error::parse(self.path, line, "string is not UTF-8"))?,
+                )
             }
             _ => {
                 let start = self.i;
                 while self.i < self.s.len()
-                    && (self.s[self.i].is_ascii_alphanumeric() || matches!(self.s[self.i], b'.' | b'+' | b'-' | b'_'))
+                    && (self.s[self.i].is_ascii_alphanumeric()
+                        || matches!(self.s[self.i], b'.' | b'+' | b'-' | b'_'))
                 {
                     self.i += 1;
                 }
@@ -195,16 +205,29 @@ fn numbers(v: &Val, line: usize, path: &str, what: &str) -> Result<Vec<f64>> {
             .iter()
             .map(|(x, l)| match x {
                 Val::Num(n) => Ok(*n),
-                _ => Err(Error::parse(path, *l, format!("'{what}' must hold numbers"))),
+                _ => Err(Error::parse(
+                    path,
+                    *l,
+                    format!("'{what}' must hold numbers"),
+                )),
             })
             .collect(),
-        _ => Err(Error::parse(path, line, format!("'{what}' must be a list of numbers"))),
+        _ => Err(Error::parse(
+            path,
+            line,
+            format!("'{what}' must be a list of numbers"),
+        )),
     }
 }
 
 /// Parses the text of a `.cameramodel`; `path` labels errors.
 pub fn parse_mrcal(text: &str, path: &str) -> Result<MrcalModel> {
-    let mut p = Parser { s: text.as_bytes(), i: 0, line: 1, path };
+    let mut p = Parser {
+        s: text.as_bytes(),
+        i: 0,
+        line: 1,
+        path,
+    };
     let (root, _) = p.value(0)?;
     if p.peek().is_some() {
         return Err(p.err("trailing characters after the model dict"));
@@ -212,31 +235,55 @@ pub fn parse_mrcal(text: &str, path: &str) -> Result<MrcalModel> {
     let Val::Dict(items) = root else {
         return Err(Error::parse(path, 1, "a .cameramodel must be a dict"));
     };
-    let get = |k: &str| items.iter().find(|(key, _, _)| key == k).map(|(_, v, l)| (v, *l));
+    let get = |k: &str| {
+        items
+            .iter()
+            .find(|(key, _, _)| key == k)
+            .map(|(_, v, l)| (v, *l))
+    };
     let end = p.line;
-    let (lm, lm_line) = get("lensmodel").ok_or_else(|| Error::parse(path, end, "missing 'lensmodel'"))?;
+    let (lm, lm_line) =
+        get("lensmodel").ok_or_else(|| Error::parse(path, end, "missing 'lensmodel'"))?;
     let Val::Str(lensmodel) = lm else {
         return Err(Error::parse(path, lm_line, "'lensmodel' must be a string"));
     };
-    let (iv, il) = get("intrinsics").ok_or_else(|| Error::parse(path, end, "missing 'intrinsics'"))?;
+    let (iv, il) =
+        get("intrinsics").ok_or_else(|| Error::parse(path, end, "missing 'intrinsics'"))?;
     let intr = numbers(iv, il, path, "intrinsics")?;
-    let (sv, sl) = get("imagersize").ok_or_else(|| Error::parse(path, end, "missing 'imagersize'"))?;
+    let (sv, sl) =
+        get("imagersize").ok_or_else(|| Error::parse(path, end, "missing 'imagersize'"))?;
     let size = numbers(sv, sl, path, "imagersize")?;
-    if size.len() != 2 || size.iter().any(|&x| !(x >= 1.0 && x <= u32::MAX as f64 && x.fract() == 0.0)) {
-        return Err(Error::parse(path, sl, format!("'imagersize' must be two positive integers, got {size:?}")));
+    if size.len() != 2
+        || size
+            .iter()
+            .any(|&x| !(x >= 1.0 && x <= u32::MAX as f64 && x.fract() == 0.0))
+    {
+        return Err(Error::parse(
+            path,
+            sl,
+            format!("'imagersize' must be two positive integers, got {size:?}"),
+        ));
     }
     let ndist = match lensmodel.as_str() {
         "LENSMODEL_PINHOLE" => 0,
         "LENSMODEL_OPENCV4" => 4,
         "LENSMODEL_OPENCV5" => 5,
         "LENSMODEL_OPENCV8" => 8,
-        other => return Err(Error::Unsupported(format!("{path}:{lm_line}: mrcal lens model {other}"))),
+        other => {
+            return Err(Error::Unsupported(format!(
+                "{path}:{lm_line}: mrcal lens model {other}"
+            )))
+        }
     };
     if intr.len() != 4 + ndist {
         return Err(Error::parse(
             path,
             il,
-            format!("{lensmodel} takes {} intrinsics, got {}", 4 + ndist, intr.len()),
+            format!(
+                "{lensmodel} takes {} intrinsics, got {}",
+                4 + ndist,
+                intr.len()
+            ),
         ));
     }
     let k = Matrix3::new(intr[0], 0.0, intr[2], 0.0, intr[1], intr[3], 0.0, 0.0, 1.0);
@@ -246,7 +293,11 @@ pub fn parse_mrcal(text: &str, path: &str) -> Result<MrcalModel> {
     if let Some((ev, el)) = get("extrinsics") {
         let e = numbers(ev, el, path, "extrinsics")?;
         if e.len() != 6 {
-            return Err(Error::parse(path, el, format!("'extrinsics' must have 6 numbers, got {}", e.len())));
+            return Err(Error::parse(
+                path,
+                el,
+                format!("'extrinsics' must have 6 numbers, got {}", e.len()),
+            ));
         }
         rt_cam_ref.copy_from_slice(&e);
     }
@@ -257,15 +308,29 @@ pub fn parse_mrcal(text: &str, path: &str) -> Result<MrcalModel> {
             for (pv, pl) in pts {
                 let xy = numbers(pv, *pl, path, "valid_intrinsics_region")?;
                 if xy.len() != 2 {
-                    return Err(Error::parse(path, *pl, "valid_intrinsics_region points must be (x, y)"));
+                    return Err(Error::parse(
+                        path,
+                        *pl,
+                        "valid_intrinsics_region points must be (x, y)",
+                    ));
                 }
                 out.push([xy[0] + 0.5, xy[1] + 0.5]);
             }
             Some(out)
         }
-        Some((_, l)) => return Err(Error::parse(path, l, "'valid_intrinsics_region' must be a list of points")),
+        Some((_, l)) => {
+            return Err(Error::parse(
+                path,
+                l,
+                "'valid_intrinsics_region' must be a list of points",
+            ))
+        }
     };
-    Ok(MrcalModel { camera, rt_cam_ref, valid_intrinsics_region })
+    Ok(MrcalModel {
+        camera,
+        rt_cam_ref,
+        valid_intrinsics_region,
+    })
 }
 
 /// Reads a `.cameramodel` file.
@@ -283,7 +348,11 @@ fn list(v: &[f64]) -> String {
 impl MrcalModel {
     /// A model with identity extrinsics and no valid region.
     pub fn new(camera: Camera) -> Self {
-        MrcalModel { camera, rt_cam_ref: [0.0; 6], valid_intrinsics_region: None }
+        MrcalModel {
+            camera,
+            rt_cam_ref: [0.0; 6],
+            valid_intrinsics_region: None,
+        }
     }
 
     /// The `.cameramodel` text. The lens model is the smallest that holds the camera exactly:
@@ -298,7 +367,11 @@ impl MrcalModel {
             ));
         }
         if cam.params.len() != cam.model.num_params() {
-            return Err(Error::invalid(format!("{} camera with {} parameters", cam.model.name(), cam.params.len())));
+            return Err(Error::invalid(format!(
+                "{} camera with {} parameters",
+                cam.model.name(),
+                cam.params.len()
+            )));
         }
         let (k, mut d) = cam.to_opencv();
         let lensmodel = match d.len() {
@@ -317,14 +390,23 @@ impl MrcalModel {
         s.push_str("    # intrinsics are fx,fy,cx,cy,distortion0,distortion1,....\n");
         s.push_str(&format!("    'intrinsics': {},\n\n", list(&intr)));
         s.push_str("    # extrinsics are rt_fromref\n");
-        s.push_str(&format!("    'extrinsics': {},\n\n", list(&self.rt_cam_ref)));
-        s.push_str(&format!("    'imagersize': [ {}, {} ],\n", cam.width, cam.height));
+        s.push_str(&format!(
+            "    'extrinsics': {},\n\n",
+            list(&self.rt_cam_ref)
+        ));
+        s.push_str(&format!(
+            "    'imagersize': [ {}, {} ],\n",
+            cam.width, cam.height
+        ));
         if let Some(poly) = &self.valid_intrinsics_region {
             let pts: Vec<String> = poly
                 .iter()
                 .map(|p| format!("[ {:?}, {:?} ]", p[0] - 0.5, p[1] - 0.5))
                 .collect();
-            s.push_str(&format!("\n    'valid_intrinsics_region': [ {} ],\n", pts.join(", ")));
+            s.push_str(&format!(
+                "\n    'valid_intrinsics_region': [ {} ],\n",
+                pts.join(", ")
+            ));
         }
         s.push_str("}\n");
         Ok(s)
@@ -384,10 +466,16 @@ mod tests {
         let m = parse_mrcal(MRCAL_WRITTEN, "x.cameramodel").unwrap();
         assert_eq!(m.camera.model, CameraModel::FullOpenCv);
         assert_eq!(m.camera.params[..4], [1000.0, 1010.0, 640.5, 480.5]);
-        assert_eq!(m.camera.params[4..], [-0.1, 0.01, 0.001, -0.002, 0.003, 0.1, 0.02, 0.001]);
+        assert_eq!(
+            m.camera.params[4..],
+            [-0.1, 0.01, 0.001, -0.002, 0.003, 0.1, 0.02, 0.001]
+        );
         assert_eq!((m.camera.width, m.camera.height), (1280, 960));
         assert_eq!(m.rt_cam_ref, [0.1, 0.2, 0.3, 1.0, 2.0, 3.0]);
-        assert_eq!(m.valid_intrinsics_region.as_ref().unwrap()[1], [1279.5, 0.5]);
+        assert_eq!(
+            m.valid_intrinsics_region.as_ref().unwrap()[1],
+            [1279.5, 0.5]
+        );
         let back = parse_mrcal(&m.to_mrcal_string().unwrap(), "y").unwrap();
         assert_eq!(back, m);
     }
@@ -396,9 +484,18 @@ mod tests {
     fn writes_smallest_lens_model() {
         for (s, lm) in [
             ("PINHOLE 640 480 500 501 320 240", "LENSMODEL_PINHOLE"),
-            ("SIMPLE_RADIAL 640 480 500 320 240 -0.1", "LENSMODEL_OPENCV4"),
-            ("FULL_OPENCV 640 480 500 501 320 240 -0.1 0.01 0 0 0.001 0 0 0", "LENSMODEL_OPENCV5"),
-            ("FULL_OPENCV 640 480 500 501 320 240 -0.1 0.01 0 0 0.001 0.1 0 0", "LENSMODEL_OPENCV8"),
+            (
+                "SIMPLE_RADIAL 640 480 500 320 240 -0.1",
+                "LENSMODEL_OPENCV4",
+            ),
+            (
+                "FULL_OPENCV 640 480 500 501 320 240 -0.1 0.01 0 0 0.001 0 0 0",
+                "LENSMODEL_OPENCV5",
+            ),
+            (
+                "FULL_OPENCV 640 480 500 501 320 240 -0.1 0.01 0 0 0.001 0.1 0 0",
+                "LENSMODEL_OPENCV8",
+            ),
         ] {
             let c = Camera::parse(s).unwrap();
             let txt = c.to_mrcal_string().unwrap();
@@ -441,9 +538,18 @@ mod tests {
             "s",
         )
         .unwrap_err();
-        assert!(matches!(&e, Error::Unsupported(m) if m.contains("LENSMODEL_SPLINED_STEREOGRAPHIC")), "{e}");
-        let e = parse_mrcal("{'lensmodel': 'LENSMODEL_CAHVOR', 'intrinsics': [], 'imagersize': [9, 9]}", "s");
+        assert!(
+            matches!(&e, Error::Unsupported(m) if m.contains("LENSMODEL_SPLINED_STEREOGRAPHIC")),
+            "{e}"
+        );
+        let e = parse_mrcal(
+            "{'lensmodel': 'LENSMODEL_CAHVOR', 'intrinsics': [], 'imagersize': [9, 9]}",
+            "s",
+        );
         assert!(matches!(e, Err(Error::Unsupported(m)) if m.contains("LENSMODEL_CAHVOR")));
-        assert!(matches!(read_mrcal_file("/nonexistent/x.cameramodel"), Err(Error::Io { .. })));
+        assert!(matches!(
+            read_mrcal_file("/nonexistent/x.cameramodel"),
+            Err(Error::Io { .. })
+        ));
     }
 }

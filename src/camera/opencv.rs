@@ -14,7 +14,10 @@ use nalgebra::Matrix3;
 fn check_k(k: &Matrix3<f64>) -> Result<(f64, f64, f64, f64)> {
     ensure_finite("camera matrix", k.as_slice())?;
     if k[(0, 1)] != 0.0 {
-        return Err(Error::Unsupported(format!("camera matrix with skew {} (COLMAP models have none)", k[(0, 1)])));
+        return Err(Error::Unsupported(format!(
+            "camera matrix with skew {} (COLMAP models have none)",
+            k[(0, 1)]
+        )));
     }
     if k[(1, 0)] != 0.0 || k[(2, 0)] != 0.0 || k[(2, 1)] != 0.0 || (k[(2, 2)] - 1.0).abs() > 1e-12 {
         return Err(Error::invalid(format!(
@@ -54,7 +57,12 @@ impl Camera {
         if d.iter().all(|&c| c == 0.0) {
             Camera::new(CameraModel::Pinhole, width, height, vec![fx, fy, cx, cy])
         } else if d[4..].iter().all(|&c| c == 0.0) {
-            Camera::new(CameraModel::OpenCv, width, height, vec![fx, fy, cx, cy, d[0], d[1], d[2], d[3]])
+            Camera::new(
+                CameraModel::OpenCv,
+                width,
+                height,
+                vec![fx, fy, cx, cy, d[0], d[1], d[2], d[3]],
+            )
         } else {
             let mut p = vec![fx, fy, cx, cy];
             p.extend_from_slice(&d);
@@ -64,12 +72,29 @@ impl Camera {
 
     /// A camera from `cv2.fisheye`'s camera matrix and its 4 coefficients k1..k4
     /// (COLMAP's OPENCV_FISHEYE).
-    pub fn from_opencv_fisheye(k: &Matrix3<f64>, dist: &[f64], width: u32, height: u32) -> Result<Camera> {
+    pub fn from_opencv_fisheye(
+        k: &Matrix3<f64>,
+        dist: &[f64],
+        width: u32,
+        height: u32,
+    ) -> Result<Camera> {
         let (fx, fy, cx, cy) = check_k(k)?;
         if dist.len() != 4 {
-            return Err(Error::invalid(format!("cv2.fisheye takes 4 coefficients, got {}", dist.len())));
+            return Err(Error::invalid(format!(
+                "cv2.fisheye takes 4 coefficients, got {}",
+                dist.len()
+            )));
         }
-        let p = vec![fx, fy, cx + 0.5, cy + 0.5, dist[0], dist[1], dist[2], dist[3]];
+        let p = vec![
+            fx,
+            fy,
+            cx + 0.5,
+            cy + 0.5,
+            dist[0],
+            dist[1],
+            dist[2],
+            dist[3],
+        ];
         Camera::new(CameraModel::OpenCvFisheye, width, height, p)
     }
 
@@ -86,7 +111,12 @@ impl Camera {
             CameraModel::SimplePinhole | CameraModel::Pinhole => vec![],
             CameraModel::SimpleRadial => vec![d.first().copied().unwrap_or(0.0), 0.0, 0.0, 0.0],
             CameraModel::Radial => {
-                vec![d.first().copied().unwrap_or(0.0), d.get(1).copied().unwrap_or(0.0), 0.0, 0.0]
+                vec![
+                    d.first().copied().unwrap_or(0.0),
+                    d.get(1).copied().unwrap_or(0.0),
+                    0.0,
+                    0.0,
+                ]
             }
             _ => d.to_vec(),
         };
@@ -118,7 +148,10 @@ mod tests {
         assert_eq!(Camera::from_opencv(&k, &d14, 640, 480).unwrap(), c);
         assert_eq!(Camera::from_opencv(&k, &d14[..12], 640, 480).unwrap(), c);
         d14[9] = 1e-3;
-        assert!(matches!(Camera::from_opencv(&k, &d14, 640, 480), Err(Error::Unsupported(_))));
+        assert!(matches!(
+            Camera::from_opencv(&k, &d14, 640, 480),
+            Err(Error::Unsupported(_))
+        ));
         // Zero trailing terms reduce to the simpler model.
         let c = Camera::from_opencv(&k, &[0.0, 0.0, 0.0, 0.0, 0.0], 640, 480).unwrap();
         assert_eq!(c.model, CameraModel::Pinhole);
@@ -138,7 +171,10 @@ mod tests {
         assert!(Camera::from_opencv(&k, &[], 0, 480).is_err());
         let mut skew = k;
         skew[(0, 1)] = 1.0;
-        assert!(matches!(Camera::from_opencv(&skew, &[], 640, 480), Err(Error::Unsupported(_))));
+        assert!(matches!(
+            Camera::from_opencv(&skew, &[], 640, 480),
+            Err(Error::Unsupported(_))
+        ));
         let mut bad = k;
         bad[(2, 2)] = 2.0;
         assert!(Camera::from_opencv(&bad, &[], 640, 480).is_err());

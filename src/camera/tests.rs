@@ -18,6 +18,11 @@ impl Rng {
     }
 }
 
+/// Angle between two vectors, accurate near zero (acos is not).
+fn angle(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    a.cross(b).norm().atan2(a.dot(b))
+}
+
 /// One realistic camera of every model, plus strongly distorted ones.
 fn cameras() -> Vec<Camera> {
     let c = |s: &str| Camera::parse(s).unwrap();
@@ -42,14 +47,19 @@ fn sample_points(cam: &Camera, rng: &mut Rng, n: usize) -> Vec<Vector3<f64>> {
     let vr = cam.valid_region();
     let mut out = Vec::new();
     while out.len() < n {
-        let px = Vector2::new(rng.range(0.0, cam.width as f64), rng.range(0.0, cam.height as f64));
+        let px = Vector2::new(
+            rng.range(0.0, cam.width as f64),
+            rng.range(0.0, cam.height as f64),
+        );
         let (fx, fy) = cam.focal();
         let (cx, cy) = cam.principal_point();
         let rd = ((px.x - cx) / fx).hypot((px.y - cy) / fy);
         if rd > 0.95 * vr.max_distorted {
             continue;
         }
-        let b = cam.unproject(&px).expect("pixel inside valid region unprojects");
+        let b = cam
+            .unproject(&px)
+            .expect("pixel inside valid region unprojects");
         out.push(b * rng.range(0.5, 50.0));
     }
     out
@@ -60,12 +70,19 @@ fn project_unproject_round_trip_every_model() {
     let mut rng = Rng(7);
     for cam in cameras() {
         for p in sample_points(&cam, &mut rng, 300) {
-            let px = cam.project(&p).unwrap_or_else(|| panic!("{:?} {p:?}", cam.model));
+            let px = cam
+                .project(&p)
+                .unwrap_or_else(|| panic!("{:?} {p:?}", cam.model));
             let b = cam.unproject(&px).unwrap();
-            let ang = b.angle(&p);
+            let ang = angle(&b, &p);
             assert!(ang < 1e-11, "{} angle {ang}", cam.to_colmap_string());
             let px2 = cam.project(&b).unwrap();
-            assert!((px2 - px).norm() < 1e-8, "{} px {}", cam.to_colmap_string(), (px2 - px).norm());
+            assert!(
+                (px2 - px).norm() < 1e-8,
+                "{} px {}",
+                cam.to_colmap_string(),
+                (px2 - px).norm()
+            );
             if p.z > 0.0 {
                 let n = cam.unproject_normalized(&px).unwrap();
                 assert!((n - Vector2::new(p.x / p.z, p.y / p.z)).norm() < 1e-10 * (1.0 + n.norm()));
@@ -90,13 +107,19 @@ fn jacobian_matches_finite_differences() {
                 let d = (cam.project(&a).unwrap() - cam.project(&b).unwrap()) / (2.0 * h);
                 let jc = j.column(c);
                 let err = (d - jc).norm();
-                assert!(err < 1e-5 * (1.0 + jc.norm()), "{} col {c}: fd {d:?} vs {jc:?}", cam.to_colmap_string());
+                assert!(
+                    err < 1e-5 * (1.0 + jc.norm()),
+                    "{} col {c}: fd {d:?} vs {jc:?}",
+                    cam.to_colmap_string()
+                );
             }
         }
     }
     // The fisheye on (and next to) the axis uses the first-order branch.
     let cam = Camera::parse("OPENCV_FISHEYE 640 480 300 300 320 240 0.1 0.01 0 0").unwrap();
-    let (_, j) = cam.project_with_jacobian(&Vector3::new(0.0, 0.0, 2.0)).unwrap();
+    let (_, j) = cam
+        .project_with_jacobian(&Vector3::new(0.0, 0.0, 2.0))
+        .unwrap();
     assert!((j[(0, 0)] - 150.0).abs() < 1e-9 && (j[(1, 1)] - 150.0).abs() < 1e-9);
 }
 
@@ -112,16 +135,21 @@ fn distortion_formulas_match_colmap() {
     let px = cam.project(&Vector3::new(u, v, 1.0)).unwrap();
     assert!((px - Vector2::new(100.0 * (u + du) + 50.0, 110.0 * (v + dv) + 60.0)).norm() < 1e-12);
 
-    let cam = Camera::parse("OPENCV_FISHEYE 100 100 100 110 50 60 0.1 -0.02 0.003 -0.0004").unwrap();
+    let cam =
+        Camera::parse("OPENCV_FISHEYE 100 100 100 110 50 60 0.1 -0.02 0.003 -0.0004").unwrap();
     let r = r2.sqrt();
     let t = r.atan();
     let t2 = t * t;
     let td = t * (1.0 + 0.1 * t2 - 0.02 * t2 * t2 + 0.003 * t2.powi(3) - 0.0004 * t2.powi(4));
     let px = cam.project(&Vector3::new(2.0 * u, 2.0 * v, 2.0)).unwrap();
-    assert!((px - Vector2::new(100.0 * u * td / r + 50.0, 110.0 * v * td / r + 60.0)).norm() < 1e-12);
+    assert!(
+        (px - Vector2::new(100.0 * u * td / r + 50.0, 110.0 * v * td / r + 60.0)).norm() < 1e-12
+    );
 
-    let cam =
-        Camera::parse("FULL_OPENCV 100 100 100 110 50 60 -0.1 0.01 0.002 -0.003 0.001 0.05 0.004 0.0001").unwrap();
+    let cam = Camera::parse(
+        "FULL_OPENCV 100 100 100 110 50 60 -0.1 0.01 0.002 -0.003 0.001 0.05 0.004 0.0001",
+    )
+    .unwrap();
     let num = 1.0 - 0.1 * r2 + 0.01 * r2 * r2 + 0.001 * r2.powi(3);
     let den = 1.0 + 0.05 * r2 + 0.004 * r2 * r2 + 0.0001 * r2.powi(3);
     let rho = num / den;
@@ -142,7 +170,9 @@ fn valid_region_of_strong_distortion() {
     // Inside: fine; beyond the turning point: None, although the formula would give a pixel.
     assert!(cam.project(&Vector3::new(0.99 * r_max, 0.0, 1.0)).is_some());
     assert!(cam.project(&Vector3::new(1.01 * r_max, 0.0, 1.0)).is_none());
-    assert!(cam.project_with_jacobian(&Vector3::new(1.01 * r_max, 0.0, 1.0)).is_none());
+    assert!(cam
+        .project_with_jacobian(&Vector3::new(1.01 * r_max, 0.0, 1.0))
+        .is_none());
     // A pixel beyond the largest distorted radius has no ray.
     let far = Vector2::new(500.0 + 500.0 * vr.max_distorted * 1.01, 500.0);
     assert!(cam.unproject(&far).is_none());
@@ -168,9 +198,16 @@ fn valid_region_of_strong_distortion() {
 #[test]
 fn behind_camera() {
     for cam in cameras() {
-        assert!(cam.project(&Vector3::new(0.1, 0.1, -1.0)).is_none() || cam.model == CameraModel::OpenCvFisheye);
+        assert!(
+            cam.project(&Vector3::new(0.1, 0.1, -1.0)).is_none()
+                || cam.model == CameraModel::OpenCvFisheye
+        );
         assert!(cam.project(&Vector3::new(0.0, 0.0, 0.0)).is_none());
-        assert!(cam.project(&Vector3::new(0.0, 0.0, -1.0)).is_none(), "{:?}", cam.model);
+        assert!(
+            cam.project(&Vector3::new(0.0, 0.0, -1.0)).is_none(),
+            "{:?}",
+            cam.model
+        );
     }
     // An equidistant fisheye sees past 90°: θ_max = π, so a point slightly behind projects and
     // unprojects to a ray with z < 0, which has no normalised coordinates.
@@ -178,7 +215,7 @@ fn behind_camera() {
     let p = Vector3::new(1.0, 0.5, -0.2);
     let px = cam.project(&p).unwrap();
     let b = cam.unproject(&px).unwrap();
-    assert!(b.angle(&p) < 1e-12 && b.z < 0.0);
+    assert!(angle(&b, &p) < 1e-12 && b.z < 0.0);
     assert!(cam.unproject_normalized(&px).is_none());
 }
 
@@ -231,24 +268,49 @@ fn bad_input_is_an_error() {
     for s in bad {
         assert!(Camera::parse(s).is_err(), "{s:?} must fail");
     }
-    assert!(matches!(Camera::parse("THIN_PRISM_FISHEYE 640 480 1 2 3"), Err(Error::Unsupported(_))));
-    assert!(Camera::new(CameraModel::Radial, 10, 10, vec![1.0, 2.0, 3.0, f64::NAN, 0.0]).is_err());
+    assert!(matches!(
+        Camera::parse("THIN_PRISM_FISHEYE 640 480 1 2 3"),
+        Err(Error::Unsupported(_))
+    ));
+    assert!(Camera::new(
+        CameraModel::Radial,
+        10,
+        10,
+        vec![1.0, 2.0, 3.0, f64::NAN, 0.0]
+    )
+    .is_err());
     // A hand-built camera with the wrong parameter count never panics.
-    let broken = Camera { model: CameraModel::FullOpenCv, width: 10, height: 10, params: vec![1.0, 1.0] };
+    let broken = Camera {
+        model: CameraModel::FullOpenCv,
+        width: 10,
+        height: 10,
+        params: vec![1.0, 1.0],
+    };
     assert!(broken.project(&Vector3::new(0.0, 0.0, 1.0)).is_none());
     assert!(broken.unproject(&Vector2::new(1.0, 1.0)).is_none());
-    assert!(broken.project_with_jacobian(&Vector3::new(0.0, 0.0, 1.0)).is_none());
-    assert!(broken.focal().1.is_nan());
+    assert!(broken
+        .project_with_jacobian(&Vector3::new(0.0, 0.0, 1.0))
+        .is_none());
+    assert!(broken.principal_point().0.is_nan());
     let _ = broken.valid_region();
 }
 
 #[test]
 fn distortion_flags() {
     assert!(Camera::parse("PINHOLE 10 10 5 5 5 5").unwrap().is_pinhole());
-    assert!(Camera::parse("OPENCV 10 10 5 5 5 5 0 0 0 0").unwrap().is_pinhole());
-    assert!(Camera::parse("OPENCV 10 10 5 5 5 5 0 0 0 1e-4").unwrap().has_distortion());
-    assert!(Camera::parse("OPENCV_FISHEYE 10 10 5 5 5 5 0 0 0 0").unwrap().has_distortion());
+    assert!(Camera::parse("OPENCV 10 10 5 5 5 5 0 0 0 0")
+        .unwrap()
+        .is_pinhole());
+    assert!(Camera::parse("OPENCV 10 10 5 5 5 5 0 0 0 1e-4")
+        .unwrap()
+        .has_distortion());
+    assert!(Camera::parse("OPENCV_FISHEYE 10 10 5 5 5 5 0 0 0 0")
+        .unwrap()
+        .has_distortion());
     let c = Camera::parse("RADIAL 10 10 5 4 3 0.1 0.2").unwrap();
     assert_eq!(c.distortion_params(), &[0.1, 0.2]);
-    assert_eq!(c.k_matrix(), Matrix3::new(5.0, 0.0, 4.0, 0.0, 5.0, 3.0, 0.0, 0.0, 1.0));
+    assert_eq!(
+        c.k_matrix(),
+        Matrix3::new(5.0, 0.0, 4.0, 0.0, 5.0, 3.0, 0.0, 0.0, 1.0)
+    );
 }

@@ -33,6 +33,9 @@ pub struct Args {
     confidence: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Iteration cap (ours and OpenCV's maxIters).
+    #[arg(long, default_value_t = 10000)]
+    max_iterations: usize,
     /// Skip the OpenCV reference.
     #[arg(long)]
     no_opencv: bool,
@@ -53,8 +56,12 @@ fn make_problem(rng: &mut SplitMix64, n: usize, outliers: f64, noise: f64) -> Pr
         Vector2::new(q.x / q.z, q.y / q.z)
     };
     loop {
-        let r = Rotation3::from_scaled_axis(Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.15).into_inner();
-        let t = Vector3::new(rng.normal(), rng.normal() * 0.3, rng.normal() * 0.3).normalize() * (0.5 + 1.5 * rng.uniform());
+        let r = Rotation3::from_scaled_axis(
+            Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.15,
+        )
+        .into_inner();
+        let t = Vector3::new(rng.normal(), rng.normal() * 0.3, rng.normal() * 0.3).normalize()
+            * (0.5 + 1.5 * rng.uniform());
         let mut x0 = Vec::with_capacity(n);
         let mut x1 = Vec::with_capacity(n);
         let mut tries = 0;
@@ -97,7 +104,7 @@ import sys, time
 import numpy as np
 import cv2
 cv2.setNumThreads(1)
-th, conf = float(sys.argv[2]), float(sys.argv[3])
+th, conf, iters = float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 lines = open(sys.argv[1]).read().split("\n")
 i, idx = 0, 0
 while i < len(lines):
@@ -108,7 +115,7 @@ while i < len(lines):
     d = np.array([list(map(float, l.split())) for l in lines[i:i + n]]); i += n
     p0 = np.ascontiguousarray(d[:, 0:2]); p1 = np.ascontiguousarray(d[:, 2:4])
     t0 = time.perf_counter()
-    F, mask = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, th, conf, 10000)
+    F, mask = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, th, conf, iters)
     dt = (time.perf_counter() - t0) * 1e3
     m = "".join("1" if v else "0" for v in (mask.ravel() if mask is not None else np.zeros(n)))
     print(idx, "%.6f" % dt, m)
@@ -120,7 +127,14 @@ fn shares(mask: &[bool], truth: &[bool]) -> (f64, f64) {
     let got_true = mask.iter().zip(truth).filter(|(&m, &t)| m && t).count();
     let got = mask.iter().filter(|&&b| b).count();
     let got_false = got - got_true;
-    (got_true as f64 / true_in as f64, if got > 0 { got_false as f64 / got as f64 } else { 0.0 })
+    (
+        got_true as f64 / true_in as f64,
+        if got > 0 {
+            got_false as f64 / got as f64
+        } else {
+            0.0
+        },
+    )
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -134,22 +148,40 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn python() -> std::path::PathBuf {
     std::env::var_os("RENDERLOC_PYTHON")
         .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
+        .unwrap_or_else(|| {
+            std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python")
+        })
 }
 
 pub fn run(a: Args) -> Result<()> {
     if a.problems == 0 || a.n < 8 {
-        return Err(Error::invalid("need at least one problem of 8 correspondences"));
+        return Err(Error::invalid(
+            "need at least one problem of 8 correspondences",
+        ));
     }
-    let opts = RansacOptions { threshold_px: a.threshold_px, confidence: a.confidence, seed: a.seed, ..Default::default() };
+    let opts = RansacOptions {
+        threshold_px: a.threshold_px,
+        confidence: a.confidence,
+        seed: a.seed,
+        max_iterations: a.max_iterations,
+        ..Default::default()
+    };
     opts.validate()?;
     println!("bench fundamental: {} problems x {} correspondences per outlier ratio, noise {} px, threshold {} px, confidence {}", a.problems, a.n, a.noise_px, a.threshold_px, a.confidence);
     for &ratio in &a.outliers {
         if !(0.0..1.0).contains(&ratio) {
-            return Err(Error::invalid(format!("outlier ratio {ratio} must be in [0, 1)")));
+            return Err(Error::invalid(format!(
+                "outlier ratio {ratio} must be in [0, 1)"
+            )));
         }
-        let mut rng = SplitMix64::new(a.seed.wrapping_mul(1_000_003).wrapping_add((ratio * 1000.0) as u64));
-        let problems: Vec<Problem> = (0..a.problems).map(|_| make_problem(&mut rng, a.n, ratio, a.noise_px)).collect();
+        let mut rng = SplitMix64::new(
+            a.seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add((ratio * 1000.0) as u64),
+        );
+        let problems: Vec<Problem> = (0..a.problems)
+            .map(|_| make_problem(&mut rng, a.n, ratio, a.noise_px))
+            .collect();
         let (mut rec, mut fal, mut times) = (Vec::new(), Vec::new(), Vec::new());
         for p in &problems {
             let t0 = Instant::now();
@@ -164,6 +196,7 @@ pub fn run(a: Args) -> Result<()> {
             fal.push(f);
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let ours_ms = median(times.clone());
         println!(
             "outliers {:4.0}%  ours    recovered {:6.2}%  false {:5.2}%  median {:8.3} ms",
             ratio * 100.0,
@@ -174,13 +207,17 @@ pub fn run(a: Args) -> Result<()> {
         if a.no_opencv {
             continue;
         }
-        let path = std::env::temp_dir().join(format!("renderloc-bench-fundamental-{}.txt", std::process::id()));
+        let path = std::env::temp_dir().join(format!(
+            "renderloc-bench-fundamental-{}.txt",
+            std::process::id()
+        ));
         {
             let mut fo = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
             for p in &problems {
                 writeln!(fo, "P {}", p.x0.len()).map_err(|e| Error::io(&path, e))?;
                 for (u, v) in p.x0.iter().zip(&p.x1) {
-                    writeln!(fo, "{:.6} {:.6} {:.6} {:.6}", u.x, u.y, v.x, v.y).map_err(|e| Error::io(&path, e))?;
+                    writeln!(fo, "{:.6} {:.6} {:.6} {:.6}", u.x, u.y, v.x, v.y)
+                        .map_err(|e| Error::io(&path, e))?;
                 }
             }
         }
@@ -191,19 +228,31 @@ pub fn run(a: Args) -> Result<()> {
             .arg(&path)
             .arg(a.threshold_px.to_string())
             .arg(a.confidence.to_string())
+            .arg(a.max_iterations.to_string())
             .output()
             .map_err(|e| Error::io(&py, e))?;
         let _ = std::fs::remove_file(&path);
         if !out.status.success() {
-            return Err(Error::Unsupported(format!("OpenCV reference failed: {}", String::from_utf8_lossy(&out.stderr))));
+            return Err(Error::Unsupported(format!(
+                "OpenCV reference failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )));
         }
         let (mut rec, mut fal, mut times) = (Vec::new(), Vec::new(), Vec::new());
         for (line, p) in String::from_utf8_lossy(&out.stdout).lines().zip(&problems) {
             let tok: Vec<&str> = line.split_whitespace().collect();
             if tok.len() != 3 {
-                return Err(Error::parse("<opencv output>", 0, format!("unexpected line {line:?}")));
+                return Err(Error::parse(
+                    "<opencv output>",
+                    0,
+                    format!("unexpected line {line:?}"),
+                ));
             }
-            times.push(tok[1].parse::<f64>().map_err(|_| Error::parse("<opencv output>", 0, "bad time"))?);
+            times.push(
+                tok[1]
+                    .parse::<f64>()
+                    .map_err(|_| Error::parse("<opencv output>", 0, "bad time"))?,
+            );
             let mask: Vec<bool> = tok[2].bytes().map(|b| b == b'1').collect();
             if mask.len() != p.x0.len() {
                 return Err(Error::parse("<opencv output>", 0, "mask length"));
@@ -212,13 +261,14 @@ pub fn run(a: Args) -> Result<()> {
             rec.push(s);
             fal.push(f);
         }
-        let ours_ms = median(times.clone());
+        let cv_ms = median(times);
         println!(
-            "outliers {:4.0}%  opencv  recovered {:6.2}%  false {:5.2}%  median {:8.3} ms   (USAC_MAGSAC)",
+            "outliers {:4.0}%  opencv  recovered {:6.2}%  false {:5.2}%  median {:8.3} ms   (USAC_MAGSAC)   time ratio ours/opencv {:.3}",
             ratio * 100.0,
             100.0 * mean(&rec),
             100.0 * mean(&fal),
-            ours_ms
+            cv_ms,
+            ours_ms / cv_ms
         );
     }
     Ok(())

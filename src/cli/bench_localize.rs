@@ -1,11 +1,178 @@
-//! `renderloc bench_localize` (not implemented yet).
+//! `renderloc bench localize`: per-query latency, the stage breakdown, and the ratio of the total
+//! to the sum of the stages timed alone (each stage replayed on its own with the same inputs).
+
+use renderloc::eval::dataset::load_rgb8;
+use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
+use renderloc::features::{ImageView, PixelFormat};
+use renderloc::localize::{LocalizerConfig, MatcherKind};
+use renderloc::render::{Map, MapOptions, RenderRequest};
+use renderloc::{Error, Result};
+use std::path::PathBuf;
+use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    rest: Vec<String>,
+    #[arg(long)]
+    map: PathBuf,
+    #[arg(long)]
+    queries: PathBuf,
+    #[arg(long)]
+    intrinsics: PathBuf,
+    #[arg(long)]
+    priors: PathBuf,
+    #[arg(long)]
+    gt: Option<PathBuf>,
+    #[arg(long, default_value = "auto")]
+    profile: String,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Queries to time.
+    #[arg(long, default_value_t = 10)]
+    limit: usize,
 }
 
-pub fn run(_a: Args) -> renderloc::Result<()> {
-    Err(renderloc::Error::Unsupported("bench_localize is not implemented yet".into()))
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+#[cfg(not(feature = "learned"))]
+pub fn run(_a: Args) -> Result<()> {
+    Err(Error::Unsupported("built without learned matching".into()))
+}
+
+#[cfg(feature = "learned")]
+pub fn run(a: Args) -> Result<()> {
+    use renderloc::features::{Extractor, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions};
+    use renderloc::localize::Localizer;
+    let dir = super::localize::models_dir(&a.models);
+    let cfg_text = match &a.config {
+        Some(p) => Some(std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?),
+        None => None,
+    };
+    let make_cfg = |name: &str| -> Result<LocalizerConfig> {
+        let base = name.rsplit('/').next().unwrap_or(name).to_ascii_lowercase();
+        let mut c = if a.profile == "auto" {
+            if base.starts_with("uav") || base.starts_with("drone") { LocalizerConfig::uav() } else { LocalizerConfig::phone() }
+        } else {
+            LocalizerConfig::profile(&a.profile)?
+        };
+        if let (Some(t), Some(p)) = (&cfg_text, &a.config) {
+            c.apply_text(t, &p.display().to_string())?;
+        }
+        Ok(c)
+    };
+    let ds = Dataset::load(&a.queries, &a.intrinsics, &a.priors, a.gt.as_deref())?;
+    let map = Map::load(&a.map, &MapOptions::default())?;
+    let mut loc = Localizer::from_models_dir(make_cfg("")?, &dir)?;
+    // Stand-alone stage replays use their own model instances (same files, same options).
+    let mut xfeat = XFeat::new(&dir.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: loc.config().max_keypoints, ..XFeatOptions::default() })?;
+    let mut lg = LighterGlue::new(&dir.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default())?;
+    let mut mnn = MutualNearest::default();
+
+    let (mut tot, mut ren, mut ext, mut mat, mut est, mut alone, mut ratios) = (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut results = Vec::new();
+    let mut names = Vec::new();
+    println!("{:<28} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>6}", "query", "total", "render", "extract", "match", "estim.", "alone-sum", "ratio");
+    for q in ds.queries.iter().take(a.limit) {
+        let cfg = make_cfg(&q.name)?;
+        loc.set_config(cfg.clone())?;
+        let (w, h, rgb) = match load_rgb8(&q.image_path) {
+            Ok(x) => x,
+            Err(e) => {
+                println!("{}: {e}", q.name);
+                continue;
+            }
+        };
+        let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8)?;
+        let r = match loc.localize(&map, &view, &q.camera, &q.prior) {
+            Ok(r) => r,
+            Err(e) => {
+                println!("{}: {e}", q.name);
+                continue;
+            }
+        };
+        names.push(q.name.clone());
+        if let Ok(p) = &r.outcome {
+            results.push((q.name.clone(), *p));
+        }
+        // Replay: every render, extraction and match of the run, each stage on its own.
+        let cam_c = q.camera.scaled(cfg.coarse_scale)?;
+        let cam_f = q.camera.scaled(cfg.fine_scale)?;
+        let req = RenderRequest { color: true, depth: true, normals: true, threads: cfg.threads, ..RenderRequest::default() };
+        let mut renders = Vec::new();
+        let t = Instant::now();
+        for s in &r.seeds {
+            renders.push((false, map.render(&cam_c, &s.pose, &req)?));
+        }
+        for it in &r.iterations {
+            renders.push((true, map.render(&cam_f, &it.pose, &req)?));
+        }
+        let render_alone = ms(t);
+        let qc = renderloc::localize::imageops::Rgb8::from_view(&view)?;
+        let qc_img = qc.resized(cam_c.width, cam_c.height);
+        let qf_img = qc.resized(cam_f.width, cam_f.height);
+        let t = Instant::now();
+        let fqc = xfeat.extract(&qc_img.view()?)?;
+        let fqf = if cam_f.width == cam_c.width { fqc.clone() } else { xfeat.extract(&qf_img.view()?)? };
+        let mut feats = Vec::new();
+        for (fine, rr) in &renders {
+            feats.push((*fine, xfeat.extract(&ImageView::new(&rr.color, rr.width, rr.height, rr.width as usize * 3, PixelFormat::Rgb8)?)?));
+        }
+        let extract_alone = ms(t);
+        let t = Instant::now();
+        for (fine, f) in &feats {
+            let (fq, kind) = if *fine { (&fqf, cfg.fine_matcher) } else { (&fqc, cfg.coarse_matcher) };
+            if f.keypoints.is_empty() || fq.keypoints.is_empty() {
+                continue;
+            }
+            let _ = match kind {
+                MatcherKind::Mnn => mnn.match_pair(fq, f)?,
+                MatcherKind::LighterGlue => lg.match_pair(fq, f)?,
+            };
+        }
+        let match_alone = ms(t);
+        let sum = render_alone + extract_alone + match_alone + r.times.estimate_ms;
+        println!(
+            "{:<28} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>9.0} {:>6.2}",
+            q.name, r.times.total_ms, r.times.render_ms, r.times.extract_ms, r.times.match_ms, r.times.estimate_ms, sum, r.times.total_ms / sum
+        );
+        tot.push(r.times.total_ms);
+        ren.push(r.times.render_ms);
+        ext.push(r.times.extract_ms);
+        mat.push(r.times.match_ms);
+        est.push(r.times.estimate_ms);
+        alone.push(sum);
+        ratios.push(r.times.total_ms / sum);
+    }
+    println!(
+        "median per query: total {:.0} ms (render {:.0}, extract {:.0}, match {:.0}, estimate {:.0}); stages alone {:.0} ms; total / stages-alone = {:.2}",
+        median(&mut tot), median(&mut ren), median(&mut ext), median(&mut mat), median(&mut est), median(&mut alone), median(&mut ratios)
+    );
+    if let Some(rss) = peak_rss_mb() {
+        println!("peak RSS: {rss:.0} MB ({} triangles)", map.mesh().num_triangles());
+    }
+    if !ds.gt.is_empty() {
+        let set: std::collections::HashSet<&str> = names.iter().map(|s| s.as_str()).collect();
+        let gt: Vec<_> = ds.gt.iter().filter(|(n, _)| set.contains(n.as_str())).cloned().collect();
+        print!("{}", format_table(&evaluate(&results, &gt, &DEFAULT_THRESHOLDS), &DEFAULT_THRESHOLDS));
+    }
+    Ok(())
+}
+
+/// VmHWM of this process in MB.
+pub fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }

@@ -11,6 +11,8 @@
 
 use std::path::{Path, PathBuf};
 
+// fields are read only with the `learned` feature
+#[allow(dead_code)]
 #[derive(clap::Args)]
 pub struct Args {
     /// The shared data directory (default $RENDERLOC_SHARED, else ../shared).
@@ -50,6 +52,7 @@ pub fn run(_a: Args) -> renderloc::Result<()> {
     Err(renderloc::Error::Unsupported("renderloc was built without the `learned` feature (tract)".into()))
 }
 
+#[allow(dead_code)]
 fn shared_dir(a: &Args) -> PathBuf {
     a.shared
         .clone()
@@ -69,10 +72,7 @@ fn model(flag: &Option<PathBuf>, file: &str, fallback: PathBuf) -> PathBuf {
 #[allow(dead_code)]
 fn proc_status(key: &str) -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    s.lines()
-        .find(|l| l.starts_with(key))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse().ok())
+    s.lines().find(|l| l.starts_with(key)).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse().ok())
 }
 
 #[allow(dead_code)]
@@ -253,7 +253,10 @@ mod learned {
     fn quality(a: &Args, shared: &Path, m: &Models) -> Result<()> {
         let mut xf = xfeat(a, m, a.max_keypoints)?;
         let mut lg = lighterglue(a, m)?;
-        println!("quality ({} keypoints per image; share of matches consistent with the ground truth):", a.max_keypoints);
+        println!(
+            "quality ({} keypoints per image; share of matches consistent with the ground truth):",
+            a.max_keypoints
+        );
         // graf: H maps OpenCV pixels of graf1 to graf3
         let g = shared.join("data/opencv_graf");
         let text = std::fs::read_to_string(g.join("H1to3p.txt")).map_err(|e| Error::io(g.join("H1to3p.txt"), e))?;
@@ -283,16 +286,25 @@ mod learned {
         let (mut tot_l, mut ok_l, mut tot_m, mut ok_m) = (0, 0, 0, 0);
         for qi in [0usize, 4, 8, 12, 16, 20] {
             let Some((qname, qpose)) = qposes.get(qi) else { continue };
-            let qcam = &qcams.iter().find(|(n, _)| n == qname).ok_or_else(|| Error::invalid(format!("no intrinsics for {qname}")))?.1;
+            let qcam = &qcams
+                .iter()
+                .find(|(n, _)| n == qname)
+                .ok_or_else(|| Error::invalid(format!("no intrinsics for {qname}")))?
+                .1;
             // nearest map image by camera centre
             let (mname, mpose) = mposes
                 .iter()
                 .min_by(|x, y| qpose.center_dist_to(&x.1).total_cmp(&qpose.center_dist_to(&y.1)))
                 .ok_or_else(|| Error::invalid("no map poses"))?;
-            let mcam = &mcams.iter().find(|(n, _)| n == mname).ok_or_else(|| Error::invalid(format!("no intrinsics for {mname}")))?.1;
+            let mcam = &mcams
+                .iter()
+                .find(|(n, _)| n == mname)
+                .ok_or_else(|| Error::invalid(format!("no intrinsics for {mname}")))?
+                .1;
             let stem = qname.trim_end_matches(".jpg");
             let dpath = f.join(format!("depth/{stem}.png"));
-            let depth = ::image::open(&dpath).map_err(|e| Error::Image(format!("{}: {e}", dpath.display())))?.into_luma16();
+            let depth =
+                ::image::open(&dpath).map_err(|e| Error::Image(format!("{}: {e}", dpath.display())))?.into_luma16();
             let qinv = qpose.inverse();
             let check = |p: [f32; 2], q: [f32; 2]| -> Option<bool> {
                 let (u, v) = (p[0].floor() as i64, p[1].floor() as i64);
@@ -417,10 +429,18 @@ mod learned {
                             .and_then(|v| v.parse().ok())
                             .unwrap_or(f64::NAN)
                     };
-                    Some((get("ort_backbone_ms"), get("ort_lighterglue_ms"), get("backbone_heatmap_maxdiff"), get("lighterglue_scores_maxdiff")))
+                    Some((
+                        get("ort_backbone_ms"),
+                        get("ort_lighterglue_ms"),
+                        get("backbone_heatmap_maxdiff"),
+                        get("lighterglue_scores_maxdiff"),
+                    ))
                 }
                 Ok(o) => {
-                    println!("  onnxruntime failed: {}", String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or(""));
+                    println!(
+                        "  onnxruntime failed: {}",
+                        String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+                    );
                     None
                 }
                 Err(e) => {
@@ -432,7 +452,11 @@ mod learned {
         // tract again after onnxruntime, samples pooled (load drifts on a shared machine)
         timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
         let (mb, ml, mp) = (median(&mut tb), median(&mut tl), median(&mut post));
-        println!("  tract backbone {mb:.1} ms, sparse post-processing {mp:.1} ms; LighterGlue {}×{} keypoints {ml:.1} ms", f0.len(), f1.len());
+        println!(
+            "  tract backbone {mb:.1} ms, sparse post-processing {mp:.1} ms; LighterGlue {}×{} keypoints {ml:.1} ms",
+            f0.len(),
+            f1.len()
+        );
         if let Some((ob, ol, db, dl)) = ort {
             println!("  onnxruntime backbone {ob:.1} ms; LighterGlue {ol:.1} ms");
             println!(
@@ -476,7 +500,12 @@ mod learned {
         }
         let o = cmd.output().map_err(|e| Error::io("<bench child>", e))?;
         let text = String::from_utf8_lossy(&o.stdout);
-        let get = |k: &str| text.lines().find(|l| l.starts_with(k)).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse::<f64>().ok());
+        let get = |k: &str| {
+            text.lines()
+                .find(|l| l.starts_with(k))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse::<f64>().ok())
+        };
         match (get("hwm_before_kb"), get("hwm_after_kb")) {
             (Some(b), Some(h)) => println!(
                 "memory: matching stage (load XFeat + LighterGlue, 2 × 640×480 at {} keypoints, match) peak RSS {:.1} MB \

@@ -3,7 +3,7 @@
 //! `pnp_problems.py score|vs` reads). `time_ms` is the solve time only, single thread.
 
 use nalgebra::{Vector2, Vector3};
-use renderloc::estimate::{estimate_absolute_pose, AbsolutePoseOptions};
+use renderloc::estimate::{estimate_absolute_pose, AbsolutePoseOptions, LossKind};
 use renderloc::{Camera, Error, Result};
 use std::io::Write;
 use std::time::Instant;
@@ -30,6 +30,12 @@ pub struct Args {
     /// Multiplier on the adaptive iteration count.
     #[arg(long)]
     trials_mult: Option<f64>,
+    /// Loss of the final refinement on the inliers: trivial, huber, cauchy, truncated.
+    #[arg(long)]
+    final_loss: Option<String>,
+    /// Scale of that loss in pixels.
+    #[arg(long)]
+    final_scale_px: Option<f64>,
 }
 
 struct Problem {
@@ -42,23 +48,41 @@ fn parse(path: &std::path::Path) -> Result<Vec<Problem>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut lines = text.lines().enumerate();
     let mut out = Vec::new();
-    let num = |s: &str, ln: usize| -> Result<f64> { s.parse::<f64>().map_err(|_| Error::parse(path, ln + 1, format!("bad number {s:?}"))) };
+    let num = |s: &str, ln: usize| -> Result<f64> {
+        s.parse::<f64>()
+            .map_err(|_| Error::parse(path, ln + 1, format!("bad number {s:?}")))
+    };
     while let Some((ln, line)) = lines.next() {
         let tok: Vec<&str> = line.split_whitespace().collect();
         if tok.is_empty() {
             continue;
         }
         if tok[0] != "P" || tok.len() != 15 {
-            return Err(Error::parse(path, ln + 1, "expected a problem header `P n fx fy cx cy w h qw qx qy qz tx ty tz`"));
+            return Err(Error::parse(
+                path,
+                ln + 1,
+                "expected a problem header `P n fx fy cx cy w h qw qx qy qz tx ty tz`",
+            ));
         }
-        let n: usize = tok[1].parse().map_err(|_| Error::parse(path, ln + 1, "bad point count"))?;
-        let v: Vec<f64> = tok[2..8].iter().map(|s| num(s, ln)).collect::<Result<_>>()?;
-        let camera = Camera::pinhole(v[4] as u32, v[5] as u32, v[0], v[1], v[2], v[3]).map_err(|e| Error::parse(path, ln + 1, e.to_string()))?;
+        let n: usize = tok[1]
+            .parse()
+            .map_err(|_| Error::parse(path, ln + 1, "bad point count"))?;
+        let v: Vec<f64> = tok[2..8]
+            .iter()
+            .map(|s| num(s, ln))
+            .collect::<Result<_>>()?;
+        let camera = Camera::pinhole(v[4] as u32, v[5] as u32, v[0], v[1], v[2], v[3])
+            .map_err(|e| Error::parse(path, ln + 1, e.to_string()))?;
         let mut x2 = Vec::with_capacity(n);
         let mut x3 = Vec::with_capacity(n);
         for _ in 0..n {
-            let Some((pl, pline)) = lines.next() else { return Err(Error::parse(path, ln + 1, "file ends inside a problem")) };
-            let p: Vec<f64> = pline.split_whitespace().map(|s| num(s, pl)).collect::<Result<_>>()?;
+            let Some((pl, pline)) = lines.next() else {
+                return Err(Error::parse(path, ln + 1, "file ends inside a problem"));
+            };
+            let p: Vec<f64> = pline
+                .split_whitespace()
+                .map(|s| num(s, pl))
+                .collect::<Result<_>>()?;
             if p.len() != 5 {
                 return Err(Error::parse(path, pl + 1, "expected `u v X Y Z`"));
             }
@@ -83,10 +107,28 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(m) = a.trials_mult {
         opts.ransac.trials_mult = m;
     }
+    if let Some(l) = &a.final_loss {
+        opts.refine.loss = match l.as_str() {
+            "trivial" => LossKind::Trivial,
+            "huber" => LossKind::Huber,
+            "cauchy" => LossKind::Cauchy,
+            "truncated" => LossKind::Truncated,
+            _ => return Err(Error::invalid(format!("unknown loss {l:?}"))),
+        };
+    }
+    if let Some(s) = a.final_scale_px {
+        opts.refine.loss_scale_px = s;
+    }
     opts.validate()?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    let f = |v: f64| if v.is_finite() { format!("{v:.17e}") } else { "null".into() };
+    let f = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.17e}")
+        } else {
+            "null".into()
+        }
+    };
     for (i, p) in problems.iter().enumerate() {
         let t0 = Instant::now();
         let r = estimate_absolute_pose(&p.x2, &p.x3, &p.camera, &opts);
@@ -99,7 +141,10 @@ pub fn run(a: Args) -> Result<()> {
                     f(q[0]), f(q[1]), f(q[2]), f(q[3]), f(r.pose.t.x), f(r.pose.t.y), f(r.pose.t.z), r.num_inliers, r.stats.iterations, r.stats.refinements
                 )
             }
-            Err(e) => format!("{{\"index\": {i}, \"ok\": false, \"time_ms\": {ms:.6}, \"error\": {:?}}}", e.to_string()),
+            Err(e) => format!(
+                "{{\"index\": {i}, \"ok\": false, \"time_ms\": {ms:.6}, \"error\": {:?}}}",
+                e.to_string()
+            ),
         };
         writeln!(out, "{line}").map_err(|e| Error::io("<stdout>", e))?;
     }

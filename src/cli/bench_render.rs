@@ -224,6 +224,15 @@ pub fn run(a: Args) -> Result<()> {
                 std::hint::black_box(hits);
             }
         }
+        // Depth-only renders: splits the cost between tracing + depth and colour shading.
+        let depth_req = RenderRequest { color: false, ..req.clone() };
+        let c = cpu_seconds();
+        let t = Instant::now();
+        for p in &poses {
+            std::hint::black_box(map.render(&cam, p, &depth_req)?);
+        }
+        let depth_ms = t.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
+        let depth_cpu_ms = (cpu_seconds() - c) * 1e3 / poses.len() as f64;
         let n = full.len() as f64;
         let full_mrays = pixels * n / full_sum / 1e6;
         let raw_mrays = pixels * n / raw_sum / 1e6;
@@ -251,6 +260,7 @@ pub fn run(a: Args) -> Result<()> {
             pixels * n / full_cpu / 1e6,
             pixels * n / raw_cpu / 1e6
         );
+        println!("{}x{}: depth-only render {depth_ms:.2} ms/frame ({depth_cpu_ms:.2} ms CPU)", cam.width, cam.height);
         std::hint::black_box(warm);
     }
     Ok(())

@@ -1,11 +1,262 @@
-//! `renderloc localize` (not implemented yet).
+//! `renderloc localize`: a batch of queries against one map; results in the pose format.
+
+use renderloc::eval::dataset::load_rgb8;
+use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
+use renderloc::features::{ImageView, PixelFormat};
+use renderloc::localize::LocalizerConfig;
+use renderloc::render::{Map, MapOptions};
+use renderloc::{Error, Result};
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    rest: Vec<String>,
+    /// Map: a mesh file (.obj, .ply) or a tile folder (with optional metadata.xml).
+    #[arg(long)]
+    map: PathBuf,
+    /// Folder with the query images (names relative to it, as in the intrinsics list).
+    #[arg(long)]
+    queries: PathBuf,
+    /// Intrinsics list, hloc format `name MODEL W H params…`.
+    #[arg(long)]
+    intrinsics: PathBuf,
+    /// Priors, `name qw qx qy qz tx ty tz` (world-to-camera, map CRS).
+    #[arg(long)]
+    priors: PathBuf,
+    /// Results file (same pose format; only localized queries are written).
+    #[arg(long)]
+    out: PathBuf,
+    /// `phone`, `uav`, or `auto` (names starting with `uav`/`drone` use uav, others phone).
+    #[arg(long, default_value = "auto")]
+    profile: String,
+    /// Config file of `key = value` lines applied over the profile.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Write per-query pictures (query | render | blend) into this folder.
+    #[arg(long)]
+    viz: Option<PathBuf>,
+    /// Folder with xfeat_backbone.onnx and xfeat_lighterglue.onnx (default: $RENDERLOC_MODELS,
+    /// else ./build/models).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Ground-truth poses: print the recall table at the end.
+    #[arg(long)]
+    gt: Option<PathBuf>,
+    /// Localize at most this many queries.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Print per-seed and per-iteration diagnostics.
+    #[arg(long)]
+    verbose: bool,
 }
 
-pub fn run(_a: Args) -> renderloc::Result<()> {
-    Err(renderloc::Error::Unsupported("localize is not implemented yet".into()))
+/// The models folder: explicit, else $RENDERLOC_MODELS, else ./build/models.
+pub fn models_dir(explicit: &Option<PathBuf>) -> PathBuf {
+    explicit
+        .clone()
+        .or_else(|| std::env::var_os("RENDERLOC_MODELS").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("build/models"))
+}
+
+fn profile_for(profile: &str, name: &str) -> Result<LocalizerConfig> {
+    if profile != "auto" {
+        return LocalizerConfig::profile(profile);
+    }
+    let base = name.rsplit('/').next().unwrap_or(name).to_ascii_lowercase();
+    if base.starts_with("uav") || base.starts_with("drone") {
+        Ok(LocalizerConfig::uav())
+    } else {
+        Ok(LocalizerConfig::phone())
+    }
+}
+
+fn config_for(a: &Args, name: &str, text: &Option<String>) -> Result<LocalizerConfig> {
+    let mut c = profile_for(&a.profile, name)?;
+    if let (Some(t), Some(p)) = (text, &a.config) {
+        c.apply_text(t, &p.display().to_string())?;
+    }
+    Ok(c)
+}
+
+struct Progress {
+    tty: bool,
+    start: Instant,
+    total: usize,
+}
+
+impl Progress {
+    fn update(&self, done: usize, line: &str) {
+        let el = self.start.elapsed().as_secs_f64();
+        let eta = if done > 0 { el / done as f64 * (self.total - done) as f64 } else { 0.0 };
+        if self.tty {
+            let w = 30;
+            let fill = w * done / self.total.max(1);
+            eprint!("\r[{}{}] {}/{} ETA {:.0}s  {:<60}", "#".repeat(fill), " ".repeat(w - fill), done, self.total, eta, truncate(line, 60));
+            if done == self.total {
+                eprintln!();
+            }
+        } else {
+            eprintln!("[{done}/{}] {line} (ETA {eta:.0}s)", self.total);
+        }
+        let _ = std::io::stderr().flush();
+    }
+}
+
+fn truncate(s: &str, n: usize) -> String {
+    s.chars().take(n).collect()
+}
+
+#[cfg(not(feature = "learned"))]
+pub fn run(_a: Args) -> Result<()> {
+    Err(Error::Unsupported("this renderloc was built without learned matching (feature `learned`)".into()))
+}
+
+#[cfg(feature = "learned")]
+pub fn run(a: Args) -> Result<()> {
+    use renderloc::localize::Localizer;
+    let cfg_text = match &a.config {
+        Some(p) => Some(std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?),
+        None => None,
+    };
+    // Validate the profile and config before the slow steps.
+    let first_cfg = config_for(&a, "", &cfg_text)?;
+    let ds = Dataset::load(&a.queries, &a.intrinsics, &a.priors, a.gt.as_deref())?;
+    let t = Instant::now();
+    let map = Map::load(&a.map, &MapOptions::default())?;
+    eprintln!("map: {} triangles, loaded in {:.2} s", map.mesh().num_triangles(), t.elapsed().as_secs_f64());
+    let t = Instant::now();
+    let mut loc = Localizer::from_models_dir(first_cfg, &models_dir(&a.models))?;
+    eprintln!("models loaded in {:.2} s", t.elapsed().as_secs_f64());
+    if let Some(v) = &a.viz {
+        std::fs::create_dir_all(v).map_err(|e| Error::io(v, e))?;
+    }
+
+    let queries: Vec<_> = ds.queries.iter().take(a.limit.unwrap_or(usize::MAX)).collect();
+    let prog = Progress { tty: std::io::stderr().is_terminal(), start: Instant::now(), total: queries.len() };
+    let mut results = Vec::new();
+    let mut failures: BTreeMap<String, usize> = BTreeMap::new();
+    let mut times = Vec::new();
+    let mut stage = renderloc::localize::StageTimes::default();
+    for (i, q) in queries.iter().enumerate() {
+        let outcome = (|| -> Result<renderloc::localize::LocalizeResult> {
+            loc.set_config(config_for(&a, &q.name, &cfg_text)?)?;
+            let (w, h, rgb) = load_rgb8(&q.image_path)?;
+            let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8)?;
+            let r = loc.localize(&map, &view, &q.camera, &q.prior)?;
+            if let Some(dir) = &a.viz {
+                if let Err(e) = write_viz(&map, dir, &q.name, &q.camera, &r, &rgb) {
+                    eprintln!("warning: {}: picture not written: {e}", q.name);
+                }
+            }
+            Ok(r)
+        })();
+        let line = match outcome {
+            Ok(r) => {
+                times.push(r.times.total_ms);
+                stage.render_ms += r.times.render_ms;
+                stage.extract_ms += r.times.extract_ms;
+                stage.match_ms += r.times.match_ms;
+                stage.estimate_ms += r.times.estimate_ms;
+                stage.total_ms += r.times.total_ms;
+                if a.verbose {
+                    for (k, s) in r.seeds.iter().enumerate() {
+                        eprintln!("  seed {k:2}: kp {:4} matches {:4} inliers {:4} {:6.1} ms", s.keypoints, s.matches, s.inliers, s.time_ms);
+                    }
+                    for it in &r.iterations {
+                        eprintln!(
+                            "  iter from seed {:2}: matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms",
+                            it.from_seed, it.matches, it.lifted, it.inliers, it.delta_m, it.delta_deg, it.time_ms
+                        );
+                    }
+                }
+                match &r.outcome {
+                    Ok(p) => {
+                        results.push((q.name.clone(), *p));
+                        format!("{}: localized, {} inliers, {:.0} ms", q.name, r.inliers, r.times.total_ms)
+                    }
+                    Err(why) => {
+                        *failures.entry(format!("not localized ({})", why.to_string().split(" (").next().unwrap_or(""))).or_default() += 1;
+                        format!("{}: not localized: {why}, {:.0} ms", q.name, r.times.total_ms)
+                    }
+                }
+            }
+            Err(e) => {
+                *failures.entry("error".into()).or_default() += 1;
+                format!("{}: error: {e}", q.name)
+            }
+        };
+        prog.update(i + 1, &line);
+    }
+    renderloc::files::write_poses(&a.out, &results)?;
+
+    let n = queries.len();
+    println!("localized {}/{} queries; results in {}", results.len(), n, a.out.display());
+    for (k, v) in &failures {
+        println!("  {k}: {v}");
+    }
+    for name in &ds.without_prior {
+        println!("  no prior: {name}");
+    }
+    if !times.is_empty() {
+        let mut s = times.clone();
+        s.sort_by(|x, y| x.total_cmp(y));
+        let m = times.len() as f64;
+        println!(
+            "time per query: median {:.0} ms, max {:.0} ms; mean per stage: render {:.0}, extract {:.0}, match {:.0}, estimate {:.0} ms",
+            s[s.len() / 2],
+            s[s.len() - 1],
+            stage.render_ms / m,
+            stage.extract_ms / m,
+            stage.match_ms / m,
+            stage.estimate_ms / m
+        );
+    }
+    if !ds.gt.is_empty() {
+        let names: std::collections::HashSet<&str> = queries.iter().map(|q| q.name.as_str()).collect();
+        let gt: Vec<_> = ds.gt.iter().filter(|(n, _)| names.contains(n.as_str())).cloned().collect();
+        print!("{}", format_table(&evaluate(&results, &gt, &DEFAULT_THRESHOLDS), &DEFAULT_THRESHOLDS));
+    }
+    if let Some(v) = &a.viz {
+        println!("pictures: {}", v.display());
+    }
+    Ok(())
+}
+
+/// query | render at the final (or best-guess) pose | 50 % blend, inliers drawn on the query.
+#[cfg(feature = "learned")]
+fn write_viz(map: &Map, dir: &Path, name: &str, cam: &renderloc::Camera, r: &renderloc::localize::LocalizeResult, rgb: &[u8]) -> Result<()> {
+    let pose = match (&r.outcome, &r.best_guess) {
+        (Ok(p), _) => *p,
+        (Err(_), Some(p)) => *p,
+        (Err(_), None) => r.prior,
+    };
+    let ren = map.render(cam, &pose, &renderloc::render::RenderRequest { color: true, depth: false, ..Default::default() })?;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut out = image::RgbImage::new((3 * w) as u32, h as u32);
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) * 3;
+            let q = [rgb[i], rgb[i + 1], rgb[i + 2]];
+            let c = [ren.color[i], ren.color[i + 1], ren.color[i + 2]];
+            out.put_pixel(x as u32, y as u32, image::Rgb(q));
+            out.put_pixel((w + x) as u32, y as u32, image::Rgb(c));
+            let b = [((q[0] as u16 + c[0] as u16) / 2) as u8, ((q[1] as u16 + c[1] as u16) / 2) as u8, ((q[2] as u16 + c[2] as u16) / 2) as u8];
+            out.put_pixel((2 * w + x) as u32, y as u32, image::Rgb(b));
+        }
+    }
+    let mark = if r.outcome.is_ok() { [0, 255, 0] } else { [255, 0, 0] };
+    for p in &r.inlier_points_px {
+        let (cx, cy) = (p[0] as i64, p[1] as i64);
+        for d in -2i64..=2 {
+            for (x, y) in [(cx + d, cy), (cx, cy + d)] {
+                if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+                    out.put_pixel(x as u32, y as u32, image::Rgb(mark));
+                }
+            }
+        }
+    }
+    let file = dir.join(format!("{}.png", name.replace('/', "_").rsplit_once('.').map(|x| x.0).unwrap_or(name)));
+    out.save(&file).map_err(|e| Error::Image(format!("{}: {e}", file.display())))
 }

@@ -7,6 +7,8 @@
 
 use std::path::PathBuf;
 
+// fields are read only with the `learned` feature
+#[allow(dead_code)]
 #[derive(clap::Args)]
 pub struct Args {
     /// First image (PNG / JPEG).

@@ -53,6 +53,9 @@ pub fn run(a: Args) -> renderloc::Result<()> {
         s.write_ms / 1e3,
         t.elapsed().as_secs_f64()
     );
-    println!("synth: dataset in {} (see README.md there)", a.out.display());
+    println!(
+        "synth: dataset in {} (see README.md there)",
+        a.out.display()
+    );
     Ok(())
 }

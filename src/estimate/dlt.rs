@@ -17,12 +17,21 @@ use nalgebra::{Matrix3, Matrix4, SMatrix, Vector2, Vector3, Vector4};
 /// DLT pose from normalised image coordinates `x` (`u = X_c/Z_c`) and world points `xw`.
 pub fn pnp_dlt(x: &[Vector2<f64>], xw: &[Vector3<f64>]) -> Result<PoseRt> {
     if x.len() != xw.len() {
-        return Err(Error::invalid(format!("{} image points but {} world points", x.len(), xw.len())));
+        return Err(Error::invalid(format!(
+            "{} image points but {} world points",
+            x.len(),
+            xw.len()
+        )));
     }
     if x.len() < 6 {
-        return Err(Error::Degenerate(format!("DLT needs 6 correspondences, got {}", x.len())));
+        return Err(Error::Degenerate(format!(
+            "DLT needs 6 correspondences, got {}",
+            x.len()
+        )));
     }
-    if !x.iter().all(|p| p.iter().all(|v| v.is_finite())) || !xw.iter().all(|p| p.iter().all(|v| v.is_finite())) {
+    if !x.iter().all(|p| p.iter().all(|v| v.is_finite()))
+        || !xw.iter().all(|p| p.iter().all(|v| v.is_finite()))
+    {
         return Err(Error::invalid("DLT: non-finite input"));
     }
     let n = xw.len() as f64;
@@ -53,7 +62,10 @@ pub fn pnp_dlt(x: &[Vector2<f64>], xw: &[Vector3<f64>]) -> Result<PoseRt> {
     let mut ord: [usize; 12] = std::array::from_fn(|i| i);
     ord.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
     if eig.eigenvalues[ord[1]] < 1e-10 * eig.eigenvalues[ord[11]] {
-        return Err(Error::Degenerate("DLT: the correspondences do not determine P (coplanar or too few distinct points)".into()));
+        return Err(Error::Degenerate(
+            "DLT: the correspondences do not determine P (coplanar or too few distinct points)"
+                .into(),
+        ));
     }
     let v = eig.eigenvectors.column(ord[0]);
     let pn = SMatrix::<f64, 3, 4>::from_row_slice(v.as_slice());
@@ -64,7 +76,9 @@ pub fn pnp_dlt(x: &[Vector2<f64>], xw: &[Vector3<f64>]) -> Result<PoseRt> {
         m = -m;
     }
     let svd = m.svd(true, true);
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return Err(Error::Numerical("DLT: SVD failed".into())) };
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return Err(Error::Numerical("DLT: SVD failed".into()));
+    };
     let r = u * vt;
     let scale = svd.singular_values.mean();
     if !(scale > 0.0) {
@@ -84,25 +98,38 @@ mod tests {
     fn exact_data_recovers_the_pose() {
         let mut rng = SplitMix64::new(5);
         for _ in 0..50 {
-            let r = Rotation3::from_scaled_axis(Vector3::new(rng.normal(), rng.normal(), rng.normal())).into_inner();
+            let r =
+                Rotation3::from_scaled_axis(Vector3::new(rng.normal(), rng.normal(), rng.normal()))
+                    .into_inner();
             let t = Vector3::new(rng.normal(), rng.normal(), rng.normal());
             let mut x = Vec::new();
             let mut xw = Vec::new();
             for _ in 0..20 {
-                let pc = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, 1.0) * (2.0 + 10.0 * rng.uniform());
+                let pc = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, 1.0)
+                    * (2.0 + 10.0 * rng.uniform());
                 xw.push(r.transpose() * (pc - t));
                 x.push(Vector2::new(pc.x / pc.z, pc.y / pc.z));
             }
             let p = pnp_dlt(&x, &xw).unwrap();
-            assert!((p.r - r).amax() < 1e-9 && (p.t - t).amax() < 1e-9, "{} {}", (p.r - r).amax(), (p.t - t).amax());
+            assert!(
+                (p.r - r).amax() < 1e-9 && (p.t - t).amax() < 1e-9,
+                "{} {}",
+                (p.r - r).amax(),
+                (p.t - t).amax()
+            );
         }
     }
 
     #[test]
     fn degenerate_input_is_an_error() {
         let x = vec![Vector2::new(0.1, 0.2); 6];
-        let coplanar: Vec<Vector3<f64>> = (0..8).map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, 0.0)).collect();
-        let xc: Vec<Vector2<f64>> = coplanar.iter().map(|p| Vector2::new(p.x / (p.z + 5.0), p.y / (p.z + 5.0))).collect();
+        let coplanar: Vec<Vector3<f64>> = (0..8)
+            .map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, 0.0))
+            .collect();
+        let xc: Vec<Vector2<f64>> = coplanar
+            .iter()
+            .map(|p| Vector2::new(p.x / (p.z + 5.0), p.y / (p.z + 5.0)))
+            .collect();
         assert!(pnp_dlt(&xc, &coplanar).is_err());
         assert!(pnp_dlt(&x[..5], &coplanar[..5]).is_err());
         assert!(pnp_dlt(&x, &coplanar[..7]).is_err());

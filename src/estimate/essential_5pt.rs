@@ -117,7 +117,10 @@ impl Poly {
 /// fills `out` with 9 − r vectors, `false` when the rank is below r.
 pub(crate) fn null_space_rows(a: &mut [[f64; 9]], out: &mut [[f64; 9]]) -> bool {
     let rows = a.len();
-    let scale = a.iter().flat_map(|r| r.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+    let scale = a
+        .iter()
+        .flat_map(|r| r.iter())
+        .fold(0.0f64, |m, v| m.max(v.abs()));
     if !(scale > 0.0) || !scale.is_finite() || out.len() != 9 - rows {
         return false;
     }
@@ -178,7 +181,11 @@ pub(crate) fn null_space_rows(a: &mut [[f64; 9]], out: &mut [[f64; 9]]) -> bool 
 
 /// The five-point solver: appends up to 10 essential matrices (unit Frobenius norm,
 /// `x̃₁ᵀEx̃₀ = 0`) for five correspondences in normalised coordinates; returns the count.
-pub fn essential_5pt(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5], out: &mut Vec<Matrix3<f64>>) -> usize {
+pub fn essential_5pt(
+    x0: &[Vector2<f64>; 5],
+    x1: &[Vector2<f64>; 5],
+    out: &mut Vec<Matrix3<f64>>,
+) -> usize {
     let mut a = [[0.0; 9]; 5];
     for i in 0..5 {
         a[i] = super::fundamental_8pt::epipolar_row(&x0[i], &x1[i]);
@@ -186,6 +193,23 @@ pub fn essential_5pt(x0: &[Vector2<f64>; 5], x1: &[Vector2<f64>; 5], out: &mut V
     let mut ns = [[0.0; 9]; 4];
     if !null_space_rows(&mut a, &mut ns) {
         return 0;
+    }
+    // Orthonormalise the basis (Gram–Schmidt): the elimination basis can be badly scaled, which
+    // costs digits in the action matrix.
+    for k in 0..4 {
+        for j in 0..k {
+            let d: f64 = (0..9).map(|i| ns[k][i] * ns[j][i]).sum();
+            for i in 0..9 {
+                ns[k][i] -= d * ns[j][i];
+            }
+        }
+        let n = ns[k].iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !(n > 0.0) {
+            return 0;
+        }
+        for v in ns[k].iter_mut() {
+            *v /= n;
+        }
     }
     // E entries as linear polynomials: x·X + y·Y + z·Z + W.
     let mut e = [[Poly::zero(1); 3]; 3];
@@ -342,7 +366,12 @@ pub fn decompose_essential(e: &Matrix3<f64>) -> Option<[(Matrix3<f64>, Vector3<f
 }
 
 /// Depths `(λ₀, λ₁)` of the midpoint triangulation of bearings `b0`, `b1` under `x₁ = R·x₀ + t`.
-pub fn triangulate_depths(r: &Matrix3<f64>, t: &Vector3<f64>, b0: &Vector3<f64>, b1: &Vector3<f64>) -> Option<(f64, f64)> {
+pub fn triangulate_depths(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    b0: &Vector3<f64>,
+    b1: &Vector3<f64>,
+) -> Option<(f64, f64)> {
     // λ₁b₁ = λ₀Rb₀ + t → least squares in (λ₀, λ₁).
     let a = r * b0;
     let (aa, ab, bb) = (a.dot(&a), a.dot(b1), b1.dot(b1));
@@ -358,7 +387,12 @@ pub fn triangulate_depths(r: &Matrix3<f64>, t: &Vector3<f64>, b0: &Vector3<f64>,
 
 /// The decomposition of `e` with the most correspondences in front of both cameras, and that
 /// count. `x0`, `x1` are normalised coordinates; `use_idx` selects the correspondences to test.
-pub fn pose_from_essential(e: &Matrix3<f64>, x0: &[Vector2<f64>], x1: &[Vector2<f64>], use_idx: &[usize]) -> Option<(Matrix3<f64>, Vector3<f64>, usize)> {
+pub fn pose_from_essential(
+    e: &Matrix3<f64>,
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    use_idx: &[usize],
+) -> Option<(Matrix3<f64>, Vector3<f64>, usize)> {
     let cands = decompose_essential(e)?;
     let mut best: Option<(Matrix3<f64>, Vector3<f64>, usize)> = None;
     for (r, t) in cands {
@@ -394,21 +428,28 @@ mod tests {
         let mut rng = SplitMix64::new(11);
         let mut worst: f64 = 0.0;
         for _ in 0..200 {
-            let r = Rotation3::from_scaled_axis(Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.3).into_inner();
+            let r = Rotation3::from_scaled_axis(
+                Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.3,
+            )
+            .into_inner();
             let t = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
             let e_true = skew(&t) * r;
             let e_true = e_true / e_true.norm();
             let mut x0 = [Vector2::zeros(); 5];
             let mut x1 = [Vector2::zeros(); 5];
             for k in 0..5 {
-                let p = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, 1.0) * (3.0 + 5.0 * rng.uniform());
+                let p = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, 1.0)
+                    * (3.0 + 5.0 * rng.uniform());
                 let q = r * p + t;
                 x0[k] = Vector2::new(p.x / p.z, p.y / p.z);
                 x1[k] = Vector2::new(q.x / q.z, q.y / q.z);
             }
             let mut out = Vec::new();
             essential_5pt(&x0, &x1, &mut out);
-            let best = out.iter().map(|e| (e - e_true).amax().min((e + e_true).amax())).fold(f64::INFINITY, f64::min);
+            let best = out
+                .iter()
+                .map(|e| (e - e_true).amax().min((e + e_true).amax()))
+                .fold(f64::INFINITY, f64::min);
             worst = worst.max(best);
             let idx: Vec<usize> = (0..5).collect();
             let e_best = out.iter().min_by(|a, b| {
@@ -418,7 +459,12 @@ mod tests {
             });
             let (rr, tt, cnt) = pose_from_essential(e_best.unwrap(), &x0, &x1, &idx).unwrap();
             assert_eq!(cnt, 5);
-            assert!((rr - r).amax() < 1e-6 && (tt - t).amax() < 1e-6);
+            assert!(
+                (rr - r).amax() < 1e-6 && (tt - t).amax() < 1e-6,
+                "best {best} R {} t {}",
+                (rr - r).amax(),
+                (tt - t).amax()
+            );
         }
         assert!(worst < 1e-9, "worst {worst}");
     }

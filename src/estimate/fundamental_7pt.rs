@@ -18,7 +18,10 @@ use super::p3p_lambda_twist::solve_cubic_real;
 pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9])> {
     let mut pivot_col = [usize::MAX; 7];
     let mut row = 0;
-    let scale = a.iter().flat_map(|r| r.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+    let scale = a
+        .iter()
+        .flat_map(|r| r.iter())
+        .fold(0.0f64, |m, v| m.max(v.abs()));
     if !(scale > 0.0) || !scale.is_finite() {
         return None;
     }
@@ -80,20 +83,43 @@ pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9
 /// det(A + γB) = det A + γ·tr(adj(A)B) + γ²·tr(adj(B)A) + γ³·det B, as (c3, c2, c1, c0).
 pub(crate) fn det_pencil(a: &Matrix3<f64>, b: &Matrix3<f64>) -> (f64, f64, f64, f64) {
     let adj = |m: &Matrix3<f64>| -> Matrix3<f64> {
-        let c = |r0: usize, r1: usize, c0: usize, c1: usize| m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)];
-        Matrix3::new(c(1, 2, 1, 2), -c(0, 2, 1, 2), c(0, 1, 1, 2), -c(1, 2, 0, 2), c(0, 2, 0, 2), -c(0, 1, 0, 2), c(1, 2, 0, 1), -c(0, 2, 0, 1), c(0, 1, 0, 1))
+        let c = |r0: usize, r1: usize, c0: usize, c1: usize| {
+            m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)]
+        };
+        Matrix3::new(
+            c(1, 2, 1, 2),
+            -c(0, 2, 1, 2),
+            c(0, 1, 1, 2),
+            -c(1, 2, 0, 2),
+            c(0, 2, 0, 2),
+            -c(0, 1, 0, 2),
+            c(1, 2, 0, 1),
+            -c(0, 2, 0, 1),
+            c(0, 1, 0, 1),
+        )
     };
-    (b.determinant(), (adj(b) * a).trace(), (adj(a) * b).trace(), a.determinant())
+    (
+        b.determinant(),
+        (adj(b) * a).trace(),
+        (adj(a) * b).trace(),
+        a.determinant(),
+    )
 }
 
 /// The seven-point solver on (normalised) coordinates: appends up to 3 candidate F (unit
 /// Frobenius norm, `x1ᵀ F x0 = 0`) and returns the count.
-pub fn fundamental_7pt(x0: &[Vector2<f64>; 7], x1: &[Vector2<f64>; 7], out: &mut Vec<Matrix3<f64>>) -> usize {
+pub fn fundamental_7pt(
+    x0: &[Vector2<f64>; 7],
+    x1: &[Vector2<f64>; 7],
+    out: &mut Vec<Matrix3<f64>>,
+) -> usize {
     let mut a = [[0.0; 9]; 7];
     for i in 0..7 {
         a[i] = epipolar_row(&x0[i], &x1[i]);
     }
-    let Some((v1, v2)) = null_space_7x9(&mut a) else { return 0 };
+    let Some((v1, v2)) = null_space_7x9(&mut a) else {
+        return 0;
+    };
     let f1 = Matrix3::from_row_slice(&v1);
     let f2 = Matrix3::from_row_slice(&v2);
     let d = f1 - f2;

@@ -18,7 +18,11 @@ pub fn hartley_normalisation(pts: &[Vector2<f64>]) -> Matrix3<f64> {
     let n = pts.len().max(1) as f64;
     let c = pts.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
     let mean_d = pts.iter().map(|p| (p - c).norm()).sum::<f64>() / n;
-    let s = if mean_d > 1e-300 { std::f64::consts::SQRT_2 / mean_d } else { 1.0 };
+    let s = if mean_d > 1e-300 {
+        std::f64::consts::SQRT_2 / mean_d
+    } else {
+        1.0
+    };
     Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0)
 }
 
@@ -31,13 +35,25 @@ pub fn apply(t: &Matrix3<f64>, p: &Vector2<f64>) -> Vector2<f64> {
 /// The epipolar equation row of one correspondence.
 #[inline]
 pub fn epipolar_row(x0: &Vector2<f64>, x1: &Vector2<f64>) -> [f64; 9] {
-    [x1.x * x0.x, x1.x * x0.y, x1.x, x1.y * x0.x, x1.y * x0.y, x1.y, x0.x, x0.y, 1.0]
+    [
+        x1.x * x0.x,
+        x1.x * x0.y,
+        x1.x,
+        x1.y * x0.x,
+        x1.y * x0.y,
+        x1.y,
+        x0.x,
+        x0.y,
+        1.0,
+    ]
 }
 
 /// Forces rank 2 (smallest singular value to zero).
 pub fn enforce_rank2(f: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = f.svd(true, true);
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return *f };
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return *f;
+    };
     let mut s = svd.singular_values;
     // nalgebra sorts singular values in descending order.
     s[2] = 0.0;
@@ -45,7 +61,12 @@ pub fn enforce_rank2(f: &Matrix3<f64>) -> Matrix3<f64> {
 }
 
 /// Least-squares F on already-normalised coordinates (weights optional); rank not enforced.
-pub(crate) fn eight_point_raw(x0: &[Vector2<f64>], x1: &[Vector2<f64>], idx: &[usize], w: Option<&[f64]>) -> Option<Matrix3<f64>> {
+pub(crate) fn eight_point_raw(
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    idx: &[usize],
+    w: Option<&[f64]>,
+) -> Option<Matrix3<f64>> {
     if idx.len() < 8 {
         return None;
     }
@@ -81,10 +102,17 @@ pub(crate) fn eight_point_raw(x0: &[Vector2<f64>], x1: &[Vector2<f64>], idx: &[u
 /// configuration.
 pub fn fundamental_8pt(x0: &[Vector2<f64>], x1: &[Vector2<f64>]) -> Result<Matrix3<f64>> {
     if x0.len() != x1.len() {
-        return Err(Error::invalid(format!("{} points in image 0 but {} in image 1", x0.len(), x1.len())));
+        return Err(Error::invalid(format!(
+            "{} points in image 0 but {} in image 1",
+            x0.len(),
+            x1.len()
+        )));
     }
     if x0.len() < 8 {
-        return Err(Error::Degenerate(format!("8-point algorithm needs 8 correspondences, got {}", x0.len())));
+        return Err(Error::Degenerate(format!(
+            "8-point algorithm needs 8 correspondences, got {}",
+            x0.len()
+        )));
     }
     for (i, (a, b)) in x0.iter().zip(x1).enumerate() {
         if !(a.iter().chain(b.iter()).all(|v| v.is_finite())) {
@@ -96,17 +124,24 @@ pub fn fundamental_8pt(x0: &[Vector2<f64>], x1: &[Vector2<f64>]) -> Result<Matri
     let n0: Vec<Vector2<f64>> = x0.iter().map(|p| apply(&t0, p)).collect();
     let n1: Vec<Vector2<f64>> = x1.iter().map(|p| apply(&t1, p)).collect();
     let idx: Vec<usize> = (0..x0.len()).collect();
-    let fn_ = eight_point_raw(&n0, &n1, &idx, None).ok_or_else(|| Error::Numerical("8-point eigen-solve failed".into()))?;
+    let fn_ = eight_point_raw(&n0, &n1, &idx, None)
+        .ok_or_else(|| Error::Numerical("8-point eigen-solve failed".into()))?;
     // The null space must be one-dimensional: check the conditioning of the design matrix.
     let mut ata = SMatrix::<f64, 9, 9>::zeros();
     for i in 0..n0.len() {
         let a = SMatrix::<f64, 9, 1>::from_row_slice(&epipolar_row(&n0[i], &n1[i]));
         ata += a * a.transpose();
     }
-    let mut ev: Vec<f64> = SymmetricEigen::new(ata).eigenvalues.iter().copied().collect();
+    let mut ev: Vec<f64> = SymmetricEigen::new(ata)
+        .eigenvalues
+        .iter()
+        .copied()
+        .collect();
     ev.sort_by(|a, b| a.total_cmp(b));
     if ev[1] < 1e-10 * ev[8] {
-        return Err(Error::Degenerate("8-point: the correspondences do not determine F (null space of dimension ≥ 2)".into()));
+        return Err(Error::Degenerate(
+            "8-point: the correspondences do not determine F (null space of dimension ≥ 2)".into(),
+        ));
     }
     let f = t1.transpose() * enforce_rank2(&fn_) * t0;
     let n = f.norm();

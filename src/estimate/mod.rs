@@ -12,15 +12,17 @@ pub mod dlt;
 pub mod essential_5pt;
 pub mod fundamental_7pt;
 pub mod fundamental_8pt;
+pub mod p3p_lambda_twist;
 pub mod ransac;
 pub mod refine;
 pub mod sampler;
 pub mod sampson;
 pub mod two_view;
 pub mod up2p;
-pub mod p3p_lambda_twist;
 
-pub use absolute_pose::{estimate_absolute_pose, estimate_absolute_pose_scored, AbsolutePoseOptions, AbsolutePoseResult};
+pub use absolute_pose::{
+    estimate_absolute_pose, estimate_absolute_pose_scored, AbsolutePoseOptions, AbsolutePoseResult,
+};
 pub use ransac::{RansacOptions, RansacStats};
 pub use refine::{refine_pose, LossKind, RefineOptions, RefineResult};
 pub use two_view::{estimate_essential, estimate_fundamental, TwoViewResult};
@@ -40,7 +42,10 @@ pub struct PoseRt {
 impl PoseRt {
     /// From a [`Pose`].
     pub fn from_pose(p: &Pose) -> Self {
-        PoseRt { r: p.rotation(), t: p.t }
+        PoseRt {
+            r: p.rotation(),
+            t: p.t,
+        }
     }
     /// To a [`Pose`] (the rotation is re-orthonormalised).
     pub fn to_pose(&self) -> Result<Pose> {

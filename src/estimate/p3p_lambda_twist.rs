@@ -44,10 +44,15 @@ pub(crate) fn solve_cubic_real(c3: f64, c2: f64, c1: f64, c0: f64, roots: &mut [
         k = 1;
     } else {
         let r = (-p / 3.0).max(0.0).sqrt();
-        let cos_arg = if r > 0.0 { (-q / (2.0 * r * r * r)).clamp(-1.0, 1.0) } else { 0.0 };
+        let cos_arg = if r > 0.0 {
+            (-q / (2.0 * r * r * r)).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
         let phi = cos_arg.acos();
         for i in 0..3 {
-            roots[i] = 2.0 * r * ((phi + 2.0 * std::f64::consts::PI * i as f64) / 3.0).cos() - a / 3.0;
+            roots[i] =
+                2.0 * r * ((phi + 2.0 * std::f64::consts::PI * i as f64) / 3.0).cos() - a / 3.0;
         }
         k = 3;
     }
@@ -89,7 +94,9 @@ pub(crate) fn solve_quadratic_real(a: f64, b: f64, c: f64, roots: &mut [f64; 2])
 }
 
 fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
-    let c = |r0: usize, r1: usize, c0: usize, c1: usize| m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)];
+    let c = |r0: usize, r1: usize, c0: usize, c1: usize| {
+        m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)]
+    };
     Matrix3::new(
         c(1, 2, 1, 2),
         -c(0, 2, 1, 2),
@@ -171,7 +178,11 @@ fn refine_depths(l: &mut Vector3<f64>, a: &[f64; 3], c: &[f64; 3]) {
 
 /// Lambda Twist P3P: poses `x_cam = R·x + t` with `λᵢyᵢ = R·xᵢ + t`. Appends up to 4 solutions
 /// to `out` and returns how many.
-pub fn p3p_lambda_twist(y: &[Vector3<f64>; 3], x: &[Vector3<f64>; 3], out: &mut Vec<PoseRt>) -> usize {
+pub fn p3p_lambda_twist(
+    y: &[Vector3<f64>; 3],
+    x: &[Vector3<f64>; 3],
+    out: &mut Vec<PoseRt>,
+) -> usize {
     let start = out.len();
     let yn = [y[0].normalize(), y[1].normalize(), y[2].normalize()];
     let d12 = x[0] - x[1];
@@ -180,11 +191,15 @@ pub fn p3p_lambda_twist(y: &[Vector3<f64>; 3], x: &[Vector3<f64>; 3], out: &mut 
     let n = d12.cross(&d13);
     let a = [d12.norm_squared(), d13.norm_squared(), d23.norm_squared()];
     let amax = a[0].max(a[1]).max(a[2]);
-    if !(n.norm_squared() > 1e-20 * amax * amax) || !yn.iter().all(|v| v.iter().all(|c| c.is_finite())) {
+    if !(n.norm_squared() > 1e-20 * amax * amax)
+        || !yn.iter().all(|v| v.iter().all(|c| c.is_finite()))
+    {
         return 0;
     }
     let xm = Matrix3::from_columns(&[d12, d13, n]);
-    let Some(xinv) = xm.try_inverse() else { return 0 };
+    let Some(xinv) = xm.try_inverse() else {
+        return 0;
+    };
     let c = [yn[0].dot(&yn[1]), yn[0].dot(&yn[2]), yn[1].dot(&yn[2])];
     let m12 = pair_form(0, 1, c[0]);
     let m13 = pair_form(0, 2, c[1]);
@@ -313,14 +328,18 @@ mod tests {
             let mut x = [Vector3::zeros(); 3];
             let mut y = [Vector3::zeros(); 3];
             for k in 0..3 {
-                let pc = Vector3::new(rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0, 1.0) * (2.0 + 8.0 * rng.uniform());
+                let pc = Vector3::new(rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0, 1.0)
+                    * (2.0 + 8.0 * rng.uniform());
                 x[k] = r.transpose() * (pc - t);
                 y[k] = pc.normalize();
             }
             let mut out = Vec::new();
             let n = p3p_lambda_twist(&y, &x, &mut out);
             assert!(n >= 1);
-            let best = out.iter().map(|p| (p.r - r).amax().max((p.t - t).amax())).fold(f64::INFINITY, f64::min);
+            let best = out
+                .iter()
+                .map(|p| (p.r - r).amax().max((p.t - t).amax()))
+                .fold(f64::INFINITY, f64::min);
             worst = worst.max(best);
         }
         assert!(worst < 1e-9, "worst {worst}");
@@ -328,7 +347,11 @@ mod tests {
 
     #[test]
     fn collinear_points_give_nothing() {
-        let x = [Vector3::new(0.0, 0.0, 5.0), Vector3::new(1.0, 0.0, 5.0), Vector3::new(2.0, 0.0, 5.0)];
+        let x = [
+            Vector3::new(0.0, 0.0, 5.0),
+            Vector3::new(1.0, 0.0, 5.0),
+            Vector3::new(2.0, 0.0, 5.0),
+        ];
         let y = [x[0].normalize(), x[1].normalize(), x[2].normalize()];
         let mut out = Vec::new();
         assert_eq!(p3p_lambda_twist(&y, &x, &mut out), 0);
@@ -345,7 +368,9 @@ mod tests {
         assert_eq!(k, 3);
         let mut v = r.to_vec();
         v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        assert!((v[0] + 3.0).abs() < 1e-12 && (v[1] - 1.0).abs() < 1e-12 && (v[2] - 2.0).abs() < 1e-12);
+        assert!(
+            (v[0] + 3.0).abs() < 1e-12 && (v[1] - 1.0).abs() < 1e-12 && (v[2] - 2.0).abs() < 1e-12
+        );
         assert_eq!(solve_cubic_real(1.0, 0.0, 1.0, 0.0, &mut r), 1);
     }
 }

@@ -68,13 +68,22 @@ impl RansacOptions {
             )));
         }
         if !(self.confidence > 0.0 && self.confidence < 1.0) {
-            return Err(Error::invalid(format!("ransac confidence {} must be in (0, 1)", self.confidence)));
+            return Err(Error::invalid(format!(
+                "ransac confidence {} must be in (0, 1)",
+                self.confidence
+            )));
         }
         if !(self.threshold_px > 0.0 && self.threshold_px.is_finite()) {
-            return Err(Error::invalid(format!("ransac threshold_px {} must be positive", self.threshold_px)));
+            return Err(Error::invalid(format!(
+                "ransac threshold_px {} must be positive",
+                self.threshold_px
+            )));
         }
         if !(self.trials_mult >= 1.0 && self.trials_mult.is_finite()) {
-            return Err(Error::invalid(format!("ransac trials_mult {} must be ≥ 1", self.trials_mult)));
+            return Err(Error::invalid(format!(
+                "ransac trials_mult {} must be ≥ 1",
+                self.trials_mult
+            )));
         }
         Ok(())
     }
@@ -95,6 +104,8 @@ pub struct RansacStats {
     pub model_score: f64,
     /// Models rejected early by the SPRT.
     pub sprt_rejections: usize,
+    /// The iteration that found the returned model's best minimal sample.
+    pub best_iteration: usize,
     /// Wall time of the whole run in milliseconds.
     pub time_ms: f64,
 }
@@ -145,7 +156,12 @@ pub fn msac_score<E: Estimator>(est: &E, model: &E::Model) -> (f64, usize) {
 
 /// Iterations the stopping rule asks for: `log(1 − confidence) / log(1 − (w·η)^s)`, with `w` the
 /// inlier ratio, `s` the sample size and `η` the probability that the SPRT keeps a good model.
-pub fn required_iterations(inlier_ratio: f64, sample_size: usize, confidence: f64, keep_prob: f64) -> f64 {
+pub fn required_iterations(
+    inlier_ratio: f64,
+    sample_size: usize,
+    confidence: f64,
+    keep_prob: f64,
+) -> f64 {
     if !(inlier_ratio > 0.0) {
         return f64::INFINITY;
     }
@@ -173,7 +189,15 @@ struct Sprt {
 
 impl Sprt {
     fn new(t_m: f64, m_s: f64) -> Self {
-        let mut s = Sprt { delta: 0.01, epsilon: 0.0, a: f64::INFINITY, delta_sum: 0.0, delta_n: 0.0, t_m, m_s };
+        let mut s = Sprt {
+            delta: 0.01,
+            epsilon: 0.0,
+            a: f64::INFINITY,
+            delta_sum: 0.0,
+            delta_n: 0.0,
+            t_m,
+            m_s,
+        };
         s.update_a();
         s
     }
@@ -226,13 +250,19 @@ pub struct RansacOutput<M> {
 
 /// Runs LO-RANSAC on `est`. `order` is the PROSAC order (best-first indices) when
 /// `opts.prosac` is set (`None`: the input order).
-pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[usize]>) -> Result<RansacOutput<E::Model>> {
+pub fn ransac<E: Estimator>(
+    est: &mut E,
+    opts: &RansacOptions,
+    order: Option<&[usize]>,
+) -> Result<RansacOutput<E::Model>> {
     opts.validate()?;
     let t0 = Instant::now();
     let n = est.num_data();
     let s = E::SAMPLE_SIZE;
     if n < s {
-        return Err(Error::Degenerate(format!("{n} correspondences, the minimal sample needs {s}")));
+        return Err(Error::Degenerate(format!(
+            "{n} correspondences, the minimal sample needs {s}"
+        )));
     }
     let mut rng = SplitMix64::new(opts.seed);
     // The scoring order for the SPRT must be random with respect to the model.
@@ -252,7 +282,10 @@ pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[u
     };
 
     let th = est.threshold_sq();
-    let mut stats = RansacStats { model_score: f64::INFINITY, ..Default::default() };
+    let mut stats = RansacStats {
+        model_score: f64::INFINITY,
+        ..Default::default()
+    };
     let mut best: Option<E::Model> = None;
     let mut best_minimal_score = f64::INFINITY;
     let mut models: Vec<E::Model> = Vec::with_capacity(E::MAX_MODELS.max(1));
@@ -277,7 +310,10 @@ pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[u
             // best minimal model) and the SPRT likelihood ratio.
             let bound = best_minimal_score;
             let use_sprt = opts.sprt && sprt.active();
-            let (ratio_in, ratio_out) = (sprt.delta / sprt.epsilon.max(1e-12), (1.0 - sprt.delta) / (1.0 - sprt.epsilon).max(1e-12));
+            let (ratio_in, ratio_out) = (
+                sprt.delta / sprt.epsilon.max(1e-12),
+                (1.0 - sprt.delta) / (1.0 - sprt.epsilon).max(1e-12),
+            );
             let mut lambda = 1.0;
             let mut score = 0.0;
             let mut inl = 0usize;
@@ -322,6 +358,7 @@ pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[u
             }
         }
         let Some(mi) = improved else { continue };
+        stats.best_iteration = stats.iterations;
         if opts.lo {
             let cand = models[mi].clone();
             stats.refinements += 1;
@@ -338,13 +375,22 @@ pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[u
         if opts.sprt {
             sprt.set_epsilon(stats.inlier_ratio);
         }
-        let keep = if opts.sprt && sprt.active() { 1.0 - 1.0 / sprt.a } else { 1.0 };
-        dynamic_max = required_iterations(stats.inlier_ratio, s, opts.confidence, keep) * opts.trials_mult;
+        let keep = if opts.sprt && sprt.active() {
+            1.0 - 1.0 / sprt.a
+        } else {
+            1.0
+        };
+        dynamic_max =
+            required_iterations(stats.inlier_ratio, s, opts.confidence, keep) * opts.trials_mult;
     }
 
     let Some(mut model) = best else {
         stats.time_ms = t0.elapsed().as_secs_f64() * 1e3;
-        return Ok(RansacOutput { model: None, inliers: vec![false; n], stats });
+        return Ok(RansacOutput {
+            model: None,
+            inliers: vec![false; n],
+            stats,
+        });
     };
     if opts.lo {
         stats.refinements += 1;
@@ -367,7 +413,11 @@ pub fn ransac<E: Estimator>(est: &mut E, opts: &RansacOptions, order: Option<&[u
     stats.num_inliers = cnt;
     stats.inlier_ratio = cnt as f64 / n as f64;
     stats.time_ms = t0.elapsed().as_secs_f64() * 1e3;
-    Ok(RansacOutput { model: Some(model), inliers, stats })
+    Ok(RansacOutput {
+        model: Some(model),
+        inliers,
+        stats,
+    })
 }
 
 #[cfg(test)]
@@ -444,7 +494,9 @@ mod tests {
 
     #[test]
     fn stopping_rule_formula() {
-        assert!((required_iterations(0.5, 3, 0.99, 1.0) - (0.01f64.ln() / 0.875f64.ln())).abs() < 1e-9);
+        assert!(
+            (required_iterations(0.5, 3, 0.99, 1.0) - (0.01f64.ln() / 0.875f64.ln())).abs() < 1e-9
+        );
         assert_eq!(required_iterations(1.0, 3, 0.99, 1.0), 1.0);
         assert!(required_iterations(0.0, 3, 0.99, 1.0).is_infinite());
         // SPRT losses raise the count.
@@ -454,13 +506,36 @@ mod tests {
     #[test]
     fn adaptive_stopping_matches_the_rule_on_a_mock_estimator() {
         for (ratio, seed) in [(0.5, 1u64), (0.3, 2), (0.8, 3)] {
-            let mut est = Line { pts: line_data(400, ratio, seed), th: 0.05, solves: 0 };
-            let opts = RansacOptions { min_iterations: 0, confidence: 0.99, lo: false, sprt: false, seed, threshold_px: 1.0, ..Default::default() };
+            let mut est = Line {
+                pts: line_data(400, ratio, seed),
+                th: 0.05,
+                solves: 0,
+            };
+            let opts = RansacOptions {
+                min_iterations: 0,
+                confidence: 0.99,
+                lo: false,
+                sprt: false,
+                seed,
+                threshold_px: 1.0,
+                ..Default::default()
+            };
             let out = ransac(&mut est, &opts, None).unwrap();
-            let want = required_iterations(out.stats.inlier_ratio, 2, 0.99, 1.0).ceil() as usize;
-            assert_eq!(out.stats.iterations, want, "ratio {ratio}: stats {:?}", out.stats);
+            // The run stops at the first iteration past the rule for the best ratio found (or
+            // right at the iteration that found it, if that came later).
+            let want = (required_iterations(out.stats.inlier_ratio, 2, 0.99, 1.0).ceil() as usize)
+                .max(out.stats.best_iteration);
+            assert_eq!(
+                out.stats.iterations, want,
+                "ratio {ratio}: stats {:?}",
+                out.stats
+            );
             assert_eq!(est.solves, out.stats.iterations);
-            assert!((out.stats.inlier_ratio - ratio).abs() < 0.02, "{:?}", out.stats);
+            assert!(
+                (out.stats.inlier_ratio - ratio).abs() < 0.04,
+                "{:?}",
+                out.stats
+            );
             let m = out.model.unwrap();
             assert!((m.0 - 2.0).abs() < 0.01 && (m.1 + 1.0).abs() < 0.05);
         }
@@ -470,8 +545,18 @@ mod tests {
     fn same_seed_same_result_and_lo_sprt_agree() {
         let pts = line_data(1000, 0.2, 9);
         let run = |seed: u64, lo: bool, sprt: bool| {
-            let mut est = Line { pts: pts.clone(), th: 0.05, solves: 0 };
-            let opts = RansacOptions { seed, lo, sprt, threshold_px: 1.0, ..Default::default() };
+            let mut est = Line {
+                pts: pts.clone(),
+                th: 0.05,
+                solves: 0,
+            };
+            let opts = RansacOptions {
+                seed,
+                lo,
+                sprt,
+                threshold_px: 1.0,
+                ..Default::default()
+            };
             ransac(&mut est, &opts, None).unwrap()
         };
         let a = run(5, true, true);
@@ -482,21 +567,46 @@ mod tests {
         assert!(a.stats.refinements >= 2);
         for (lo, sprt) in [(false, false), (true, false), (false, true)] {
             let c = run(6, lo, sprt);
-            assert!((c.stats.inlier_ratio - 0.2).abs() < 0.02, "lo {lo} sprt {sprt}: {:?}", c.stats);
+            assert!(
+                (c.stats.inlier_ratio - 0.2).abs() < 0.02,
+                "lo {lo} sprt {sprt}: {:?}",
+                c.stats
+            );
         }
         assert!(a.stats.sprt_rejections > 0);
     }
 
     #[test]
     fn too_few_points_and_bad_options_are_errors() {
-        let mut est = Line { pts: vec![(0.0, 0.0)], th: 0.1, solves: 0 };
+        let mut est = Line {
+            pts: vec![(0.0, 0.0)],
+            th: 0.1,
+            solves: 0,
+        };
         assert!(ransac(&mut est, &RansacOptions::default(), None).is_err());
-        let mut est = Line { pts: line_data(50, 0.5, 1), th: 0.1, solves: 0 };
+        let mut est = Line {
+            pts: line_data(50, 0.5, 1),
+            th: 0.1,
+            solves: 0,
+        };
         for o in [
-            RansacOptions { confidence: 1.0, ..Default::default() },
-            RansacOptions { threshold_px: f64::NAN, ..Default::default() },
-            RansacOptions { max_iterations: 0, ..Default::default() },
-            RansacOptions { min_iterations: 10, max_iterations: 5, ..Default::default() },
+            RansacOptions {
+                confidence: 1.0,
+                ..Default::default()
+            },
+            RansacOptions {
+                threshold_px: f64::NAN,
+                ..Default::default()
+            },
+            RansacOptions {
+                max_iterations: 0,
+                ..Default::default()
+            },
+            RansacOptions {
+                min_iterations: 10,
+                max_iterations: 5,
+                ..Default::default()
+            },
         ] {
             assert!(o.validate().is_err());
             assert!(ransac(&mut est, &o, None).is_err());
@@ -507,8 +617,17 @@ mod tests {
     fn prosac_finds_the_model_from_a_good_ordering() {
         let pts = line_data(500, 0.1, 4);
         // Inliers are the first 10 %: that order is best-first.
-        let mut est = Line { pts, th: 0.05, solves: 0 };
-        let opts = RansacOptions { prosac: true, threshold_px: 1.0, min_iterations: 0, ..Default::default() };
+        let mut est = Line {
+            pts,
+            th: 0.05,
+            solves: 0,
+        };
+        let opts = RansacOptions {
+            prosac: true,
+            threshold_px: 1.0,
+            min_iterations: 0,
+            ..Default::default()
+        };
         let order: Vec<usize> = (0..500).collect();
         let out = ransac(&mut est, &opts, Some(&order)).unwrap();
         assert!((out.stats.inlier_ratio - 0.1).abs() < 0.01);

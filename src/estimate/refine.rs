@@ -82,7 +82,13 @@ pub struct RefineOptions {
 
 impl Default for RefineOptions {
     fn default() -> Self {
-        RefineOptions { loss: LossKind::Cauchy, loss_scale_px: 2.0, max_iterations: 100, gradient_tol: 1e-12, step_tol: 1e-12 }
+        RefineOptions {
+            loss: LossKind::Cauchy,
+            loss_scale_px: 2.0,
+            max_iterations: 100,
+            gradient_tol: 1e-12,
+            step_tol: 1e-12,
+        }
     }
 }
 
@@ -90,7 +96,10 @@ impl RefineOptions {
     /// Checks the ranges of every field.
     pub fn validate(&self) -> Result<()> {
         if !(self.loss_scale_px > 0.0 && self.loss_scale_px.is_finite()) {
-            return Err(Error::invalid(format!("refine loss_scale_px {} must be positive", self.loss_scale_px)));
+            return Err(Error::invalid(format!(
+                "refine loss_scale_px {} must be positive",
+                self.loss_scale_px
+            )));
         }
         if self.max_iterations == 0 {
             return Err(Error::invalid("refine max_iterations must be positive"));
@@ -124,7 +133,11 @@ pub struct RefineResult {
 /// Residual and its Jacobian with respect to (ω, δt) for one correspondence. `None` behind the
 /// camera.
 #[inline]
-pub fn residual_jacobian(pose: &PoseRt, x3: &Vector3<f64>, x2: &Vector2<f64>) -> Option<(Vector2<f64>, Matrix2x6<f64>)> {
+pub fn residual_jacobian(
+    pose: &PoseRt,
+    x3: &Vector3<f64>,
+    x2: &Vector2<f64>,
+) -> Option<(Vector2<f64>, Matrix2x6<f64>)> {
     let p = pose.r * x3;
     let pc = p + pose.t;
     if !(pc.z > 1e-12) {
@@ -184,13 +197,20 @@ fn cost_of(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss)
     0.5 * c
 }
 
-fn normal_equations(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss) -> (Matrix6<f64>, Vector6<f64>, f64, usize) {
+fn normal_equations(
+    pose: &PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    loss: &Loss,
+) -> (Matrix6<f64>, Vector6<f64>, f64, usize) {
     let mut h = Matrix6::zeros();
     let mut g = Vector6::zeros();
     let mut wsq = 0.0;
     let mut used = 0;
     for (x2, x3) in xs.iter().zip(xw) {
-        let Some((r, j)) = residual_jacobian(pose, x3, x2) else { continue };
+        let Some((r, j)) = residual_jacobian(pose, x3, x2) else {
+            continue;
+        };
         let s = r.norm_squared();
         let (_, w) = loss.eval(s);
         if w <= 0.0 {
@@ -211,8 +231,19 @@ fn orthonormalise(r: &Matrix3<f64>) -> Matrix3<f64> {
 }
 
 /// LM on normalised coordinates; `loss.scale` is in normalised units.
-pub(crate) fn refine_core(init: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss, max_iterations: usize, grad_tol: f64, step_tol: f64) -> RefineCore {
-    let mut pose = PoseRt { r: orthonormalise(&init.r), t: init.t };
+pub(crate) fn refine_core(
+    init: &PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    loss: &Loss,
+    max_iterations: usize,
+    grad_tol: f64,
+    step_tol: f64,
+) -> RefineCore {
+    let mut pose = PoseRt {
+        r: orthonormalise(&init.r),
+        t: init.t,
+    };
     let mut cost = cost_of(&pose, xs, xw, loss);
     let initial_cost = cost;
     let mut mu = 1e-4;
@@ -236,7 +267,10 @@ pub(crate) fn refine_core(init: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>
             };
             let d = ch.solve(&(-g));
             let w = Vector3::new(d[0], d[1], d[2]);
-            let cand = PoseRt { r: Rotation3::from_scaled_axis(w).into_inner() * pose.r, t: pose.t + Vector3::new(d[3], d[4], d[5]) };
+            let cand = PoseRt {
+                r: Rotation3::from_scaled_axis(w).into_inner() * pose.r,
+                t: pose.t + Vector3::new(d[3], d[4], d[5]),
+            };
             let c = cost_of(&cand, xs, xw, loss);
             if c <= cost {
                 let rel = (cost - c) / cost.max(1e-300);
@@ -254,21 +288,40 @@ pub(crate) fn refine_core(init: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>
         }
     }
     let (h, _, wsq, used) = normal_equations(&pose, xs, xw, loss);
-    RefineCore { pose, cost, initial_cost, iterations: it, hessian: h, weighted_sq: wsq, num_used: used }
+    RefineCore {
+        pose,
+        cost,
+        initial_cost,
+        iterations: it,
+        hessian: h,
+        weighted_sq: wsq,
+        num_used: used,
+    }
 }
 
 /// Unprojects pixels to normalised image coordinates (`x/z, y/z` of the bearing).
-pub(crate) fn normalise_points(points2d_px: &[Vector2<f64>], camera: &Camera) -> Result<Vec<Vector2<f64>>> {
+pub(crate) fn normalise_points(
+    points2d_px: &[Vector2<f64>],
+    camera: &Camera,
+) -> Result<Vec<Vector2<f64>>> {
     let mut out = Vec::with_capacity(points2d_px.len());
     for (i, p) in points2d_px.iter().enumerate() {
         if !(p.x.is_finite() && p.y.is_finite()) {
-            return Err(Error::invalid(format!("2D point #{i} is not finite ({}, {})", p.x, p.y)));
+            return Err(Error::invalid(format!(
+                "2D point #{i} is not finite ({}, {})",
+                p.x, p.y
+            )));
         }
-        let b = camera
-            .unproject(p)
-            .ok_or_else(|| Error::invalid(format!("2D point #{i} ({}, {}) cannot be unprojected", p.x, p.y)))?;
+        let b = camera.unproject(p).ok_or_else(|| {
+            Error::invalid(format!(
+                "2D point #{i} ({}, {}) cannot be unprojected",
+                p.x, p.y
+            ))
+        })?;
         if !(b.z > 1e-9) {
-            return Err(Error::Unsupported(format!("2D point #{i}: bearing at or beyond 90° from the axis")));
+            return Err(Error::Unsupported(format!(
+                "2D point #{i}: bearing at or beyond 90° from the axis"
+            )));
         }
         out.push(Vector2::new(b.x / b.z, b.y / b.z));
     }
@@ -276,12 +329,23 @@ pub(crate) fn normalise_points(points2d_px: &[Vector2<f64>], camera: &Camera) ->
 }
 
 /// Checks that the 2D and 3D correspondences have equal lengths and finite 3D points.
-pub(crate) fn check_correspondences(points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], min: usize) -> Result<()> {
+pub(crate) fn check_correspondences(
+    points2d_px: &[Vector2<f64>],
+    points3d: &[Vector3<f64>],
+    min: usize,
+) -> Result<()> {
     if points2d_px.len() != points3d.len() {
-        return Err(Error::invalid(format!("{} 2D points but {} 3D points", points2d_px.len(), points3d.len())));
+        return Err(Error::invalid(format!(
+            "{} 2D points but {} 3D points",
+            points2d_px.len(),
+            points3d.len()
+        )));
     }
     if points3d.len() < min {
-        return Err(Error::Degenerate(format!("{} correspondences, at least {min} needed", points3d.len())));
+        return Err(Error::Degenerate(format!(
+            "{} correspondences, at least {min} needed",
+            points3d.len()
+        )));
     }
     for (i, p) in points3d.iter().enumerate() {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
@@ -292,7 +356,13 @@ pub(crate) fn check_correspondences(points2d_px: &[Vector2<f64>], points3d: &[Ve
 }
 
 /// Refines `initial` on every correspondence by robust LM (see the module docs).
-pub fn refine_pose(initial: &Pose, points2d_px: &[Vector2<f64>], points3d: &[Vector3<f64>], camera: &Camera, opts: &RefineOptions) -> Result<RefineResult> {
+pub fn refine_pose(
+    initial: &Pose,
+    points2d_px: &[Vector2<f64>],
+    points3d: &[Vector3<f64>],
+    camera: &Camera,
+    opts: &RefineOptions,
+) -> Result<RefineResult> {
     opts.validate()?;
     check_correspondences(points2d_px, points3d, 3)?;
     if !initial.is_finite() {
@@ -300,19 +370,45 @@ pub fn refine_pose(initial: &Pose, points2d_px: &[Vector2<f64>], points3d: &[Vec
     }
     let xs = normalise_points(points2d_px, camera)?;
     let f = camera.mean_focal();
-    let loss = Loss { kind: opts.loss, scale: opts.loss_scale_px / f };
-    let init = PoseRt { r: initial.rotation(), t: initial.t };
-    let core = refine_core(&init, &xs, points3d, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol);
+    let loss = Loss {
+        kind: opts.loss,
+        scale: opts.loss_scale_px / f,
+    };
+    let init = PoseRt {
+        r: initial.rotation(),
+        t: initial.t,
+    };
+    let core = refine_core(
+        &init,
+        &xs,
+        points3d,
+        &loss,
+        opts.max_iterations,
+        opts.gradient_tol,
+        opts.step_tol,
+    );
     if core.num_used < 3 {
-        return Err(Error::Degenerate(format!("only {} correspondences in front of the camera with non-zero weight", core.num_used)));
+        return Err(Error::Degenerate(format!(
+            "only {} correspondences in front of the camera with non-zero weight",
+            core.num_used
+        )));
     }
     let pose = core.pose.to_pose()?;
     let dof = (2 * core.num_used) as f64 - 6.0;
-    let sigma2_px = if dof > 0.0 { core.weighted_sq * f * f / dof } else { f64::NAN };
+    let sigma2_px = if dof > 0.0 {
+        core.weighted_sq * f * f / dof
+    } else {
+        f64::NAN
+    };
     let h_px = core.hessian * (f * f);
     let covariance = match h_px.try_inverse() {
         Some(hi) => hi * sigma2_px,
-        None => return Err(Error::Degenerate("pose is not observable from these correspondences (singular normal equations)".into())),
+        None => {
+            return Err(Error::Degenerate(
+                "pose is not observable from these correspondences (singular normal equations)"
+                    .into(),
+            ))
+        }
     };
     let rms_px = (core.weighted_sq / core.num_used.max(1) as f64).sqrt() * f;
     Ok(RefineResult {
@@ -333,7 +429,10 @@ mod tests {
 
     #[test]
     fn jacobian_matches_finite_differences() {
-        let pose = PoseRt { r: Rotation3::from_scaled_axis(Vector3::new(0.3, -0.2, 0.5)).into_inner(), t: Vector3::new(0.2, -0.1, 4.0) };
+        let pose = PoseRt {
+            r: Rotation3::from_scaled_axis(Vector3::new(0.3, -0.2, 0.5)).into_inner(),
+            t: Vector3::new(0.2, -0.1, 4.0),
+        };
         let x3 = Vector3::new(0.7, -0.4, 1.3);
         let x2 = Vector2::new(0.1, 0.05);
         let (r0, j) = residual_jacobian(&pose, &x3, &x2).unwrap();
@@ -341,18 +440,32 @@ mod tests {
         for k in 0..6 {
             let mut d = Vector6::zeros();
             d[k] = h;
-            let p = PoseRt { r: Rotation3::from_scaled_axis(Vector3::new(d[0], d[1], d[2])).into_inner() * pose.r, t: pose.t + Vector3::new(d[3], d[4], d[5]) };
+            let p = PoseRt {
+                r: Rotation3::from_scaled_axis(Vector3::new(d[0], d[1], d[2])).into_inner()
+                    * pose.r,
+                t: pose.t + Vector3::new(d[3], d[4], d[5]),
+            };
             let (r1, _) = residual_jacobian(&p, &x3, &x2).unwrap();
             let num = (r1 - r0) / h;
             for row in 0..2 {
-                assert!((num[row] - j[(row, k)]).abs() < 1e-5, "col {k} row {row}: {} vs {}", num[row], j[(row, k)]);
+                assert!(
+                    (num[row] - j[(row, k)]).abs() < 1e-5,
+                    "col {k} row {row}: {} vs {}",
+                    num[row],
+                    j[(row, k)]
+                );
             }
         }
     }
 
     #[test]
     fn losses_are_consistent() {
-        for kind in [LossKind::Trivial, LossKind::Huber, LossKind::Cauchy, LossKind::Truncated] {
+        for kind in [
+            LossKind::Trivial,
+            LossKind::Huber,
+            LossKind::Cauchy,
+            LossKind::Truncated,
+        ] {
             let l = Loss { kind, scale: 1.5 };
             for s in [0.1, 1.0, 2.0, 5.0, 30.0] {
                 let (r, w) = l.eval(s);
@@ -366,10 +479,18 @@ mod tests {
         }
     }
 
-    fn synthetic(n: usize, noise_px: f64, outliers: usize, seed: u64) -> (Pose, Camera, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+    fn synthetic(
+        n: usize,
+        noise_px: f64,
+        outliers: usize,
+        seed: u64,
+    ) -> (Pose, Camera, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
         let mut rng = SplitMix64::new(seed);
         let cam = Camera::pinhole(1000, 800, 700.0, 710.0, 500.0, 400.0).unwrap();
-        let gt = Pose::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.5, -0.2)), Vector3::new(0.5, -0.3, 2.0));
+        let gt = Pose::new(
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.5, -0.2)),
+            Vector3::new(0.5, -0.3, 2.0),
+        );
         let mut p2 = Vec::new();
         let mut p3 = Vec::new();
         for i in 0..n {
@@ -389,11 +510,27 @@ mod tests {
     #[test]
     fn converges_from_a_perturbed_pose_with_every_loss() {
         let (gt, cam, p2, p3) = synthetic(200, 0.0, 0, 5);
-        let init = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.02, -0.03, 0.01)), gt.t + Vector3::new(0.1, 0.05, -0.2));
-        for loss in [LossKind::Trivial, LossKind::Huber, LossKind::Cauchy, LossKind::Truncated] {
-            let opts = RefineOptions { loss, loss_scale_px: 50.0, ..Default::default() };
+        let init = Pose::new(
+            gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.02, -0.03, 0.01)),
+            gt.t + Vector3::new(0.1, 0.05, -0.2),
+        );
+        for loss in [
+            LossKind::Trivial,
+            LossKind::Huber,
+            LossKind::Cauchy,
+            LossKind::Truncated,
+        ] {
+            let opts = RefineOptions {
+                loss,
+                loss_scale_px: 50.0,
+                ..Default::default()
+            };
             let r = refine_pose(&init, &p2, &p3, &cam, &opts).unwrap();
-            assert!(r.pose.angle_deg_to(&gt) < 1e-9 && (r.pose.t - gt.t).norm() < 1e-9, "{loss:?}: {:?}", r.pose);
+            assert!(
+                r.pose.angle_deg_to(&gt) < 1e-9 && (r.pose.t - gt.t).norm() < 1e-9,
+                "{loss:?}: {:?}",
+                r.pose
+            );
             assert!(r.rms_px < 1e-6);
         }
     }
@@ -401,10 +538,22 @@ mod tests {
     #[test]
     fn robust_losses_ignore_outliers_and_covariance_matches_noise() {
         let (gt, cam, p2, p3) = synthetic(400, 1.0, 60, 9);
-        let init = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.002, -0.003, 0.001)), gt.t + Vector3::new(0.01, 0.005, -0.02));
-        let opts = RefineOptions { loss: LossKind::Cauchy, loss_scale_px: 2.0, ..Default::default() };
+        let init = Pose::new(
+            gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.002, -0.003, 0.001)),
+            gt.t + Vector3::new(0.01, 0.005, -0.02),
+        );
+        let opts = RefineOptions {
+            loss: LossKind::Cauchy,
+            loss_scale_px: 2.0,
+            ..Default::default()
+        };
         let r = refine_pose(&init, &p2, &p3, &cam, &opts).unwrap();
-        assert!(r.pose.angle_deg_to(&gt) < 0.05 && r.pose.center_dist_to(&gt) < 0.05, "{} {}", r.pose.angle_deg_to(&gt), r.pose.center_dist_to(&gt));
+        assert!(
+            r.pose.angle_deg_to(&gt) < 0.05 && r.pose.center_dist_to(&gt) < 0.05,
+            "{} {}",
+            r.pose.angle_deg_to(&gt),
+            r.pose.center_dist_to(&gt)
+        );
         // Translation standard deviation is plausible (positive, small) and the matrix symmetric.
         for k in 0..6 {
             assert!(r.covariance[(k, k)] > 0.0 && r.covariance[(k, k)].sqrt() < 0.05);
@@ -421,6 +570,16 @@ mod tests {
         let mut bad = p2.clone();
         bad[3].x = f64::NAN;
         assert!(refine_pose(&gt, &bad, &p3, &cam, &o).is_err());
-        assert!(refine_pose(&gt, &p2, &p3, &cam, &RefineOptions { loss_scale_px: -1.0, ..o.clone() }).is_err());
+        assert!(refine_pose(
+            &gt,
+            &p2,
+            &p3,
+            &cam,
+            &RefineOptions {
+                loss_scale_px: -1.0,
+                ..o.clone()
+            }
+        )
+        .is_err());
     }
 }

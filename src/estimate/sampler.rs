@@ -16,7 +16,9 @@ pub struct SplitMix64 {
 impl SplitMix64 {
     /// A generator from `seed` (every seed, including 0, is fine).
     pub fn new(seed: u64) -> Self {
-        SplitMix64 { state: seed ^ 0x9E37_79B9_7F4A_7C15 }
+        SplitMix64 {
+            state: seed ^ 0x9E37_79B9_7F4A_7C15,
+        }
     }
     /// The next 64 random bits.
     #[inline]
@@ -102,14 +104,23 @@ impl ProsacSampler {
     pub fn new(order: Vec<usize>, m: usize, t_total: usize) -> Result<Self> {
         let big_n = order.len();
         if big_n < m || m == 0 {
-            return Err(Error::Degenerate(format!("PROSAC: {big_n} items for samples of {m}")));
+            return Err(Error::Degenerate(format!(
+                "PROSAC: {big_n} items for samples of {m}"
+            )));
         }
         // T_m = T_N · C(m, m) / C(N, m): the expected samples that use only the top m.
         let mut t_n = t_total.max(1) as f64;
         for i in 0..m {
             t_n *= (m - i) as f64 / (big_n - i) as f64;
         }
-        Ok(ProsacSampler { order, m, t: 0, n: m, t_n, t_n_prime: 1.0 })
+        Ok(ProsacSampler {
+            order,
+            m,
+            t: 0,
+            n: m,
+            t_n,
+            t_n_prime: 1.0,
+        })
     }
 }
 

@@ -35,10 +35,17 @@ pub struct TwoViewResult {
 
 fn check_pairs(x0: &[Vector2<f64>], x1: &[Vector2<f64>], min: usize) -> Result<()> {
     if x0.len() != x1.len() {
-        return Err(Error::invalid(format!("{} points in image 0 but {} in image 1", x0.len(), x1.len())));
+        return Err(Error::invalid(format!(
+            "{} points in image 0 but {} in image 1",
+            x0.len(),
+            x1.len()
+        )));
     }
     if x0.len() < min {
-        return Err(Error::Degenerate(format!("{} correspondences, at least {min} needed", x0.len())));
+        return Err(Error::Degenerate(format!(
+            "{} correspondences, at least {min} needed",
+            x0.len()
+        )));
     }
     for (i, (a, b)) in x0.iter().zip(x1).enumerate() {
         if !(a.iter().chain(b.iter()).all(|v| v.is_finite())) {
@@ -79,7 +86,19 @@ impl<'a> TwoViewEstimator<'a> {
         let n0 = x0.iter().map(|p| apply(&t0, p)).collect();
         let n1 = x1.iter().map(|p| apply(&t1, p)).collect();
         let n = x0.len();
-        TwoViewEstimator { kind, x0, x1, n0, n1, t0, t1, th_sq: threshold * threshold, idx: Vec::with_capacity(n), w: Vec::with_capacity(n), cands: Vec::with_capacity(10) }
+        TwoViewEstimator {
+            kind,
+            x0,
+            x1,
+            n0,
+            n1,
+            t0,
+            t1,
+            th_sq: threshold * threshold,
+            idx: Vec::with_capacity(n),
+            w: Vec::with_capacity(n),
+            cands: Vec::with_capacity(10),
+        }
     }
 
     /// From normalised to input coordinates: `F = T₁ᵀ·F̂·T₀`.
@@ -106,7 +125,9 @@ impl<'a> TwoViewEstimator<'a> {
 fn project_essential(e: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = e.svd(true, true);
     match (svd.u, svd.v_t) {
-        (Some(u), Some(vt)) => u * Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, 0.0)) * vt,
+        (Some(u), Some(vt)) => {
+            u * Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, 0.0)) * vt
+        }
         _ => *e,
     }
 }
@@ -203,19 +224,38 @@ impl Estimator for TwoViewEstimator<'_> {
 /// Robust fundamental matrix from pixel correspondences `x0_px[i] ↔ x1_px[i]`
 /// (`x̃₁ᵀ·F·x̃₀ = 0`); `opts.threshold_px` bounds the Sampson distance. Errors: mismatched
 /// lengths, fewer than 8 correspondences, non-finite values, invalid options, or no model.
-pub fn estimate_fundamental(x0_px: &[Vector2<f64>], x1_px: &[Vector2<f64>], opts: &RansacOptions) -> Result<TwoViewResult> {
+pub fn estimate_fundamental(
+    x0_px: &[Vector2<f64>],
+    x1_px: &[Vector2<f64>],
+    opts: &RansacOptions,
+) -> Result<TwoViewResult> {
     opts.validate()?;
     check_pairs(x0_px, x1_px, 8)?;
     let mut est = TwoViewEstimator::new(Kind::Fundamental, x0_px, x1_px, opts.threshold_px);
     let out = ransac(&mut est, opts, None)?;
-    let f = out.model.ok_or_else(|| Error::Degenerate("fundamental: no minimal sample gave a model".into()))?;
-    Ok(TwoViewResult { f, e: None, relative_pose: None, num_inliers: out.stats.num_inliers, inliers: out.inliers, stats: out.stats })
+    let f = out
+        .model
+        .ok_or_else(|| Error::Degenerate("fundamental: no minimal sample gave a model".into()))?;
+    Ok(TwoViewResult {
+        f,
+        e: None,
+        relative_pose: None,
+        num_inliers: out.stats.num_inliers,
+        inliers: out.inliers,
+        stats: out.stats,
+    })
 }
 
 /// Robust essential matrix and relative pose for calibrated cameras (pixels are unprojected
 /// with each camera). The threshold is converted from pixels with the mean focal length of the
 /// two cameras.
-pub fn estimate_essential(x0_px: &[Vector2<f64>], x1_px: &[Vector2<f64>], cam0: &Camera, cam1: &Camera, opts: &RansacOptions) -> Result<TwoViewResult> {
+pub fn estimate_essential(
+    x0_px: &[Vector2<f64>],
+    x1_px: &[Vector2<f64>],
+    cam0: &Camera,
+    cam1: &Camera,
+    opts: &RansacOptions,
+) -> Result<TwoViewResult> {
     opts.validate()?;
     check_pairs(x0_px, x1_px, 8)?;
     let n0 = super::refine::normalise_points(x0_px, cam0)?;
@@ -228,8 +268,16 @@ pub fn estimate_essential(x0_px: &[Vector2<f64>], x1_px: &[Vector2<f64>], cam0: 
         let mut e5 = Essential5(&mut est);
         ransac(&mut e5, opts, None)?
     };
-    let e = out.model.ok_or_else(|| Error::Degenerate("essential: no minimal sample gave a model".into()))?;
-    let idx: Vec<usize> = out.inliers.iter().enumerate().filter(|(_, &b)| b).map(|(i, _)| i).collect();
+    let e = out
+        .model
+        .ok_or_else(|| Error::Degenerate("essential: no minimal sample gave a model".into()))?;
+    let idx: Vec<usize> = out
+        .inliers
+        .iter()
+        .enumerate()
+        .filter(|(_, &b)| b)
+        .map(|(i, _)| i)
+        .collect();
     let relative_pose = match pose_from_essential(&e, &n0, &n1, &idx) {
         Some((r, t, _)) => Some(Pose::from_rt(&r, &t)?),
         None => None,
@@ -246,7 +294,14 @@ pub fn estimate_essential(x0_px: &[Vector2<f64>], x1_px: &[Vector2<f64>], cam0: 
         }
         _ => return Err(Error::Numerical("camera matrix is singular".into())),
     };
-    Ok(TwoViewResult { f, e: Some(e), relative_pose, num_inliers: out.stats.num_inliers, inliers: out.inliers, stats: out.stats })
+    Ok(TwoViewResult {
+        f,
+        e: Some(e),
+        relative_pose,
+        num_inliers: out.stats.num_inliers,
+        inliers: out.inliers,
+        stats: out.stats,
+    })
 }
 
 /// Adapter giving the essential estimator its own sample size of 5.
@@ -280,14 +335,29 @@ mod tests {
     use crate::estimate::sampler::SplitMix64;
     use nalgebra::{Rotation3, Vector3};
 
-    fn problem(n: usize, outliers: f64, noise: f64, seed: u64) -> (Camera, Matrix3<f64>, Vector3<f64>, Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
+    fn problem(
+        n: usize,
+        outliers: f64,
+        noise: f64,
+        seed: u64,
+    ) -> (
+        Camera,
+        Matrix3<f64>,
+        Vector3<f64>,
+        Vec<Vector2<f64>>,
+        Vec<Vector2<f64>>,
+    ) {
         let mut rng = SplitMix64::new(seed);
         let cam = Camera::pinhole(1024, 768, 800.0, 800.0, 512.0, 384.0).unwrap();
         let r = Rotation3::from_scaled_axis(Vector3::new(0.05, -0.1, 0.03)).into_inner();
         let t = Vector3::new(1.0, 0.1, 0.2).normalize();
         let (mut x0, mut x1) = (Vec::new(), Vec::new());
         while x0.len() < n {
-            let p = Vector3::new(rng.uniform() * 16.0 - 8.0, rng.uniform() * 12.0 - 6.0, 6.0 + 20.0 * rng.uniform());
+            let p = Vector3::new(
+                rng.uniform() * 16.0 - 8.0,
+                rng.uniform() * 12.0 - 6.0,
+                6.0 + 20.0 * rng.uniform(),
+            );
             let q = r * p + t;
             let a = cam.project(&p).unwrap();
             let Some(b) = cam.project(&q) else { continue };
@@ -320,7 +390,10 @@ mod tests {
             .iter()
             .map(|fh| {
                 let g = t1.transpose() * fh * t0;
-                x0.iter().zip(&x1).map(|(p, q)| sampson_sq(&g, p, q).sqrt()).fold(0.0, f64::max)
+                x0.iter()
+                    .zip(&x1)
+                    .map(|(p, q)| sampson_sq(&g, p, q).sqrt())
+                    .fold(0.0, f64::max)
             })
             .fold(f64::INFINITY, f64::min);
         assert!(best < 1e-9, "{best}");
@@ -330,7 +403,10 @@ mod tests {
     #[test]
     fn robust_fundamental_and_essential() {
         let (cam, r, t, x0, x1) = problem(600, 0.6, 0.5, 2);
-        let o = RansacOptions { threshold_px: 1.5, ..Default::default() };
+        let o = RansacOptions {
+            threshold_px: 1.5,
+            ..Default::default()
+        };
         let fr = estimate_fundamental(&x0, &x1, &o).unwrap();
         let rec = fr.inliers[360..].iter().filter(|&&b| b).count();
         assert!(rec > 230, "recovered {rec} of 240");
@@ -338,7 +414,11 @@ mod tests {
         assert_eq!(fr.f, fr2.f);
         let er = estimate_essential(&x0, &x1, &cam, &cam, &o).unwrap();
         let p = er.relative_pose.unwrap();
-        assert!((p.rotation() - r).amax() < 5e-3, "{}", (p.rotation() - r).amax());
+        assert!(
+            (p.rotation() - r).amax() < 5e-3,
+            "{}",
+            (p.rotation() - r).amax()
+        );
         assert!(p.t.normalize().dot(&t) > 0.999);
         let rec = er.inliers[360..].iter().filter(|&&b| b).count();
         assert!(rec > 230, "recovered {rec} of 240");

@@ -11,8 +11,8 @@
 //!
 //! Preconditions: two distinct world points, bearings not parallel; the tilt is exact.
 
-use super::PoseRt;
 use super::p3p_lambda_twist::solve_quadratic_real;
+use super::PoseRt;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -25,7 +25,9 @@ pub fn up2p_aligned(y: &[Vector3<f64>; 2], x: &[Vector3<f64>; 2], out: &mut Vec<
     let mut b = SMatrix::<f64, 6, 6>::zeros();
     for k in 0..2 {
         let (xx, xy, xz) = (x[k].x, x[k].y, x[k].z);
-        let a = SMatrix::<f64, 3, 6>::from_row_slice(&[xx, -xy, 1.0, 0.0, 0.0, 0.0, xy, xx, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, xz]);
+        let a = SMatrix::<f64, 3, 6>::from_row_slice(&[
+            xx, -xy, 1.0, 0.0, 0.0, 0.0, xy, xx, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, xz,
+        ]);
         let rows = skew(&y[k]) * a;
         b.fixed_view_mut::<3, 6>(3 * k, 0).copy_from(&rows);
     }
@@ -79,7 +81,12 @@ pub fn up2p_aligned(y: &[Vector3<f64>; 2], x: &[Vector3<f64>; 2], out: &mut Vec<
 
 /// Upright 2-point pose with camera tilt `r_tilt` (`R = R_tilt·R_z(θ)`) on camera bearings:
 /// appends world-to-camera poses; returns the count.
-pub fn up2p(y: &[Vector3<f64>; 2], x: &[Vector3<f64>; 2], r_tilt: &Matrix3<f64>, out: &mut Vec<PoseRt>) -> usize {
+pub fn up2p(
+    y: &[Vector3<f64>; 2],
+    x: &[Vector3<f64>; 2],
+    r_tilt: &Matrix3<f64>,
+    out: &mut Vec<PoseRt>,
+) -> usize {
     let ya = [r_tilt.transpose() * y[0], r_tilt.transpose() * y[1]];
     let start = out.len();
     up2p_aligned(&ya, x, out);
@@ -101,20 +108,25 @@ mod tests {
         let mut rng = SplitMix64::new(21);
         let mut worst: f64 = 0.0;
         for _ in 0..300 {
-            let tilt = Rotation3::from_euler_angles(rng.normal() * 0.3, rng.normal() * 0.3, 0.0).into_inner();
+            let tilt = Rotation3::from_euler_angles(rng.normal() * 0.3, rng.normal() * 0.3, 0.0)
+                .into_inner();
             let theta = (rng.uniform() * 2.0 - 1.0) * std::f64::consts::PI;
             let r = tilt * Rotation3::from_axis_angle(&Vector3::z_axis(), theta).into_inner();
             let t = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 3.0;
             let mut x = [Vector3::zeros(); 2];
             let mut y = [Vector3::zeros(); 2];
             for k in 0..2 {
-                let pc = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, 1.0) * (2.0 + 10.0 * rng.uniform());
+                let pc = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, 1.0)
+                    * (2.0 + 10.0 * rng.uniform());
                 x[k] = r.transpose() * (pc - t);
                 y[k] = pc.normalize();
             }
             let mut out = Vec::new();
             assert!(up2p(&y, &x, &tilt, &mut out) >= 1);
-            let best = out.iter().map(|p| (p.r - r).amax().max((p.t - t).amax())).fold(f64::INFINITY, f64::min);
+            let best = out
+                .iter()
+                .map(|p| (p.r - r).amax().max((p.t - t).amax()))
+                .fold(f64::INFINITY, f64::min);
             worst = worst.max(best);
         }
         assert!(worst < 1e-9, "worst {worst}");

@@ -34,10 +34,10 @@ impl Dataset {
             return Err(Error::io(queries_dir, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")));
         }
         let cams = read_intrinsics(intrinsics)?;
-        let priors: HashMap<String, Pose> = read_poses(priors)?.into_iter().collect();
+        let prior_of: HashMap<String, Pose> = read_poses(priors)?.into_iter().collect();
         let mut ds = Dataset::default();
         for (name, camera) in cams {
-            match priors.get(&name) {
+            match prior_of.get(&name) {
                 Some(p) => ds.queries.push(QueryItem { image_path: queries_dir.join(&name), name, camera, prior: *p }),
                 None => ds.without_prior.push(name),
             }

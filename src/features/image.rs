@@ -90,9 +90,8 @@ fn axis_taps(n_in: usize, n_out: usize) -> Vec<(usize, Vec<f32>)> {
             let centre = scale * (o as f64 + 0.5);
             let lo = ((centre - scale).floor().max(0.0)) as usize;
             let hi = ((centre + scale).ceil() as usize).min(n_in);
-            let mut w: Vec<f32> = (lo..hi)
-                .map(|i| (1.0 - ((i as f64 + 0.5 - centre) / scale).abs()).max(0.0) as f32)
-                .collect();
+            let mut w: Vec<f32> =
+                (lo..hi).map(|i| (1.0 - ((i as f64 + 0.5 - centre) / scale).abs()).max(0.0) as f32).collect();
             let sum: f32 = w.iter().sum();
             if sum > 0.0 {
                 w.iter_mut().for_each(|v| *v /= sum);

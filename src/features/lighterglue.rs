@@ -75,10 +75,7 @@ impl std::fmt::Debug for LighterGlue {
 pub fn normalize_keypoints(f: &Features) -> Vec<f32> {
     let (w, h) = (f.image_width as f32, f.image_height as f32);
     let scale = w.max(h) / 2.0;
-    f.keypoints
-        .iter()
-        .flat_map(|k| [(k[0] - 0.5 - w / 2.0) / scale, (k[1] - 0.5 - h / 2.0) / scale])
-        .collect()
+    f.keypoints.iter().flat_map(|k| [(k[0] - 0.5 - w / 2.0) / scale, (k[1] - 0.5 - h / 2.0) / scale]).collect()
 }
 
 impl LighterGlue {
@@ -167,7 +164,11 @@ impl LighterGlue {
         let v = out.get(self.output).ok_or_else(|| Error::Model(format!("{what}: missing output scores")))?;
         let (shape, data) = runtime::floats("scores", v)?;
         if shape != [1, m + 1, n + 1] {
-            return Err(Error::Model(format!("{what}: scores has shape {shape:?}, expected [1, {}, {}]", m + 1, n + 1)));
+            return Err(Error::Model(format!(
+                "{what}: scores has shape {shape:?}, expected [1, {}, {}]",
+                m + 1,
+                n + 1
+            )));
         }
         Ok(data.to_vec())
     }

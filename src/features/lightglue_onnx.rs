@@ -44,9 +44,7 @@ fn manifest(model: &Path) -> Result<HashMap<String, String>> {
         if line.is_empty() {
             continue;
         }
-        let (k, v) = line
-            .split_once('=')
-            .ok_or_else(|| Error::parse(&p, i + 1, "expected `key = value`"))?;
+        let (k, v) = line.split_once('=').ok_or_else(|| Error::parse(&p, i + 1, "expected `key = value`"))?;
         m.insert(k.trim().to_string(), v.trim().to_string());
     }
     Ok(m)
@@ -125,7 +123,8 @@ impl OnnxExtractor {
         };
         let mut outputs = [0usize; 3];
         for (k, key) in ["keypoints", "scores", "descriptors"].iter().enumerate() {
-            outputs[k] = find(&outs, name(&man, key)).ok_or_else(|| bad(&format!("no output `{}`", name(&man, key))))?;
+            outputs[k] =
+                find(&outs, name(&man, key)).ok_or_else(|| bad(&format!("no output `{}`", name(&man, key))))?;
         }
         let unit = match man.get("keypoints_unit").map(|s| s.as_str()) {
             None | Some("pixels") => KeypointUnit::Pixels,
@@ -166,8 +165,8 @@ impl OnnxExtractor {
 /// Values of an output as f32 whatever its numeric type (keypoints may be int64).
 fn as_f32(what: &str, v: &TValue) -> Result<Vec<f32>> {
     let t = v.cast_to::<f32>().map_err(|e| runtime::model_err(format!("{what}: not numeric"), e))?;
-    let s = t.as_slice::<f32>().map_err(|e| runtime::model_err(what, e))?;
-    Ok(s.to_vec())
+    let s = t.try_as_plain_ram().and_then(|p| p.as_slice::<f32>().map(|s| s.to_vec()));
+    s.map_err(|e| runtime::model_err(what, e))
 }
 
 impl Extractor for OnnxExtractor {
@@ -272,13 +271,14 @@ impl OnnxLightGlue {
         for (k, key) in ["kpts0", "kpts1", "desc0", "desc1"].iter().enumerate() {
             inputs[k] = find(&ins, name(&man, key)).ok_or_else(|| bad(&format!("no input `{}`", name(&man, key))))?;
         }
-        let output = if let (Some(m), Some(s)) = (find(&outs, name(&man, "matches0")), find(&outs, name(&man, "mscores0"))) {
-            MatchOutput::Pairs { matches: m, mscores: s }
-        } else if let Some(s) = find(&outs, name(&man, "scores")) {
-            MatchOutput::LogAssignment { scores: s }
-        } else {
-            return Err(bad("no `matches0` + `mscores0` nor `scores` output"));
-        };
+        let output =
+            if let (Some(m), Some(s)) = (find(&outs, name(&man, "matches0")), find(&outs, name(&man, "mscores0"))) {
+                MatchOutput::Pairs { matches: m, mscores: s }
+            } else if let Some(s) = find(&outs, name(&man, "scores")) {
+                MatchOutput::LogAssignment { scores: s }
+            } else {
+                return Err(bad("no `matches0` + `mscores0` nor `scores` output"));
+            };
         let plan = runtime::optimise(&model_path.display().to_string(), model)?;
         Ok(OnnxLightGlue {
             path: model_path.to_path_buf(),
@@ -342,7 +342,9 @@ impl Matcher for OnnxLightGlue {
                         }
                     }
                 } else {
-                    return Err(Error::Model(format!("{what}: matches0 shape {shape:?} does not fit {EXPECTED_MATCHER}")));
+                    return Err(Error::Model(format!(
+                        "{what}: matches0 shape {shape:?} does not fit {EXPECTED_MATCHER}"
+                    )));
                 }
                 Ok(res)
             }

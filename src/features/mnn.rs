@@ -46,10 +46,7 @@ impl Matcher for MutualNearest {
             }
         }
         let t = self.min_cosine;
-        Ok(mutual_argmax(&sim, m, n, n, |v| v > t)
-            .into_iter()
-            .map(|(i0, i1, score)| Match { i0, i1, score })
-            .collect())
+        Ok(mutual_argmax(&sim, m, n, n, |v| v > t).into_iter().map(|(i0, i1, score)| Match { i0, i1, score }).collect())
     }
 }
 
@@ -62,10 +59,13 @@ mod tests {
         Features {
             keypoints: (0..n).map(|i| [i as f32, 0.0]).collect(),
             scores: vec![1.0; n],
-            descriptors: desc.iter().flat_map(|d| {
-                let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                [d[0] / l, d[1] / l]
-            }).collect(),
+            descriptors: desc
+                .iter()
+                .flat_map(|d| {
+                    let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                    [d[0] / l, d[1] / l]
+                })
+                .collect(),
             dim: 2,
             image_width: 10,
             image_height: 10,

@@ -16,11 +16,11 @@ pub mod mnn;
 pub mod viz;
 
 #[cfg(feature = "learned")]
-mod runtime;
-#[cfg(feature = "learned")]
 pub mod lighterglue;
 #[cfg(feature = "learned")]
 pub mod lightglue_onnx;
+#[cfg(feature = "learned")]
+mod runtime;
 #[cfg(feature = "learned")]
 pub mod xfeat;
 

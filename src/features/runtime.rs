@@ -130,7 +130,10 @@ pub(crate) fn tensor(shape: &[usize], data: &[f32]) -> Result<Tensor> {
 
 /// Shape and data of a float output.
 pub(crate) fn floats<'a>(what: &str, v: &'a TValue) -> Result<(&'a [usize], &'a [f32])> {
-    let s = v.as_slice::<f32>().map_err(|e| model_err(format!("{what}: output is not float32"), e))?;
+    let s = v
+        .try_as_plain_ram()
+        .and_then(|p| p.as_slice::<f32>())
+        .map_err(|e| model_err(format!("{what}: output is not float32"), e))?;
     Ok((v.shape(), s))
 }
 

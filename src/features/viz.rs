@@ -105,10 +105,7 @@ pub fn draw_matches(
 ) -> Result<Canvas> {
     img0.validate()?;
     img1.validate()?;
-    let width = img0
-        .width
-        .checked_add(img1.width)
-        .ok_or_else(|| Error::Image("picture too wide".into()))?;
+    let width = img0.width.checked_add(img1.width).ok_or_else(|| Error::Image("picture too wide".into()))?;
     let height = img0.height.max(img1.height);
     let bytes = (width as u64) * (height as u64) * 3;
     if bytes > 1 << 31 {

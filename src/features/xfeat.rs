@@ -346,7 +346,12 @@ fn bicubic(map: &[f32], c: usize, w: usize, h: usize, ix: f32, iy: f32, out: &mu
 }
 
 /// The post-processing proper; returns the features and the number of candidates.
-pub(crate) fn sparse_from_backbone(prep: &Prepared, b: &BackboneOutput, threshold: f32, top_k: usize) -> (Features, usize) {
+pub(crate) fn sparse_from_backbone(
+    prep: &Prepared,
+    b: &BackboneOutput,
+    threshold: f32,
+    top_k: usize,
+) -> (Features, usize) {
     let (w, h) = (b.width, b.height);
     let (w8, h8) = (w / 8, h / 8);
     // candidates on image content (not padding), in row-major order as torch's nonzero()
@@ -357,13 +362,7 @@ pub(crate) fn sparse_from_backbone(prep: &Prepared, b: &BackboneOutput, threshol
             if v > threshold && !(x == 0 && y == 0) {
                 // torch's nearest sample of the heatmap rounds the last column/row to outside → 0
                 let heat = if x == w - 1 || y == h - 1 { 0.0 } else { b.heatmap[y * w + x] };
-                let rel = bilinear(
-                    &b.reliability,
-                    w8,
-                    h8,
-                    grid_coord(x as f32, w, w8),
-                    grid_coord(y as f32, h, h8),
-                );
+                let rel = bilinear(&b.reliability, w8, h8, grid_coord(x as f32, w, w8), grid_coord(y as f32, h, h8));
                 cand.push((heat * rel, x as u32, y as u32));
             }
         }

@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 pub struct Geodetic {
     /// Geodetic latitude, degrees, in [−90, 90].
     pub lat_deg: f64,
-    /// Longitude, degrees east, in [−360, 360] (any turn is accepted; it is not wrapped).
+    /// Longitude, degrees east, in [−360, 360] (not wrapped; the trigonometry does not need it).
     pub lon_deg: f64,
     /// Ellipsoidal height, metres.
     pub h_m: f64,

@@ -18,5 +18,5 @@ pub use crs::Crs;
 pub use ecef::{ecef_to_geodetic, geodetic_to_ecef, Geodetic, LocalEnu};
 pub use ellipsoid::Ellipsoid;
 pub use orientation::{pose_from_center_ypr, rotation_from_ypr_deg, ypr_deg_from_rotation};
-pub use prior::{prior_pose, PriorKind, SensorPrior};
+pub use prior::{android_back_camera_mounting, prior_pose, PriorKind, SensorPrior};
 pub use tmerc::TransverseMercator;

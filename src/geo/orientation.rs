@@ -159,10 +159,10 @@ mod tests {
         // Nadir: looking down, the image top (−y) points along the heading.
         let (_, d, f) = axes(90.0, -90.0, 0.0);
         assert!(close(f, [0.0, 0.0, -1.0]) && close(-d, [1.0, 0.0, 0.0]));
-        // Roll 10°: the right side dips, forward unchanged.
+        // Roll 10°: the right side dips and the down axis swings west; forward unchanged.
         let (c10, s10) = (10f64.to_radians().cos(), 10f64.to_radians().sin());
         let (r, d, f) = axes(0.0, 0.0, 10.0);
-        assert!(close(f, [0.0, 1.0, 0.0]) && close(r, [c10, 0.0, -s10]) && close(d, [s10, 0.0, -c10]));
+        assert!(close(f, [0.0, 1.0, 0.0]) && close(r, [c10, 0.0, -s10]) && close(d, [-s10, 0.0, -c10]));
     }
 
     #[test]

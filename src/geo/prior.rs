@@ -7,7 +7,8 @@
 //! - Attitude of the **camera** in the convention of [`super::orientation`]: `heading_deg` is the
 //!   compass heading of the optical axis relative to **true** north, clockwise (EXIF
 //!   GPSImgDirection with reference "T", a DJI gimbal yaw); looking straight down it is the
-//!   direction of the image top. Pitch and roll come either from `pitch_deg`/`roll_deg` (camera
+//!   direction of the image top. A magnetometer heading is relative to magnetic north: add the
+//!   local declination first (e.g. Android's `GeomagneticField`). Pitch and roll come either from `pitch_deg`/`roll_deg` (camera
 //!   pitch up positive, roll clockwise as seen from behind; each defaults to 0) or from `gravity`.
 //! - `gravity` is an accelerometer reading at rest in the **device** frame: the measured specific
 //!   force, which points **up** (away from the Earth), as Android's `TYPE_GRAVITY` and

@@ -1,1 +1,13 @@
-//! (in progress)
+//! The localization pipeline: seeds around a noisy prior, render-and-compare, PnP in
+//! LO-RANSAC, iterated; with a confidence and an explicit "not localized" outcome.
+
+pub mod config;
+pub mod imageops;
+pub mod lift;
+pub mod pipeline;
+pub mod result;
+pub mod seeds;
+
+pub use config::{HeightMode, LocalizerConfig, MatcherKind, SeedConfig, SeedScoring};
+pub use pipeline::Localizer;
+pub use result::{IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};

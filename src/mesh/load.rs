@@ -64,10 +64,14 @@ impl LoadOptions {
     /// Caps must be positive and fit in u32 indices.
     pub fn validate(&self) -> Result<()> {
         if self.max_triangles == 0 || self.max_vertices == 0 {
-            return Err(Error::invalid("max_triangles and max_vertices must be positive"));
+            return Err(Error::invalid(
+                "max_triangles and max_vertices must be positive",
+            ));
         }
         if self.max_vertices > u32::MAX as usize || self.max_triangles > u32::MAX as usize {
-            return Err(Error::invalid("max_triangles / max_vertices must fit in u32"));
+            return Err(Error::invalid(
+                "max_triangles / max_vertices must fit in u32",
+            ));
         }
         Ok(())
     }
@@ -78,7 +82,11 @@ impl LoadOptions {
 pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
     opts.validate()?;
     let meta = fs_meta(path)?;
-    let files = if meta.is_dir() { super::tiles::find_tiles(path)? } else { vec![path.to_path_buf()] };
+    let files = if meta.is_dir() {
+        super::tiles::find_tiles(path)?
+    } else {
+        vec![path.to_path_buf()]
+    };
     let georef = match &opts.metadata_xml {
         Some(p) => Some(super::metadata::read_metadata_xml(p)?),
         None => match find_metadata(path) {
@@ -88,11 +96,20 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
     };
     let mut b = Builder::new(opts, georef);
     for f in &files {
-        let ext = f.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+        let ext = f
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .unwrap_or_default();
         match ext.as_str() {
             "obj" => super::obj::load_obj(f, &mut b)?,
             "ply" => super::ply::load_ply(f, &mut b)?,
-            _ => return Err(Error::Unsupported(format!("{}: not an .obj or .ply mesh", f.display()))),
+            _ => {
+                return Err(Error::Unsupported(format!(
+                    "{}: not an .obj or .ply mesh",
+                    f.display()
+                )))
+            }
         }
         b.mesh.stats.files += 1;
     }
@@ -115,12 +132,20 @@ pub fn find_metadata(path: &Path) -> Option<PathBuf> {
         }
     } else if let Some(d) = path.parent() {
         dirs.push(d.to_path_buf());
-        let tile = d.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("Tile"));
-        if let Some(data) = d.parent().filter(|p| tile && p.file_name().is_some_and(|n| n == "Data")) {
+        let tile = d
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.starts_with("Tile"));
+        if let Some(data) = d
+            .parent()
+            .filter(|p| tile && p.file_name().is_some_and(|n| n == "Data"))
+        {
             dirs.extend(data.parent().map(Path::to_path_buf));
         }
     }
-    dirs.into_iter().map(|d| d.join("metadata.xml")).find(|p| p.is_file())
+    dirs.into_iter()
+        .map(|d| d.join("metadata.xml"))
+        .find(|p| p.is_file())
 }
 
 /// Streams files into one [`Mesh`]: shifts vertices by the f64 origin, enforces caps, collects
@@ -142,8 +167,14 @@ pub(crate) struct Builder<'a> {
 
 impl<'a> Builder<'a> {
     pub fn new(opts: &'a LoadOptions, georef: Option<Georef>) -> Self {
-        let srs_origin = georef.as_ref().map(|g| Vector3::from(g.srs_origin)).unwrap_or_else(Vector3::zeros);
-        let mesh = Mesh { georef, ..Mesh::default() };
+        let srs_origin = georef
+            .as_ref()
+            .map(|g| Vector3::from(g.srs_origin))
+            .unwrap_or_else(Vector3::zeros);
+        let mesh = Mesh {
+            georef,
+            ..Mesh::default()
+        };
         Builder {
             mesh,
             opts,
@@ -158,12 +189,21 @@ impl<'a> Builder<'a> {
 
     /// Appends a vertex given in file coordinates; `where_` names the place for errors.
     #[inline]
-    pub fn push_vertex(&mut self, x: f64, y: f64, z: f64, where_: impl FnOnce() -> Error) -> Result<()> {
+    pub fn push_vertex(
+        &mut self,
+        x: f64,
+        y: f64,
+        z: f64,
+        where_: impl FnOnce() -> Error,
+    ) -> Result<()> {
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
             return Err(where_());
         }
         if self.mesh.positions.len() >= self.opts.max_vertices {
-            return Err(Error::ResourceLimit(format!("more than max_vertices = {} vertices", self.opts.max_vertices)));
+            return Err(Error::ResourceLimit(format!(
+                "more than max_vertices = {} vertices",
+                self.opts.max_vertices
+            )));
         }
         let w = Vector3::new(x, y, z) + self.srs_origin;
         let o = *self.origin.get_or_insert_with(|| {
@@ -173,7 +213,9 @@ impl<'a> Builder<'a> {
                 Vector3::zeros()
             }
         });
-        self.mesh.positions.push([(w.x - o.x) as f32, (w.y - o.y) as f32, (w.z - o.z) as f32]);
+        self.mesh
+            .positions
+            .push([(w.x - o.x) as f32, (w.y - o.y) as f32, (w.z - o.z) as f32]);
         if !self.mesh.colors.is_empty() {
             self.mesh.colors.push([255; 3]);
         }
@@ -208,7 +250,12 @@ impl<'a> Builder<'a> {
 
     /// Appends a triangle (global vertex / texcoord indices, already range-checked).
     #[inline]
-    pub fn push_triangle(&mut self, v: [u32; 3], uv: Option<[u32; 3]>, material: u16) -> Result<()> {
+    pub fn push_triangle(
+        &mut self,
+        v: [u32; 3],
+        uv: Option<[u32; 3]>,
+        material: u16,
+    ) -> Result<()> {
         if self.mesh.triangles.len() >= self.opts.max_triangles {
             return Err(Error::ResourceLimit(format!(
                 "more than max_triangles = {} triangles",
@@ -219,7 +266,9 @@ impl<'a> Builder<'a> {
             Some(t) => {
                 if self.mesh.tri_texcoords.len() < self.mesh.triangles.len() {
                     let d = self.dummy_uv();
-                    self.mesh.tri_texcoords.resize(self.mesh.triangles.len(), [d; 3]);
+                    self.mesh
+                        .tri_texcoords
+                        .resize(self.mesh.triangles.len(), [d; 3]);
                 }
                 self.mesh.tri_texcoords.push(t);
             }
@@ -235,7 +284,8 @@ impl<'a> Builder<'a> {
         Ok(())
     }
 
-    fn dummy_uv(&mut self) -> u32 {
+    /// The shared (0, 0) texcoord of untextured faces in a textured mesh (created on demand).
+    pub fn dummy_uv(&mut self) -> u32 {
         if let Some(d) = self.dummy_uv {
             return d;
         }
@@ -247,7 +297,12 @@ impl<'a> Builder<'a> {
 
     /// Adds a material; its texture (if any) is checked for existence now and decoded at the end.
     /// A missing texture falls back to the diffuse colour (or errors when strict).
-    pub fn add_material(&mut self, name: String, diffuse: [u8; 3], texture: Option<PathBuf>) -> Result<u16> {
+    pub fn add_material(
+        &mut self,
+        name: String,
+        diffuse: [u8; 3],
+        texture: Option<PathBuf>,
+    ) -> Result<u16> {
         let mut tex = None;
         if let Some(p) = texture.filter(|_| !self.opts.skip_textures) {
             if p.is_file() {
@@ -261,9 +316,16 @@ impl<'a> Builder<'a> {
             }
         }
         if self.mesh.materials.len() >= u16::MAX as usize {
-            return Err(Error::ResourceLimit(format!("more than {} materials", u16::MAX)));
+            return Err(Error::ResourceLimit(format!(
+                "more than {} materials",
+                u16::MAX
+            )));
         }
-        self.mesh.materials.push(Material { name, diffuse, texture: tex });
+        self.mesh.materials.push(Material {
+            name,
+            diffuse,
+            texture: tex,
+        });
         Ok((self.mesh.materials.len() - 1) as u16)
     }
 
@@ -282,7 +344,10 @@ impl<'a> Builder<'a> {
         if self.opts.strict_textures {
             return Err(Error::Image(format!("{}: {why}", p.display())));
         }
-        self.mesh.stats.missing_textures.push(p.display().to_string());
+        self.mesh
+            .stats
+            .missing_textures
+            .push(p.display().to_string());
         Ok(())
     }
 
@@ -322,14 +387,24 @@ impl<'a> Builder<'a> {
     /// Re-centres on the rounded bounding-box centre when the map is far from zero.
     fn recentre(&mut self) {
         let o = self.origin.unwrap_or_else(Vector3::zeros);
-        let Some((lo, hi)) = bounds_f64(&self.mesh.positions) else { return };
+        let Some((lo, hi)) = bounds_f64(&self.mesh.positions) else {
+            return;
+        };
         let centre_world = o + (lo + hi) * 0.5;
         let far = (o + lo).amax() >= 1e5 || (o + hi).amax() >= 1e5;
-        let target = if far { centre_world.map(f64::round) } else { Vector3::zeros() };
+        let target = if far {
+            centre_world.map(f64::round)
+        } else {
+            Vector3::zeros()
+        };
         let d = target - o;
         if d != Vector3::zeros() {
             for p in &mut self.mesh.positions {
-                *p = [(p[0] as f64 - d.x) as f32, (p[1] as f64 - d.y) as f32, (p[2] as f64 - d.z) as f32];
+                *p = [
+                    (p[0] as f64 - d.x) as f32,
+                    (p[1] as f64 - d.y) as f32,
+                    (p[2] as f64 - d.z) as f32,
+                ];
             }
         }
         self.mesh.origin = target;
@@ -344,7 +419,10 @@ impl<'a> Builder<'a> {
         let mut total: usize = 0;
         let mut dims = Vec::with_capacity(paths.len());
         for p in &paths {
-            let d = image::ImageReader::open(p).ok().and_then(|r| r.with_guessed_format().ok()).and_then(|r| r.into_dimensions().ok());
+            let d = image::ImageReader::open(p)
+                .ok()
+                .and_then(|r| r.with_guessed_format().ok())
+                .and_then(|r| r.into_dimensions().ok());
             if let Some((w, h)) = d {
                 total = total.saturating_add(w as usize * h as usize * 3);
                 if total > self.opts.max_texture_bytes {
@@ -379,9 +457,14 @@ impl<'a> Builder<'a> {
 /// Decodes images to RGB8 on up to the available cores (texture decoding dominates the load time
 /// of large textured maps).
 fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, String>> {
-    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(paths.len()).max(1);
+    let n = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(paths.len())
+        .max(1);
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut out: Vec<Option<std::result::Result<TextureImage, String>>> = (0..paths.len()).map(|_| None).collect();
+    let mut out: Vec<Option<std::result::Result<TextureImage, String>>> =
+        (0..paths.len()).map(|_| None).collect();
     let results = std::sync::Mutex::new(&mut out);
     std::thread::scope(|s| {
         for _ in 0..n {
@@ -398,20 +481,32 @@ fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, S
         }
     });
     drop(results);
-    out.into_iter().map(|r| r.unwrap_or_else(|| Err("decoder thread failed".into()))).collect()
+    out.into_iter()
+        .map(|r| r.unwrap_or_else(|| Err("decoder thread failed".into())))
+        .collect()
 }
 
 fn decode_one(p: &Path) -> std::result::Result<TextureImage, String> {
-    let img = image::ImageReader::open(p)
+    let mut r = image::ImageReader::open(p)
         .map_err(|e| e.to_string())?
         .with_guessed_format()
-        .map_err(|e| e.to_string())?
-        .decode()
         .map_err(|e| e.to_string())?;
+    // The byte cap was checked from the header; image's default 512 MiB limit would reject
+    // legitimate 16k photogrammetry atlases.
+    r.no_limits();
+    let img = r.decode().map_err(|e| e.to_string())?;
     let rgb = img.into_rgb8();
     let (width, height) = rgb.dimensions();
-    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    Ok(TextureImage { name, width, height, rgb: rgb.into_raw() })
+    let name = p
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok(TextureImage {
+        name,
+        width,
+        height,
+        rgb: rgb.into_raw(),
+    })
 }
 
 fn bounds_f64(ps: &[[f32; 3]]) -> Option<(Vector3<f64>, Vector3<f64>)> {
@@ -469,7 +564,11 @@ fn is_degenerate(ps: &[[f32; 3]], t: [u32; 3]) -> bool {
     let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
     let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-    let cr = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let cr = [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ];
     let area2 = cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2];
     // Zero area up to f32 rounding of the vertices: |u×v| ≤ 1e-12·max(|u|², |v|²).
     let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);

@@ -30,7 +30,10 @@ pub fn parse_metadata_xml(text: &str, path: &Path) -> Result<Georef> {
         return Err(Error::parse(
             path,
             line_of(&doc, root.range().start),
-            format!("root element is <{}>, expected <ModelMetadata>", root.tag_name().name()),
+            format!(
+                "root element is <{}>, expected <ModelMetadata>",
+                root.tag_name().name()
+            ),
         ));
     }
     let mut g = Georef::default();
@@ -41,16 +44,31 @@ pub fn parse_metadata_xml(text: &str, path: &Path) -> Result<Georef> {
                 let line = line_of(&doc, child.range().start);
                 let t = child.text().unwrap_or("").trim();
                 // ContextCapture writes "x,y,z"; accept whitespace separation too.
-                let vals: Vec<&str> = t.split(|c: char| c == ',' || c.is_whitespace()).filter(|s| !s.is_empty()).collect();
+                let vals: Vec<&str> = t
+                    .split(|c: char| c == ',' || c.is_whitespace())
+                    .filter(|s| !s.is_empty())
+                    .collect();
                 if vals.len() != 3 {
-                    return Err(Error::parse(path, line, format!("SRSOrigin {t:?}: expected three numbers")));
+                    return Err(Error::parse(
+                        path,
+                        line,
+                        format!("SRSOrigin {t:?}: expected three numbers"),
+                    ));
                 }
                 for (k, v) in vals.iter().enumerate() {
-                    let x: f64 = v
-                        .parse()
-                        .map_err(|_| Error::parse(path, line, format!("SRSOrigin {t:?}: {v:?} is not a number")))?;
+                    let x: f64 = v.parse().map_err(|_| {
+                        Error::parse(
+                            path,
+                            line,
+                            format!("SRSOrigin {t:?}: {v:?} is not a number"),
+                        )
+                    })?;
                     if !x.is_finite() {
-                        return Err(Error::parse(path, line, format!("SRSOrigin {t:?} is not finite")));
+                        return Err(Error::parse(
+                            path,
+                            line,
+                            format!("SRSOrigin {t:?} is not finite"),
+                        ));
                     }
                     g.srs_origin[k] = x;
                 }
@@ -80,7 +98,9 @@ pub fn write_metadata_xml(path: &Path, georef: &Georef) -> Result<()> {
 }
 
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 #[cfg(test)]
@@ -92,7 +112,10 @@ mod tests {
         let d = std::env::temp_dir().join(format!("renderloc-meta-{}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
         let p = d.join("metadata.xml");
-        let g = Georef { srs: "EPSG:32650".into(), srs_origin: [500000.0, 3400000.0, 50.25] };
+        let g = Georef {
+            srs: "EPSG:32650".into(),
+            srs_origin: [500000.0, 3400000.0, 50.25],
+        };
         write_metadata_xml(&p, &g).unwrap();
         assert_eq!(read_metadata_xml(&p).unwrap(), g);
         let g2 = parse_metadata_xml(
@@ -102,10 +125,19 @@ mod tests {
         .unwrap();
         assert_eq!(g2.srs_origin, [1.0, 2.0, 3.0]);
         assert_eq!(g2.srs, "ENU:30.1,120.2");
-        let bad = parse_metadata_xml("<ModelMetadata>\n<SRSOrigin>1,2</SRSOrigin></ModelMetadata>", &p);
+        let bad = parse_metadata_xml(
+            "<ModelMetadata>\n<SRSOrigin>1,2</SRSOrigin></ModelMetadata>",
+            &p,
+        );
         assert!(matches!(bad, Err(Error::Parse { line: 2, .. })), "{bad:?}");
-        assert!(matches!(parse_metadata_xml("<Other/>", &p), Err(Error::Parse { .. })));
-        assert!(matches!(parse_metadata_xml("<ModelMetadata>", &p), Err(Error::Parse { .. })));
+        assert!(matches!(
+            parse_metadata_xml("<Other/>", &p),
+            Err(Error::Parse { .. })
+        ));
+        assert!(matches!(
+            parse_metadata_xml("<ModelMetadata>", &p),
+            Err(Error::Parse { .. })
+        ));
         let _ = std::fs::remove_dir_all(&d);
     }
 }

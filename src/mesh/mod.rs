@@ -39,7 +39,11 @@ pub struct Material {
 
 impl Default for Material {
     fn default() -> Self {
-        Material { name: String::new(), diffuse: [160, 160, 160], texture: None }
+        Material {
+            name: String::new(),
+            diffuse: [160, 160, 160],
+            texture: None,
+        }
     }
 }
 
@@ -124,9 +128,18 @@ impl Mesh {
             + self.colors.capacity() * size_of::<[u8; 3]>()
             + self.tri_material.capacity() * size_of::<u16>()
             + self.materials.capacity() * size_of::<Material>()
-            + self.materials.iter().map(|m| m.name.capacity()).sum::<usize>()
+            + self
+                .materials
+                .iter()
+                .map(|m| m.name.capacity())
+                .sum::<usize>()
             + self.textures.capacity() * size_of::<TextureImage>()
-            + self.stats.missing_textures.iter().map(|m| m.capacity()).sum::<usize>()
+            + self
+                .stats
+                .missing_textures
+                .iter()
+                .map(|m| m.capacity())
+                .sum::<usize>()
     }
 
     /// Heap bytes of the texture pixels.
@@ -142,11 +155,21 @@ impl Mesh {
         let nv = self.positions.len();
         let nt = self.triangles.len();
         crate::error::ensure_finite("mesh origin", self.origin.as_slice())?;
-        if let Some(i) = self.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        if let Some(i) = self
+            .positions
+            .iter()
+            .position(|p| !p.iter().all(|c| c.is_finite()))
+        {
             return Err(Error::invalid(format!("mesh vertex {i} is not finite")));
         }
-        if let Some(i) = self.triangles.iter().position(|t| t.iter().any(|&v| v as usize >= nv)) {
-            return Err(Error::invalid(format!("triangle {i} has a vertex index >= {nv} vertices")));
+        if let Some(i) = self
+            .triangles
+            .iter()
+            .position(|t| t.iter().any(|&v| v as usize >= nv))
+        {
+            return Err(Error::invalid(format!(
+                "triangle {i} has a vertex index >= {nv} vertices"
+            )));
         }
         if !self.tri_texcoords.is_empty() {
             if self.tri_texcoords.len() != nt {
@@ -156,12 +179,21 @@ impl Mesh {
                 )));
             }
             let nuv = self.texcoords.len();
-            if let Some(i) = self.tri_texcoords.iter().position(|t| t.iter().any(|&v| v as usize >= nuv)) {
-                return Err(Error::invalid(format!("triangle {i} has a texcoord index >= {nuv} texcoords")));
+            if let Some(i) = self
+                .tri_texcoords
+                .iter()
+                .position(|t| t.iter().any(|&v| v as usize >= nuv))
+            {
+                return Err(Error::invalid(format!(
+                    "triangle {i} has a texcoord index >= {nuv} texcoords"
+                )));
             }
         }
         if !self.colors.is_empty() && self.colors.len() != nv {
-            return Err(Error::invalid(format!("{} colours for {nv} vertices", self.colors.len())));
+            return Err(Error::invalid(format!(
+                "{} colours for {nv} vertices",
+                self.colors.len()
+            )));
         }
         if !self.tri_material.is_empty() {
             if self.tri_material.len() != nt {
@@ -172,18 +204,27 @@ impl Mesh {
             }
             let nm = self.materials.len();
             if let Some(i) = self.tri_material.iter().position(|&m| m as usize >= nm) {
-                return Err(Error::invalid(format!("triangle {i} has a material index >= {nm} materials")));
+                return Err(Error::invalid(format!(
+                    "triangle {i} has a material index >= {nm} materials"
+                )));
             }
         }
         for (i, m) in self.materials.iter().enumerate() {
             if let Some(t) = m.texture {
                 if t >= self.textures.len() {
-                    return Err(Error::invalid(format!("material {i} ({}) names texture {t} of {}", m.name, self.textures.len())));
+                    return Err(Error::invalid(format!(
+                        "material {i} ({}) names texture {t} of {}",
+                        m.name,
+                        self.textures.len()
+                    )));
                 }
             }
         }
         for t in &self.textures {
-            if t.width == 0 || t.height == 0 || t.rgb.len() != t.width as usize * t.height as usize * 3 {
+            if t.width == 0
+                || t.height == 0
+                || t.rgb.len() != t.width as usize * t.height as usize * 3
+            {
                 return Err(Error::invalid(format!(
                     "texture {:?}: {}x{} with {} bytes",
                     t.name,

@@ -22,14 +22,20 @@ pub(crate) fn parse_mtl(path: &Path) -> Result<Vec<MtlEntry>> {
     for (i, raw) in text.lines().enumerate() {
         let line_no = i + 1;
         let line = raw.split('#').next().unwrap_or("").trim();
-        let Some((key, rest)) = split_key(line) else { continue };
+        let Some((key, rest)) = split_key(line) else {
+            continue;
+        };
         let cur = out.last_mut();
         match key {
             "newmtl" => {
                 if rest.is_empty() {
                     return Err(Error::parse(path, line_no, "newmtl without a name"));
                 }
-                out.push(MtlEntry { name: rest.to_string(), diffuse: [255; 3], map_kd: None });
+                out.push(MtlEntry {
+                    name: rest.to_string(),
+                    diffuse: [255; 3],
+                    map_kd: None,
+                });
             }
             "Kd" => {
                 let cur = cur.ok_or_else(|| Error::parse(path, line_no, "Kd before newmtl"))?;
@@ -37,9 +43,15 @@ pub(crate) fn parse_mtl(path: &Path) -> Result<Vec<MtlEntry>> {
                     .split_whitespace()
                     .map(|s| s.parse::<f64>())
                     .collect::<std::result::Result<_, _>>()
-                    .map_err(|_| Error::parse(path, line_no, format!("Kd {rest:?}: not numbers")))?;
+                    .map_err(|_| {
+                        Error::parse(path, line_no, format!("Kd {rest:?}: not numbers"))
+                    })?;
                 if v.is_empty() || v.len() > 3 || v.iter().any(|x| !x.is_finite()) {
-                    return Err(Error::parse(path, line_no, format!("Kd {rest:?}: expected 1 or 3 finite numbers")));
+                    return Err(Error::parse(
+                        path,
+                        line_no,
+                        format!("Kd {rest:?}: expected 1 or 3 finite numbers"),
+                    ));
                 }
                 let g = |k: usize| (v[k.min(v.len() - 1)].clamp(0.0, 1.0) * 255.0).round() as u8;
                 cur.diffuse = [g(0), g(1), g(2)];
@@ -98,12 +110,19 @@ mod tests {
 
     #[test]
     fn options_and_kd() {
-        assert_eq!(strip_map_options("-s 1 1 1 -o 0 0 -clamp on tex a.jpg"), "tex a.jpg");
+        assert_eq!(
+            strip_map_options("-s 1 1 1 -o 0 0 -clamp on tex a.jpg"),
+            "tex a.jpg"
+        );
         assert_eq!(strip_map_options("Tile_0.jpg"), "Tile_0.jpg");
         let d = std::env::temp_dir().join(format!("renderloc-mtl-{}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
         let p = d.join("a.mtl");
-        std::fs::write(&p, "# c\nnewmtl m0\nKd 1 0.5 0\nmap_Kd sub\\t.png\nnewmtl m1\nKd 0.2\n").unwrap();
+        std::fs::write(
+            &p,
+            "# c\nnewmtl m0\nKd 1 0.5 0\nmap_Kd sub\\t.png\nnewmtl m1\nKd 0.2\n",
+        )
+        .unwrap();
         let m = parse_mtl(&p).unwrap();
         assert_eq!(m.len(), 2);
         assert_eq!(m[0].diffuse, [255, 128, 0]);

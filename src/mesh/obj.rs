@@ -34,7 +34,9 @@ pub(crate) fn load_obj(path: &Path, b: &mut Builder) -> Result<()> {
             Some(i) => &line[..i],
             None => &line[..],
         };
-        let mut toks = s.split(|c| c.is_ascii_whitespace()).filter(|t| !t.is_empty());
+        let mut toks = s
+            .split(|c| c.is_ascii_whitespace())
+            .filter(|t| !t.is_empty());
         let Some(key) = toks.next() else { continue };
         let perr = |msg: String| Error::parse(path, line_no, msg);
         match key {
@@ -45,19 +47,26 @@ pub(crate) fn load_obj(path: &Path, b: &mut Builder) -> Result<()> {
                     if n == 6 {
                         break;
                     }
-                    vals[n] = parse_f64(t).ok_or_else(|| perr(format!("bad vertex coordinate {:?}", lossy(t))))?;
+                    vals[n] = parse_f64(t)
+                        .ok_or_else(|| perr(format!("bad vertex coordinate {:?}", lossy(t))))?;
                     n += 1;
                 }
                 if n < 3 {
                     return Err(perr(format!("vertex has {n} coordinates, expected 3")));
                 }
-                b.push_vertex(vals[0], vals[1], vals[2], || perr("vertex coordinate is not finite".into()))?;
+                b.push_vertex(vals[0], vals[1], vals[2], || {
+                    perr("vertex coordinate is not finite".into())
+                })?;
                 if n == 6 {
                     if !vals[3..6].iter().all(|c| c.is_finite()) {
                         return Err(perr("vertex colour is not finite".into()));
                     }
                     // Colours are 0..1 by convention (MeshLab, CloudCompare); > 1 means 0..255.
-                    let scale = if vals[3..6].iter().any(|&c| c > 1.0) { 1.0 } else { 255.0 };
+                    let scale = if vals[3..6].iter().any(|&c| c > 1.0) {
+                        1.0
+                    } else {
+                        255.0
+                    };
                     let c = |x: f64| (x * scale).round().clamp(0.0, 255.0) as u8;
                     b.set_last_color([c(vals[3]), c(vals[4]), c(vals[5])]);
                 }
@@ -80,13 +89,17 @@ pub(crate) fn load_obj(path: &Path, b: &mut Builder) -> Result<()> {
                 let mut with_uv = 0usize;
                 for t in toks {
                     let mut parts = t.split(|&c| c == b'/');
-                    let vi = parts.next().and_then(parse_i64).ok_or_else(|| perr(format!("bad face vertex {:?}", lossy(t))))?;
+                    let vi = parts
+                        .next()
+                        .and_then(parse_i64)
+                        .ok_or_else(|| perr(format!("bad face vertex {:?}", lossy(t))))?;
                     let v = resolve(vi, nv, v_base).ok_or_else(|| {
                         perr(format!("vertex index {vi} out of range ({nv} vertices defined so far in this file)"))
                     })?;
                     let uv = match parts.next() {
                         Some(p) if !p.is_empty() => {
-                            let ti = parse_i64(p).ok_or_else(|| perr(format!("bad face texcoord {:?}", lossy(t))))?;
+                            let ti = parse_i64(p)
+                                .ok_or_else(|| perr(format!("bad face texcoord {:?}", lossy(t))))?;
                             with_uv += 1;
                             Some(resolve(ti, nvt, vt_base).ok_or_else(|| {
                                 perr(format!("texcoord index {ti} out of range ({nvt} defined so far in this file)"))
@@ -100,7 +113,9 @@ pub(crate) fn load_obj(path: &Path, b: &mut Builder) -> Result<()> {
                     return Err(perr("face without vertices".into()));
                 }
                 if with_uv != 0 && with_uv != face.len() {
-                    return Err(perr("face mixes vertices with and without texture coordinates".into()));
+                    return Err(perr(
+                        "face mixes vertices with and without texture coordinates".into(),
+                    ));
                 }
                 if face.len() < 3 {
                     b.mesh.stats.degenerate_triangles_skipped += 1;
@@ -132,7 +147,8 @@ pub(crate) fn load_obj(path: &Path, b: &mut Builder) -> Result<()> {
                     Some(&m) => m,
                     None => {
                         // Not defined in any MTL: a grey material of that name.
-                        let m = b.add_material(name.clone(), super::Material::default().diffuse, None)?;
+                        let m =
+                            b.add_material(name.clone(), super::Material::default().diffuse, None)?;
                         mats.insert(name, m);
                         m
                     }
@@ -215,7 +231,11 @@ fn lossy(t: &[u8]) -> String {
 
 /// The text after the keyword, trimmed (names may contain spaces).
 fn rest_of_line(s: &[u8], key: &[u8]) -> String {
-    let start = s.windows(key.len()).position(|w| w == key).map(|i| i + key.len()).unwrap_or(0);
+    let start = s
+        .windows(key.len())
+        .position(|w| w == key)
+        .map(|i| i + key.len())
+        .unwrap_or(0);
     String::from_utf8_lossy(&s[start..]).trim().to_string()
 }
 

@@ -85,13 +85,23 @@ struct Header {
 
 fn read_header(path: &Path, r: &mut impl BufRead) -> Result<Header> {
     let io = |e| Error::io(path, e);
-    let mut h = Header { format: Format::Ascii, elems: Vec::new(), textures: Vec::new(), bytes: 0, lines: 0 };
+    let mut h = Header {
+        format: Format::Ascii,
+        elems: Vec::new(),
+        textures: Vec::new(),
+        bytes: 0,
+        lines: 0,
+    };
     let mut line = Vec::new();
     let mut format_seen = false;
     loop {
         line.clear();
         // A header line longer than 64 KiB or a header over 1 MiB is not a PLY header.
-        let n = r.by_ref().take(1 << 16).read_until(b'\n', &mut line).map_err(io)?;
+        let n = r
+            .by_ref()
+            .take(1 << 16)
+            .read_until(b'\n', &mut line)
+            .map_err(io)?;
         h.bytes += n;
         h.lines += 1;
         let ln = h.lines;
@@ -99,13 +109,21 @@ fn read_header(path: &Path, r: &mut impl BufRead) -> Result<Header> {
             return Err(Error::parse(path, ln, "PLY header ends before end_header"));
         }
         if h.bytes > 1 << 20 || line.last() != Some(&b'\n') {
-            return Err(Error::parse(path, ln, "PLY header line too long or header too big"));
+            return Err(Error::parse(
+                path,
+                ln,
+                "PLY header line too long or header too big",
+            ));
         }
         let text = String::from_utf8_lossy(&line);
         let text = text.trim();
         if ln == 1 {
             if text != "ply" {
-                return Err(Error::parse(path, 1, "not a PLY file (first line is not \"ply\")"));
+                return Err(Error::parse(
+                    path,
+                    1,
+                    "not a PLY file (first line is not \"ply\")",
+                ));
             }
             continue;
         }
@@ -123,8 +141,15 @@ fn read_header(path: &Path, r: &mut impl BufRead) -> Result<Header> {
                 format_seen = true;
             }
             Some("comment") | Some("obj_info") => {
-                if toks.get(1).is_some_and(|t| t.eq_ignore_ascii_case("TextureFile")) {
-                    let name = text.splitn(3, char::is_whitespace).nth(2).unwrap_or("").trim();
+                if toks
+                    .get(1)
+                    .is_some_and(|t| t.eq_ignore_ascii_case("TextureFile"))
+                {
+                    let name = text
+                        .splitn(3, char::is_whitespace)
+                        .nth(2)
+                        .unwrap_or("")
+                        .trim();
                     if !name.is_empty() {
                         h.textures.push(name.to_string());
                     }
@@ -134,24 +159,48 @@ fn read_header(path: &Path, r: &mut impl BufRead) -> Result<Header> {
                 let (Some(name), Some(count)) = (toks.get(1), toks.get(2)) else {
                     return Err(perr("element needs a name and a count".into()));
                 };
-                let count: usize = count.parse().map_err(|_| perr(format!("bad element count {count:?}")))?;
-                h.elems.push(Elem { name: name.to_string(), count, props: Vec::new() });
+                let count: usize = count
+                    .parse()
+                    .map_err(|_| perr(format!("bad element count {count:?}")))?;
+                h.elems.push(Elem {
+                    name: name.to_string(),
+                    count,
+                    props: Vec::new(),
+                });
             }
             Some("property") => {
-                let e = h.elems.last_mut().ok_or_else(|| perr("property before any element".into()))?;
+                let e = h
+                    .elems
+                    .last_mut()
+                    .ok_or_else(|| perr("property before any element".into()))?;
                 let prop = if toks.get(1) == Some(&"list") {
-                    let (Some(ct), Some(it), Some(name)) = (toks.get(2), toks.get(3), toks.get(4)) else {
-                        return Err(perr("list property needs count type, item type and name".into()));
+                    let (Some(ct), Some(it), Some(name)) = (toks.get(2), toks.get(3), toks.get(4))
+                    else {
+                        return Err(perr(
+                            "list property needs count type, item type and name".into(),
+                        ));
                     };
-                    let ct = Ty::parse(ct).filter(|t| !t.is_float()).ok_or_else(|| perr(format!("bad list count type {ct:?}")))?;
-                    let it = Ty::parse(it).ok_or_else(|| perr(format!("bad list item type {it:?}")))?;
-                    Prop { name: name.to_string(), ty: it, list: Some(ct) }
+                    let ct = Ty::parse(ct)
+                        .filter(|t| !t.is_float())
+                        .ok_or_else(|| perr(format!("bad list count type {ct:?}")))?;
+                    let it =
+                        Ty::parse(it).ok_or_else(|| perr(format!("bad list item type {it:?}")))?;
+                    Prop {
+                        name: name.to_string(),
+                        ty: it,
+                        list: Some(ct),
+                    }
                 } else {
                     let (Some(ty), Some(name)) = (toks.get(1), toks.get(2)) else {
                         return Err(perr("property needs a type and a name".into()));
                     };
-                    let ty = Ty::parse(ty).ok_or_else(|| perr(format!("bad property type {ty:?}")))?;
-                    Prop { name: name.to_string(), ty, list: None }
+                    let ty =
+                        Ty::parse(ty).ok_or_else(|| perr(format!("bad property type {ty:?}")))?;
+                    Prop {
+                        name: name.to_string(),
+                        ty,
+                        list: None,
+                    }
                 };
                 e.props.push(prop);
             }
@@ -167,8 +216,17 @@ fn read_header(path: &Path, r: &mut impl BufRead) -> Result<Header> {
 
 /// The data section, ASCII or binary, read one scalar at a time.
 enum Src<R: BufRead> {
-    Bin { r: R, pos: u64, big: bool },
-    Ascii { r: R, line: Vec<u8>, at: usize, line_no: usize },
+    Bin {
+        r: R,
+        pos: u64,
+        big: bool,
+    },
+    Ascii {
+        r: R,
+        line: Vec<u8>,
+        at: usize,
+        line_no: usize,
+    },
 }
 
 impl<R: BufRead> Src<R> {
@@ -178,7 +236,8 @@ impl<R: BufRead> Src<R> {
             Src::Bin { r, pos, big } => {
                 let n = ty.size();
                 let mut b = [0u8; 8];
-                r.read_exact(&mut b[..n]).map_err(|_| "unexpected end of file".to_string())?;
+                r.read_exact(&mut b[..n])
+                    .map_err(|_| "unexpected end of file".to_string())?;
                 *pos += n as u64;
                 if *big {
                     b[..n].reverse();
@@ -194,7 +253,12 @@ impl<R: BufRead> Src<R> {
                     Ty::F64 => f64::from_le_bytes(b),
                 })
             }
-            Src::Ascii { r, line, at, line_no } => {
+            Src::Ascii {
+                r,
+                line,
+                at,
+                line_no,
+            } => {
                 loop {
                     while *at < line.len() && line[*at].is_ascii_whitespace() {
                         *at += 1;
@@ -219,7 +283,8 @@ impl<R: BufRead> Src<R> {
                 let v: f64 = if ty.is_float() {
                     s.parse().map_err(|_| format!("{s:?} is not a number"))?
                 } else {
-                    s.parse::<i64>().map_err(|_| format!("{s:?} is not an integer"))? as f64
+                    s.parse::<i64>()
+                        .map_err(|_| format!("{s:?} is not an integer"))? as f64
                 };
                 Ok(v)
             }
@@ -298,7 +363,11 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
     let vertex = h.elems.iter().find(|e| e.name == "vertex");
     let face = h.elems.iter().find(|e| e.name == "face");
     let (Some(vertex), Some(face)) = (vertex, face) else {
-        return Err(Error::parse(path, h.lines, "PLY has no vertex or no face element"));
+        return Err(Error::parse(
+            path,
+            h.lines,
+            "PLY has no vertex or no face element",
+        ));
     };
     // Caps and file-size plausibility from the header, before any allocation.
     if b.mesh.positions.len().saturating_add(vertex.count) > b.opts.max_vertices {
@@ -309,7 +378,9 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
             b.opts.max_vertices
         )));
     }
-    b.check_triangles(face.count).map_err(|e| Error::ResourceLimit(format!("{}: {} faces: {e}", path.display(), face.count)))?;
+    b.check_triangles(face.count).map_err(|e| {
+        Error::ResourceLimit(format!("{}: {} faces: {e}", path.display(), face.count))
+    })?;
     let mut min_bytes: usize = 0;
     for e in &h.elems {
         let per: usize = match h.format {
@@ -325,36 +396,73 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
             format!("header claims at least {min_bytes} bytes of data but the file has {remaining} after the header"),
         ));
     }
-    let vroles: Vec<Role> = vertex.props.iter().map(|p| if p.list.is_some() { Role::Skip } else { vertex_role(&p.name) }).collect();
+    let vroles: Vec<Role> = vertex
+        .props
+        .iter()
+        .map(|p| {
+            if p.list.is_some() {
+                Role::Skip
+            } else {
+                vertex_role(&p.name)
+            }
+        })
+        .collect();
     for need in [Role::X, Role::Y, Role::Z] {
         if !vroles.contains(&need) {
-            return Err(Error::parse(path, h.lines, "vertex element lacks x, y or z"));
+            return Err(Error::parse(
+                path,
+                h.lines,
+                "vertex element lacks x, y or z",
+            ));
         }
     }
-    let has_color = [Role::R, Role::G, Role::B].iter().all(|r| vroles.contains(r));
+    let has_color = [Role::R, Role::G, Role::B]
+        .iter()
+        .all(|r| vroles.contains(r));
     let has_uv = vroles.contains(&Role::U) && vroles.contains(&Role::V);
     let froles: Vec<Role> = face.props.iter().map(|p| face_role(&p.name)).collect();
     let idx_prop = froles.iter().position(|&r| r == Role::Indices);
     if idx_prop.is_none_or(|i| face.props[i].list.is_none()) {
-        return Err(Error::parse(path, h.lines, "face element lacks a vertex_indices list"));
+        return Err(Error::parse(
+            path,
+            h.lines,
+            "face element lacks a vertex_indices list",
+        ));
     }
 
     // Materials: one per TextureFile, else the default material.
     let dir = path.parent().unwrap_or(Path::new(""));
     let mut mats = Vec::new();
     for t in &h.textures {
-        mats.push(b.add_material(t.clone(), super::Material::default().diffuse, Some(dir.join(t.replace('\\', "/"))))?);
+        mats.push(b.add_material(
+            t.clone(),
+            super::Material::default().diffuse,
+            Some(dir.join(t.replace('\\', "/"))),
+        )?);
     }
     if mats.is_empty() {
         mats.push(b.default_material()?);
     }
 
+    if has_uv && !b.mesh.triangles.is_empty() && b.mesh.tri_texcoords.is_empty() {
+        // Created now so it cannot land inside this file's per-vertex texcoords.
+        b.dummy_uv();
+    }
     let v_base = b.mesh.positions.len();
     let tc_base = b.mesh.texcoords.len();
     let nverts = vertex.count;
     let mut src = match h.format {
-        Format::Ascii => Src::Ascii { r, line: Vec::new(), at: 0, line_no: h.lines },
-        f => Src::Bin { r, pos: h.bytes as u64, big: f == Format::Be },
+        Format::Ascii => Src::Ascii {
+            r,
+            line: Vec::new(),
+            at: 0,
+            line_no: h.lines,
+        },
+        f => Src::Bin {
+            r,
+            pos: h.bytes as u64,
+            big: f == Format::Be,
+        },
     };
     let mut idx: Vec<u32> = Vec::with_capacity(16);
     let mut wedge: Vec<f32> = Vec::with_capacity(32);
@@ -367,7 +475,9 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
                 b.mesh.texcoords.reserve(e.count);
             }
             if has_color {
-                b.mesh.colors.reserve(v_base + e.count - b.mesh.colors.len().min(v_base + e.count));
+                b.mesh
+                    .colors
+                    .reserve(v_base + e.count - b.mesh.colors.len().min(v_base + e.count));
             }
         } else if is_face {
             b.mesh.triangles.reserve(e.count);
@@ -376,7 +486,11 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
         for i in 0..e.count {
             let fail = |src: &Src<_>, msg: String| {
                 let (line, at) = src.location();
-                let at = if at.is_empty() { String::new() } else { format!(", {at}") };
+                let at = if at.is_empty() {
+                    String::new()
+                } else {
+                    format!(", {at}")
+                };
                 Error::parse(path, line, format!("element {} #{i}{at}: {msg}", e.name))
             };
             if is_vertex {
@@ -401,7 +515,9 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
                         _ => {}
                     }
                 }
-                b.push_vertex(xyz[0], xyz[1], xyz[2], || fail(&src, "vertex coordinate is not finite".into()))?;
+                b.push_vertex(xyz[0], xyz[1], xyz[2], || {
+                    fail(&src, "vertex coordinate is not finite".into())
+                })?;
                 if has_color {
                     b.set_last_color(rgb);
                 }
@@ -422,7 +538,10 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
                             for _ in 0..n {
                                 let v = src.scalar(p.ty).map_err(|m| fail(&src, m))?;
                                 if !(v >= 0.0 && v < nverts as f64 && v.fract() == 0.0) {
-                                    return Err(fail(&src, format!("vertex index {v} out of range (0..{nverts})")));
+                                    return Err(fail(
+                                        &src,
+                                        format!("vertex index {v} out of range (0..{nverts})"),
+                                    ));
                                 }
                                 idx.push((v_base + v as usize) as u32);
                             }
@@ -437,11 +556,16 @@ pub(crate) fn load_ply(path: &Path, b: &mut Builder) -> Result<()> {
                         (Role::TexNumber, None) => {
                             let v = src.scalar(p.ty).map_err(|m| fail(&src, m))?;
                             if !(v >= 0.0 && (v as usize) < mats.len()) {
-                                return Err(fail(&src, format!("texnumber {v} out of range (0..{})", mats.len())));
+                                return Err(fail(
+                                    &src,
+                                    format!("texnumber {v} out of range (0..{})", mats.len()),
+                                ));
                             }
                             texnum = v as usize;
                         }
-                        (_, Some(ct)) => skip_list(&mut src, ct, p.ty).map_err(|m| fail(&src, m))?,
+                        (_, Some(ct)) => {
+                            skip_list(&mut src, ct, p.ty).map_err(|m| fail(&src, m))?
+                        }
                         (_, None) => {
                             src.scalar(p.ty).map_err(|m| fail(&src, m))?;
                         }

@@ -32,7 +32,12 @@ fn walk(dir: &Path, obj: &mut Vec<PathBuf>, ply: &mut Vec<PathBuf>, depth: usize
             walk(&p, obj, ply, depth + 1)?;
             continue;
         }
-        match p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
+        match p
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref()
+        {
             Some("obj") => obj.push(p),
             Some("ply") => ply.push(p),
             _ => {}

@@ -33,7 +33,11 @@ pub struct ObjWriteOptions {
 
 impl Default for ObjWriteOptions {
     fn default() -> Self {
-        ObjWriteOptions { world_coords: false, texture_format: TextureFormat::Png, jpeg_quality: 90 }
+        ObjWriteOptions {
+            world_coords: false,
+            texture_format: TextureFormat::Png,
+            jpeg_quality: 90,
+        }
     }
 }
 
@@ -41,7 +45,10 @@ impl ObjWriteOptions {
     /// Checks the JPEG quality range.
     pub fn validate(&self) -> Result<()> {
         if !(1..=100).contains(&self.jpeg_quality) {
-            return Err(Error::invalid(format!("jpeg_quality {} not in 1..=100", self.jpeg_quality)));
+            return Err(Error::invalid(format!(
+                "jpeg_quality {} not in 1..=100",
+                self.jpeg_quality
+            )));
         }
         Ok(())
     }
@@ -54,14 +61,18 @@ pub fn write_obj(mesh: &Mesh, dir: &Path, stem: &str, opts: &ObjWriteOptions) ->
     opts.validate()?;
     mesh.validate()?;
     if stem.is_empty() || stem.contains(['/', '\\']) {
-        return Err(Error::invalid(format!("OBJ stem {stem:?} must be a plain file name")));
+        return Err(Error::invalid(format!(
+            "OBJ stem {stem:?} must be a plain file name"
+        )));
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let ext = match opts.texture_format {
         TextureFormat::Png => "png",
         TextureFormat::Jpeg => "jpg",
     };
-    let tex_names: Vec<String> = (0..mesh.textures.len()).map(|i| format!("{stem}_{i}.{ext}")).collect();
+    let tex_names: Vec<String> = (0..mesh.textures.len())
+        .map(|i| format!("{stem}_{i}.{ext}"))
+        .collect();
     for (t, name) in mesh.textures.iter().zip(&tex_names) {
         write_texture(t, &dir.join(name), opts)?;
     }
@@ -77,12 +88,16 @@ pub fn write_obj(mesh: &Mesh, dir: &Path, stem: &str, opts: &ObjWriteOptions) ->
         }
         for (m, name) in mesh.materials.iter().zip(&names) {
             let kd = m.diffuse.map(|c| c as f64 / 255.0);
-            out.push_str(&format!("\nnewmtl {name}\nKa 0 0 0\nKd {} {} {}\nKs 0 0 0\nillum 1\n", kd[0], kd[1], kd[2]));
+            out.push_str(&format!(
+                "\nnewmtl {name}\nKa 0 0 0\nKd {} {} {}\nKs 0 0 0\nillum 1\n",
+                kd[0], kd[1], kd[2]
+            ));
             if let Some(t) = m.texture {
                 out.push_str(&format!("map_Kd {}\n", tex_names[t]));
             }
         }
-        w.write_all(out.as_bytes()).map_err(|e| Error::io(&mtl_path, e))?;
+        w.write_all(out.as_bytes())
+            .map_err(|e| Error::io(&mtl_path, e))?;
         w.flush().map_err(|e| Error::io(&mtl_path, e))?;
     }
 
@@ -95,13 +110,27 @@ pub fn write_obj(mesh: &Mesh, dir: &Path, stem: &str, opts: &ObjWriteOptions) ->
     for (i, p) in mesh.positions.iter().enumerate() {
         if opts.world_coords {
             // f64 Display prints the shortest string that round-trips exactly.
-            write!(w, "v {} {} {}", o.x + p[0] as f64, o.y + p[1] as f64, o.z + p[2] as f64).map_err(io)?;
+            write!(
+                w,
+                "v {} {} {}",
+                o.x + p[0] as f64,
+                o.y + p[1] as f64,
+                o.z + p[2] as f64
+            )
+            .map_err(io)?;
         } else {
             write!(w, "v {} {} {}", p[0], p[1], p[2]).map_err(io)?;
         }
         if has_colors {
             let c = mesh.colors[i];
-            write!(w, " {} {} {}", c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0).map_err(io)?;
+            write!(
+                w,
+                " {} {} {}",
+                c[0] as f32 / 255.0,
+                c[1] as f32 / 255.0,
+                c[2] as f32 / 255.0
+            )
+            .map_err(io)?;
         }
         w.write_all(b"\n").map_err(io)?;
     }
@@ -119,7 +148,17 @@ pub fn write_obj(mesh: &Mesh, dir: &Path, stem: &str, opts: &ObjWriteOptions) ->
         }
         if has_uv {
             let u = mesh.tri_texcoords[i];
-            writeln!(w, "f {}/{} {}/{} {}/{}", t[0] + 1, u[0] + 1, t[1] + 1, u[1] + 1, t[2] + 1, u[2] + 1).map_err(io)?;
+            writeln!(
+                w,
+                "f {}/{} {}/{} {}/{}",
+                t[0] + 1,
+                u[0] + 1,
+                t[1] + 1,
+                u[1] + 1,
+                t[2] + 1,
+                u[2] + 1
+            )
+            .map_err(io)?;
         } else {
             writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1).map_err(io)?;
         }
@@ -127,8 +166,18 @@ pub fn write_obj(mesh: &Mesh, dir: &Path, stem: &str, opts: &ObjWriteOptions) ->
     w.flush().map_err(io)?;
 
     if !opts.world_coords && (mesh.georef.is_some() || mesh.origin != nalgebra::Vector3::zeros()) {
-        let srs = mesh.georef.as_ref().map(|g| g.srs.clone()).unwrap_or_default();
-        write_metadata_xml(&dir.join("metadata.xml"), &Georef { srs, srs_origin: [o.x, o.y, o.z] })?;
+        let srs = mesh
+            .georef
+            .as_ref()
+            .map(|g| g.srs.clone())
+            .unwrap_or_default();
+        write_metadata_xml(
+            &dir.join("metadata.xml"),
+            &Georef {
+                srs,
+                srs_origin: [o.x, o.y, o.z],
+            },
+        )?;
     }
     Ok(())
 }
@@ -143,8 +192,16 @@ fn material_names(mesh: &Mesh) -> Vec<String> {
         .iter()
         .enumerate()
         .map(|(i, m)| {
-            let base: String = m.name.chars().map(|c| if c.is_whitespace() { '_' } else { c }).collect();
-            let base = if base.is_empty() { format!("material{i}") } else { base };
+            let base: String = m
+                .name
+                .chars()
+                .map(|c| if c.is_whitespace() { '_' } else { c })
+                .collect();
+            let base = if base.is_empty() {
+                format!("material{i}")
+            } else {
+                base
+            };
             let mut name = base.clone();
             let mut k = 1;
             while !seen.insert(name.clone()) {
@@ -157,8 +214,12 @@ fn material_names(mesh: &Mesh) -> Vec<String> {
 }
 
 fn write_texture(t: &TextureImage, path: &Path, opts: &ObjWriteOptions) -> Result<()> {
-    let img = image::RgbImage::from_raw(t.width, t.height, t.rgb.clone())
-        .ok_or_else(|| Error::Image(format!("texture {:?}: buffer does not match {}x{}", t.name, t.width, t.height)))?;
+    let img = image::RgbImage::from_raw(t.width, t.height, t.rgb.clone()).ok_or_else(|| {
+        Error::Image(format!(
+            "texture {:?}: buffer does not match {}x{}",
+            t.name, t.width, t.height
+        ))
+    })?;
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
     let mut w = BufWriter::new(file);
     let res = match opts.texture_format {
@@ -191,13 +252,21 @@ pub fn write_ply(mesh: &Mesh, path: &Path, binary: bool) -> Result<()> {
             let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh");
             let name = format!("{stem}_0.png");
             let dir = path.parent().unwrap_or(Path::new("."));
-            write_texture(&mesh.textures[t], &dir.join(&name), &ObjWriteOptions::default())?;
+            write_texture(
+                &mesh.textures[t],
+                &dir.join(&name),
+                &ObjWriteOptions::default(),
+            )?;
             tex_file = Some(name);
         }
     }
     let mut w = BufWriter::with_capacity(1 << 20, File::create(path).map_err(io)?);
     let mut h = String::from("ply\n");
-    h.push_str(if binary { "format binary_little_endian 1.0\n" } else { "format ascii 1.0\n" });
+    h.push_str(if binary {
+        "format binary_little_endian 1.0\n"
+    } else {
+        "format ascii 1.0\n"
+    });
     h.push_str("comment renderloc\n");
     if let Some(n) = &tex_file {
         h.push_str(&format!("comment TextureFile {n}\n"));
@@ -213,14 +282,18 @@ pub fn write_ply(mesh: &Mesh, path: &Path, binary: bool) -> Result<()> {
     if per_vertex_uv {
         h.push_str("property float s\nproperty float t\n");
     }
-    h.push_str(&format!("element face {}\nproperty list uchar int vertex_indices\nend_header\n", mesh.triangles.len()));
+    h.push_str(&format!(
+        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        mesh.triangles.len()
+    ));
     w.write_all(h.as_bytes()).map_err(io)?;
     let o = mesh.origin;
     for (i, p) in mesh.positions.iter().enumerate() {
         if binary {
             if world {
                 for k in 0..3 {
-                    w.write_all(&(o[k] + p[k] as f64).to_le_bytes()).map_err(io)?;
+                    w.write_all(&(o[k] + p[k] as f64).to_le_bytes())
+                        .map_err(io)?;
                 }
             } else {
                 for c in p {
@@ -237,7 +310,14 @@ pub fn write_ply(mesh: &Mesh, path: &Path, binary: bool) -> Result<()> {
             }
         } else {
             if world {
-                write!(w, "{} {} {}", o.x + p[0] as f64, o.y + p[1] as f64, o.z + p[2] as f64).map_err(io)?;
+                write!(
+                    w,
+                    "{} {} {}",
+                    o.x + p[0] as f64,
+                    o.y + p[1] as f64,
+                    o.z + p[2] as f64
+                )
+                .map_err(io)?;
             } else {
                 write!(w, "{} {} {}", p[0], p[1], p[2]).map_err(io)?;
             }

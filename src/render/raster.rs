@@ -305,11 +305,20 @@ struct Shader<'a> {
     map: &'a Map,
     mipmaps: bool,
     trilinear: bool,
+    /// Per material: its texture index when the mesh has UVs and the texture exists, else None.
+    mat_tex: Vec<Option<usize>>,
 }
 
 impl<'a> Shader<'a> {
     fn new(map: &'a Map, req: &RenderRequest) -> Self {
-        Shader { map, mipmaps: req.mipmaps, trilinear: req.trilinear }
+        let mesh = map.mesh();
+        let uv = !mesh.tri_texcoords.is_empty();
+        let mat_tex = mesh
+            .materials
+            .iter()
+            .map(|m| m.texture.filter(|&k| uv && k < mesh.textures.len() && k < map.mips.len()))
+            .collect();
+        Shader { map, mipmaps: req.mipmaps, trilinear: req.trilinear, mat_tex }
     }
 
     #[inline]
@@ -320,8 +329,9 @@ impl<'a> Shader<'a> {
         let w0 = 1.0 - u - v;
         let mat = mesh.tri_material.get(prim).copied().unwrap_or(0) as usize;
         let material = mesh.materials.get(mat);
-        if let (Some(k), Some(tc)) = (material.and_then(|m| m.texture), mesh.tri_texcoords.get(prim)) {
-            if let (Some(tex), Some(chain)) = (mesh.textures.get(k), self.map.mips.get(k)) {
+        if let (Some(Some(k)), Some(tc)) = (self.mat_tex.get(mat), mesh.tri_texcoords.get(prim)) {
+            {
+                let (tex, chain) = (&mesh.textures[*k], &self.map.mips[*k]);
                 let uv = |j: usize| mesh.texcoords.get(tc[j] as usize).copied().unwrap_or([0.0; 2]);
                 let (a, b, c) = (uv(0), uv(1), uv(2));
                 let tu = w0 * a[0] + u * b[0] + v * c[0];

@@ -77,7 +77,7 @@ impl MipChain {
     /// texels per pixel at level 0; ≤ 0 means full resolution). `trilinear` blends the two
     /// levels around `lod`; otherwise the nearest level is sampled bilinearly. Returns RGB in
     /// 0..=255 as f32.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, base: &TextureImage, u: f32, v: f32, lod: f32, trilinear: bool) -> [f32; 3] {
         let max_level = self.levels.len() as f32;
         let lod = if lod.is_finite() { lod.clamp(0.0, max_level) } else { 0.0 };
@@ -102,7 +102,7 @@ fn floor_i(x: f32) -> i32 {
     t - ((t as f32) > x) as i32
 }
 
-#[inline]
+#[inline(always)]
 fn bilinear(t: View<'_>, u: f32, v: f32) -> [f32; 3] {
     if t.w == 0 || t.h == 0 {
         return [0.0; 3];

@@ -13,7 +13,10 @@ use super::textures::{AtlasSet, Region};
 pub enum Roof {
     Flat,
     /// Gable roof with the ridge along x (`along_x`) or y at height `ridge_z`.
-    Gable { along_x: bool, ridge_z: f64 },
+    Gable {
+        along_x: bool,
+        ridge_z: f64,
+    },
 }
 
 /// One building of the town.
@@ -34,7 +37,12 @@ pub struct Building {
 impl Building {
     /// Bounding rectangle `[x0, y0, x1, y1]`.
     pub fn bbox(&self) -> [f64; 4] {
-        let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+        let mut b = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
         for p in &self.outline {
             b[0] = b[0].min(p[0]);
             b[1] = b[1].min(p[1]);
@@ -46,7 +54,9 @@ impl Building {
 
     /// Whether (x, y) is inside the footprint grown by `margin`.
     pub fn contains(&self, x: f64, y: f64, margin: f64) -> bool {
-        self.parts.iter().any(|r| x >= r[0] - margin && x <= r[2] + margin && y >= r[1] - margin && y <= r[3] + margin)
+        self.parts.iter().any(|r| {
+            x >= r[0] - margin && x <= r[2] + margin && y >= r[1] - margin && y <= r[3] + margin
+        })
     }
 
     /// Highest point of the building.
@@ -127,14 +137,22 @@ fn lots(rng: &mut Rng, b: &super::terrain::Block, p: &LotParams) -> Vec<([f64; 4
 pub fn plan(layout: &Layout, seed: u64, p: &LotParams) -> Vec<Building> {
     let mut rng = Rng::fork(seed, 2);
     let mut out: Vec<Building> = Vec::new();
-    for b in layout.blocks.iter().filter(|b| b.kind == BlockKind::Buildings) {
+    for b in layout
+        .blocks
+        .iter()
+        .filter(|b| b.kind == BlockKind::Buildings)
+    {
         for (lot, street) in lots(&mut rng, b, p) {
             if rng.chance(p.empty_prob) {
                 continue;
             }
             // Gaps between neighbours (no coplanar walls), a setback from the street.
             let mut r = [lot[0] + 0.25, lot[1] + 0.25, lot[2] - 0.25, lot[3] - 0.25];
-            let setback = if rng.chance(0.6) { 0.0 } else { rng.range(0.5, 2.0) };
+            let setback = if rng.chance(0.6) {
+                0.0
+            } else {
+                rng.range(0.5, 2.0)
+            };
             match street {
                 0 => r[1] += setback,
                 1 => r[2] -= setback,
@@ -168,7 +186,10 @@ pub fn plan(layout: &Layout, seed: u64, p: &LotParams) -> Vec<Building> {
                 };
                 l_shape(r, corner, cw, ch)
             } else {
-                (vec![[r[0], r[1]], [r[2], r[1]], [r[2], r[3]], [r[0], r[3]]], vec![r])
+                (
+                    vec![[r[0], r[1]], [r[2], r[1]], [r[2], r[3]], [r[0], r[3]]],
+                    vec![r],
+                )
             };
             let cx = (r[0] + r[2]) * 0.5;
             let cy = (r[1] + r[3]) * 0.5;
@@ -186,7 +207,8 @@ pub fn plan(layout: &Layout, seed: u64, p: &LotParams) -> Vec<Building> {
             }
             let base_z = zmin - 0.3;
             let mut style = Style::random(&mut rng, floors as f64 * 3.2);
-            let height = (style.ground_h_m + (floors - 1) as f64 * style.floor_h_m).clamp(6.0, 60.0);
+            let height =
+                (style.ground_h_m + (floors - 1) as f64 * style.floor_h_m).clamp(6.0, 60.0);
             if height < style.ground_h_m + style.floor_h_m {
                 style.ground_h_m = height * 0.5;
             }
@@ -195,11 +217,22 @@ pub fn plan(layout: &Layout, seed: u64, p: &LotParams) -> Vec<Building> {
                 let along_x = w >= h;
                 let half_short = 0.5 * w.min(h);
                 let pitch = rng.range(25.0f64, 40.0).to_radians();
-                Roof::Gable { along_x, ridge_z: eave_z + (half_short * pitch.tan()).min(5.0) }
+                Roof::Gable {
+                    along_x,
+                    ridge_z: eave_z + (half_short * pitch.tan()).min(5.0),
+                }
             } else {
                 Roof::Flat
             };
-            out.push(Building { id: out.len() as u32, outline, parts, base_z, eave_z, roof, style });
+            out.push(Building {
+                id: out.len() as u32,
+                outline,
+                parts,
+                base_z,
+                eave_z,
+                roof,
+                style,
+            });
         }
     }
     out
@@ -211,19 +244,47 @@ fn l_shape(r: [f64; 4], corner: usize, cw: f64, ch: f64) -> (Vec<[f64; 2]>, Vec<
     let [x0, y0, x1, y1] = r;
     match corner {
         0 => (
-            vec![[x0 + cw, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0 + ch], [x0 + cw, y0 + ch]],
+            vec![
+                [x0 + cw, y0],
+                [x1, y0],
+                [x1, y1],
+                [x0, y1],
+                [x0, y0 + ch],
+                [x0 + cw, y0 + ch],
+            ],
             vec![[x0 + cw, y0, x1, y0 + ch], [x0, y0 + ch, x1, y1]],
         ),
         1 => (
-            vec![[x0, y0], [x1 - cw, y0], [x1 - cw, y0 + ch], [x1, y0 + ch], [x1, y1], [x0, y1]],
+            vec![
+                [x0, y0],
+                [x1 - cw, y0],
+                [x1 - cw, y0 + ch],
+                [x1, y0 + ch],
+                [x1, y1],
+                [x0, y1],
+            ],
             vec![[x0, y0, x1 - cw, y0 + ch], [x0, y0 + ch, x1, y1]],
         ),
         2 => (
-            vec![[x0, y0], [x1, y0], [x1, y1 - ch], [x1 - cw, y1 - ch], [x1 - cw, y1], [x0, y1]],
+            vec![
+                [x0, y0],
+                [x1, y0],
+                [x1, y1 - ch],
+                [x1 - cw, y1 - ch],
+                [x1 - cw, y1],
+                [x0, y1],
+            ],
             vec![[x0, y0, x1, y1 - ch], [x0, y1 - ch, x1 - cw, y1]],
         ),
         _ => (
-            vec![[x0, y0], [x1, y0], [x1, y1], [x0 + cw, y1], [x0 + cw, y1 - ch], [x0, y1 - ch]],
+            vec![
+                [x0, y0],
+                [x1, y0],
+                [x1, y1],
+                [x0 + cw, y1],
+                [x0 + cw, y1 - ch],
+                [x0, y1 - ch],
+            ],
             vec![[x0, y0, x1, y1 - ch], [x0 + cw, y1 - ch, x1, y1]],
         ),
     }
@@ -260,19 +321,39 @@ fn faces_street(layout: &Layout, a: [f64; 2], c: [f64; 2]) -> bool {
     let (mx, my) = ((a[0] + c[0]) * 0.5, (a[1] + c[1]) * 0.5);
     (1..=5).any(|k| {
         let d = k as f64 * 2.5;
-        matches!(layout.ground(mx + nx * d, my + ny * d), super::terrain::Ground::Sidewalk | super::terrain::Ground::Road | super::terrain::Ground::Plaza)
+        matches!(
+            layout.ground(mx + nx * d, my + ny * d),
+            super::terrain::Ground::Sidewalk
+                | super::terrain::Ground::Road
+                | super::terrain::Ground::Plaza
+        )
     })
 }
 
 /// Paints the walls and roofs of `b` into the day and night atlases (same packing in both).
-pub fn paint(layout: &Layout, b: &Building, rng: &mut Rng, texel_m: f64, day: &mut AtlasSet, night: &mut AtlasSet) -> Painted {
+pub fn paint(
+    layout: &Layout,
+    b: &Building,
+    rng: &mut Rng,
+    texel_m: f64,
+    day: &mut AtlasSet,
+    night: &mut AtlasSet,
+) -> Painted {
     let n = b.outline.len();
     let mut walls = Vec::with_capacity(n);
     for i in 0..n {
         let (a, c) = (b.outline[i], b.outline[(i + 1) % n]);
         let len = ((c[0] - a[0]).powi(2) + (c[1] - a[1]).powi(2)).sqrt();
         let street = faces_street(layout, a, c);
-        let p = facade::paint_wall(rng, &b.style, len, b.eave_z - b.base_z, gable_of(b, a, c), street, texel_m);
+        let p = facade::paint_wall(
+            rng,
+            &b.style,
+            len,
+            b.eave_z - b.base_z,
+            gable_of(b, a, c),
+            street,
+            texel_m,
+        );
         let r = day.add(&p.day);
         let r2 = night.add(&p.night);
         debug_assert_eq!(r, r2);
@@ -283,12 +364,17 @@ pub fn paint(layout: &Layout, b: &Building, rng: &mut Rng, texel_m: f64, day: &m
     let mut roofs = Vec::new();
     match b.roof {
         Roof::Flat => {
-            let p = facade::paint_flat_roof(rng, &b.style, bb[2] - bb[0], bb[3] - bb[1], roof_texel);
+            let p =
+                facade::paint_flat_roof(rng, &b.style, bb[2] - bb[0], bb[3] - bb[1], roof_texel);
             roofs.push(day.add(&p.day));
             night.add(&p.night);
         }
         Roof::Gable { along_x, ridge_z } => {
-            let (len, half) = if along_x { (bb[2] - bb[0], (bb[3] - bb[1]) * 0.5) } else { (bb[3] - bb[1], (bb[2] - bb[0]) * 0.5) };
+            let (len, half) = if along_x {
+                (bb[2] - bb[0], (bb[3] - bb[1]) * 0.5)
+            } else {
+                (bb[3] - bb[1], (bb[2] - bb[0]) * 0.5)
+            };
             let slope = ((half + 0.3).powi(2) + (ridge_z - b.eave_z).powi(2)).sqrt();
             for _ in 0..2 {
                 let p = facade::paint_slope(rng, &b.style, len + 0.6, slope, roof_texel);
@@ -312,17 +398,39 @@ pub fn build(b: &Building, painted: &Painted, atlas: &AtlasSet, out: &mut Builde
         let tex = Tex::Atlas(r.atlas as u16);
         let g = gable_of(b, a, c);
         let te = h / (h + g);
-        let p = [[a[0], a[1], b.base_z], [c[0], c[1], b.base_z], [c[0], c[1], b.eave_z], [a[0], a[1], b.eave_z]];
-        let uv = [atlas.uv(r, 0.0, 0.0), atlas.uv(r, 1.0, 0.0), atlas.uv(r, 1.0, te), atlas.uv(r, 0.0, te)];
+        let p = [
+            [a[0], a[1], b.base_z],
+            [c[0], c[1], b.base_z],
+            [c[0], c[1], b.eave_z],
+            [a[0], a[1], b.eave_z],
+        ];
+        let uv = [
+            atlas.uv(r, 0.0, 0.0),
+            atlas.uv(r, 1.0, 0.0),
+            atlas.uv(r, 1.0, te),
+            atlas.uv(r, 0.0, te),
+        ];
         if map {
             let len = ((c[0] - a[0]).powi(2) + (c[1] - a[1]).powi(2)).sqrt();
-            out.grid_quad(p, uv, (len / cell).ceil() as usize, (h / cell).ceil() as usize, tex, owner);
+            out.grid_quad(
+                p,
+                uv,
+                (len / cell).ceil() as usize,
+                (h / cell).ceil() as usize,
+                tex,
+                owner,
+            );
         } else {
             out.quad(p, uv, tex, owner);
         }
         if g > 0.0 {
             let m = [(a[0] + c[0]) * 0.5, (a[1] + c[1]) * 0.5, b.eave_z + g];
-            out.tri([p[3], p[2], m], [uv[3], uv[2], atlas.uv(r, 0.5, 1.0)], tex, owner);
+            out.tri(
+                [p[3], p[2], m],
+                [uv[3], uv[2], atlas.uv(r, 0.5, 1.0)],
+                tex,
+                owner,
+            );
         }
     }
     let bb = b.bbox();
@@ -334,10 +442,27 @@ pub fn build(b: &Building, painted: &Painted, atlas: &AtlasSet, out: &mut Builde
                 let s = |x: f64| (x - bb[0]) / (bb[2] - bb[0]);
                 let t = |y: f64| (y - bb[1]) / (bb[3] - bb[1]);
                 let z = b.eave_z;
-                let p = [[part[0], part[1], z], [part[2], part[1], z], [part[2], part[3], z], [part[0], part[3], z]];
-                let uv = [atlas.uv(r, s(part[0]), t(part[1])), atlas.uv(r, s(part[2]), t(part[1])), atlas.uv(r, s(part[2]), t(part[3])), atlas.uv(r, s(part[0]), t(part[3]))];
+                let p = [
+                    [part[0], part[1], z],
+                    [part[2], part[1], z],
+                    [part[2], part[3], z],
+                    [part[0], part[3], z],
+                ];
+                let uv = [
+                    atlas.uv(r, s(part[0]), t(part[1])),
+                    atlas.uv(r, s(part[2]), t(part[1])),
+                    atlas.uv(r, s(part[2]), t(part[3])),
+                    atlas.uv(r, s(part[0]), t(part[3])),
+                ];
                 if map {
-                    out.grid_quad(p, uv, ((part[2] - part[0]) / cell).ceil() as usize, ((part[3] - part[1]) / cell).ceil() as usize, tex, owner);
+                    out.grid_quad(
+                        p,
+                        uv,
+                        ((part[2] - part[0]) / cell).ceil() as usize,
+                        ((part[3] - part[1]) / cell).ceil() as usize,
+                        tex,
+                        owner,
+                    );
                 } else {
                     out.quad(p, uv, tex, owner);
                 }
@@ -346,7 +471,11 @@ pub fn build(b: &Building, painted: &Painted, atlas: &AtlasSet, out: &mut Builde
         Roof::Gable { along_x, ridge_z } => {
             let o = 0.3;
             let rise = ridge_z - b.eave_z;
-            let half = if along_x { (bb[3] - bb[1]) * 0.5 } else { (bb[2] - bb[0]) * 0.5 };
+            let half = if along_x {
+                (bb[3] - bb[1]) * 0.5
+            } else {
+                (bb[2] - bb[0]) * 0.5
+            };
             let drop = o * rise / half;
             let ze = b.eave_z - drop;
             let (x0, y0, x1, y1) = (bb[0] - o, bb[1] - o, bb[2] + o, bb[3] + o);
@@ -354,20 +483,45 @@ pub fn build(b: &Building, painted: &Painted, atlas: &AtlasSet, out: &mut Builde
             let slopes = if along_x {
                 let ym = (bb[1] + bb[3]) * 0.5;
                 [
-                    [[x0, y0, ze], [x1, y0, ze], [x1, ym, ridge_z], [x0, ym, ridge_z]],
-                    [[x1, y1, ze], [x0, y1, ze], [x0, ym, ridge_z], [x1, ym, ridge_z]],
+                    [
+                        [x0, y0, ze],
+                        [x1, y0, ze],
+                        [x1, ym, ridge_z],
+                        [x0, ym, ridge_z],
+                    ],
+                    [
+                        [x1, y1, ze],
+                        [x0, y1, ze],
+                        [x0, ym, ridge_z],
+                        [x1, ym, ridge_z],
+                    ],
                 ]
             } else {
                 let xm = (bb[0] + bb[2]) * 0.5;
                 [
-                    [[x0, y1, ze], [x0, y0, ze], [xm, y0, ridge_z], [xm, y1, ridge_z]],
-                    [[x1, y0, ze], [x1, y1, ze], [xm, y1, ridge_z], [xm, y0, ridge_z]],
+                    [
+                        [x0, y1, ze],
+                        [x0, y0, ze],
+                        [xm, y0, ridge_z],
+                        [xm, y1, ridge_z],
+                    ],
+                    [
+                        [x1, y0, ze],
+                        [x1, y1, ze],
+                        [xm, y1, ridge_z],
+                        [xm, y0, ridge_z],
+                    ],
                 ]
             };
             for (k, p) in slopes.iter().enumerate() {
                 let r = &painted.roofs[k];
                 let tex = Tex::Atlas(r.atlas as u16);
-                let uv = [atlas.uv(r, 0.0, 0.0), atlas.uv(r, 1.0, 0.0), atlas.uv(r, 1.0, 1.0), atlas.uv(r, 0.0, 1.0)];
+                let uv = [
+                    atlas.uv(r, 0.0, 0.0),
+                    atlas.uv(r, 1.0, 0.0),
+                    atlas.uv(r, 1.0, 1.0),
+                    atlas.uv(r, 0.0, 1.0),
+                ];
                 if map {
                     let len = if along_x { x1 - x0 } else { y1 - y0 };
                     out.grid_quad(*p, uv, (len / cell).ceil() as usize, 3, tex, owner);

@@ -45,7 +45,15 @@ pub struct SynthOptions {
 
 impl Default for SynthOptions {
     fn default() -> Self {
-        SynthOptions { seed: 1, size: TownSize::Small, queries: None, ply: false, georef: false, detail: false, jpeg_quality: 90 }
+        SynthOptions {
+            seed: 1,
+            size: TownSize::Small,
+            queries: None,
+            ply: false,
+            georef: false,
+            detail: false,
+            jpeg_quality: 90,
+        }
     }
 }
 
@@ -58,7 +66,10 @@ impl SynthOptions {
             }
         }
         if !(30..=100).contains(&self.jpeg_quality) {
-            return Err(Error::invalid(format!("jpeg_quality {} must be in 30..=100", self.jpeg_quality)));
+            return Err(Error::invalid(format!(
+                "jpeg_quality {} must be in 30..=100",
+                self.jpeg_quality
+            )));
         }
         Ok(())
     }
@@ -99,10 +110,21 @@ impl GeoFrame {
     /// A seeded frame around E 5xx xxx, N 34xx xxx.
     pub fn new(seed: u64) -> GeoFrame {
         let mut r = Rng::fork(seed, 8);
-        let local_origin = Vector3::new(500_000.0 + r.range(1000.0, 90_000.0), 3_400_000.0 + r.range(1000.0, 90_000.0), r.range(20.0, 120.0));
+        let local_origin = Vector3::new(
+            500_000.0 + r.range(1000.0, 90_000.0),
+            3_400_000.0 + r.range(1000.0, 90_000.0),
+            r.range(20.0, 120.0),
+        );
         // ContextCapture exports use a rounded SRSOrigin; the remainder stays in the file.
-        let srs_origin = Vector3::new((local_origin.x / 100.0).floor() * 100.0, (local_origin.y / 100.0).floor() * 100.0, 0.0);
-        GeoFrame { local_origin, srs_origin }
+        let srs_origin = Vector3::new(
+            (local_origin.x / 100.0).floor() * 100.0,
+            (local_origin.y / 100.0).floor() * 100.0,
+            0.0,
+        );
+        GeoFrame {
+            local_origin,
+            srs_origin,
+        }
     }
     /// A local-frame pose in the UTM frame (translation only: the grid is taken as ENU).
     pub fn pose(&self, p: &Pose) -> Pose {
@@ -136,7 +158,11 @@ pub fn generate_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthStats> {
     std::fs::create_dir_all(&qdir).map_err(|e| Error::io(&qdir, e))?;
     for q in &specs {
         let rgb = queries::render_query(q, &day, &night, &sun)?;
-        let quality = if q.night { opts.jpeg_quality.saturating_sub(8).max(30) } else { opts.jpeg_quality };
+        let quality = if q.night {
+            opts.jpeg_quality.saturating_sub(8).max(30)
+        } else {
+            opts.jpeg_quality
+        };
         let jpg = queries::encode_jpeg(&rgb, q.camera.width, q.camera.height, quality)?;
         let p = qdir.join(format!("{}.jpg", q.name));
         std::fs::write(&p, jpg).map_err(|e| Error::io(&p, e))?;
@@ -153,14 +179,22 @@ pub fn generate_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthStats> {
     Ok(stats)
 }
 
-fn write_poses_to(dir: &Path, specs: &[QuerySpec], seed: u64, f: &dyn Fn(&Pose) -> Pose) -> Result<()> {
-    let gt: Vec<(String, Pose)> = specs.iter().map(|q| (q.name.clone(), f(&q.pose))).collect();
+fn write_poses_to(
+    dir: &Path,
+    specs: &[QuerySpec],
+    seed: u64,
+    f: &dyn Fn(&Pose) -> Pose,
+) -> Result<()> {
+    let gt: Vec<(String, Pose)> = specs.iter().map(|q| (format!("{}.jpg", q.name), f(&q.pose))).collect();
     crate::files::write_poses(dir.join("gt_poses.txt"), &gt)?;
-    for (file, noise, label) in [("priors.txt", PriorNoise::normal(), 9u64), ("priors_hard.txt", PriorNoise::hard(), 10)] {
+    for (file, noise, label) in [
+        ("priors.txt", PriorNoise::normal(), 9u64),
+        ("priors_hard.txt", PriorNoise::hard(), 10),
+    ] {
         let mut rng = Rng::fork(seed, label);
         let mut v = Vec::with_capacity(specs.len());
         for q in specs {
-            v.push((q.name.clone(), f(&queries::prior(q, &noise, &mut rng)?)));
+            v.push((format!("{}.jpg", q.name), f(&queries::prior(q, &noise, &mut rng)?)));
         }
         crate::files::write_poses(dir.join(file), &v)?;
     }
@@ -168,19 +202,34 @@ fn write_poses_to(dir: &Path, specs: &[QuerySpec], seed: u64, f: &dyn Fn(&Pose) 
 }
 
 fn write_all(out: &Path, opts: &SynthOptions, town: &Town, specs: &[QuerySpec]) -> Result<()> {
-    let jpg = ObjWriteOptions { world_coords: false, texture_format: TextureFormat::Jpeg, jpeg_quality: 92 };
+    let jpg = ObjWriteOptions {
+        world_coords: false,
+        texture_format: TextureFormat::Jpeg,
+        jpeg_quality: 92,
+    };
     write_obj(&town.map, &out.join("map"), "town", &jpg)?;
     if opts.ply {
-        write_ply(&vertex_coloured(&town.map), &out.join("map").join("town.ply"), true)?;
+        write_ply(
+            &vertex_coloured(&town.map),
+            &out.join("map").join("town.ply"),
+            true,
+        )?;
     }
     if opts.detail {
-        let png = ObjWriteOptions { texture_format: TextureFormat::Png, ..Default::default() };
+        let png = ObjWriteOptions {
+            texture_format: TextureFormat::Png,
+            ..Default::default()
+        };
         write_obj(&town.detail, &out.join("detail"), "town_detail", &png)?;
     }
-    let cams: Vec<(String, crate::Camera)> = specs.iter().map(|q| (q.name.clone(), q.camera.clone())).collect();
+    let cams: Vec<(String, crate::Camera)> = specs
+        .iter()
+        .map(|q| (format!("{}.jpg", q.name), q.camera.clone()))
+        .collect();
     crate::files::write_intrinsics(out.join("queries_intrinsics.txt"), &cams)?;
-    write_poses_to(out, specs, opts.seed, &|p| *p)?;
-    let mut meta = String::from("# name kind time yaw_deg pitch_deg roll_deg height_above_ground_m\n");
+    write_poses_to(out, specs, opts.seed, &|p: &Pose| *p)?;
+    let mut meta =
+        String::from("# name kind time yaw_deg pitch_deg roll_deg height_above_ground_m\n");
     for q in specs {
         meta.push_str(&format!(
             "{} {} {} {:.4} {:.4} {:.4} {:.3}\n",
@@ -201,13 +250,20 @@ fn write_all(out: &Path, opts: &SynthOptions, town: &Town, specs: &[QuerySpec]) 
         // Same vertices, now relative to the SRS origin: origin + position = UTM coordinates.
         let shift = g.local_origin - g.srs_origin;
         for p in geo.positions.iter_mut() {
-            *p = [(p[0] as f64 + shift.x) as f32, (p[1] as f64 + shift.y) as f32, (p[2] as f64 + shift.z) as f32];
+            *p = [
+                (p[0] as f64 + shift.x) as f32,
+                (p[1] as f64 + shift.y) as f32,
+                (p[2] as f64 + shift.z) as f32,
+            ];
         }
         geo.origin = g.srs_origin;
-        geo.georef = Some(Georef { srs: "EPSG:32650".into(), srs_origin: [g.srs_origin.x, g.srs_origin.y, g.srs_origin.z] });
+        geo.georef = Some(Georef {
+            srs: "EPSG:32650".into(),
+            srs_origin: [g.srs_origin.x, g.srs_origin.y, g.srs_origin.z],
+        });
         let dir = out.join("map_geo");
         write_obj(&geo, &dir, "town", &jpg)?;
-        write_poses_to(&dir, specs, opts.seed, &|p| g.pose(p))?;
+        write_poses_to(&dir, specs, opts.seed, &|p: &Pose| g.pose(p))?;
     }
     Ok(())
 }
@@ -218,12 +274,23 @@ pub fn vertex_coloured(m: &Mesh) -> Mesh {
     let mut sum = vec![[0u32; 4]; m.positions.len()];
     for (t, tri) in m.triangles.iter().enumerate() {
         let mat = m.tri_material.get(t).copied().unwrap_or(0) as usize;
-        let Some(tex) = m.materials.get(mat).and_then(|mm| mm.texture).and_then(|k| m.textures.get(k)) else { continue };
-        let Some(tuv) = m.tri_texcoords.get(t) else { continue };
+        let Some(tex) = m
+            .materials
+            .get(mat)
+            .and_then(|mm| mm.texture)
+            .and_then(|k| m.textures.get(k))
+        else {
+            continue;
+        };
+        let Some(tuv) = m.tri_texcoords.get(t) else {
+            continue;
+        };
         for k in 0..3 {
             let uv = m.texcoords[tuv[k] as usize];
-            let x = ((uv[0] as f64 * tex.width as f64) as i64).clamp(0, tex.width as i64 - 1) as usize;
-            let y = (((1.0 - uv[1] as f64) * tex.height as f64) as i64).clamp(0, tex.height as i64 - 1) as usize;
+            let x =
+                ((uv[0] as f64 * tex.width as f64) as i64).clamp(0, tex.width as i64 - 1) as usize;
+            let y = (((1.0 - uv[1] as f64) * tex.height as f64) as i64)
+                .clamp(0, tex.height as i64 - 1) as usize;
             let o = (y * tex.width as usize + x) * 3;
             let s = &mut sum[tri[k] as usize];
             s[0] += tex.rgb[o] as u32;
@@ -232,8 +299,28 @@ pub fn vertex_coloured(m: &Mesh) -> Mesh {
             s[3] += 1;
         }
     }
-    let colors = sum.iter().map(|s| if s[3] == 0 { [128, 128, 128] } else { [(s[0] / s[3]) as u8, (s[1] / s[3]) as u8, (s[2] / s[3]) as u8] }).collect();
-    Mesh { origin: m.origin, positions: m.positions.clone(), triangles: m.triangles.clone(), colors, georef: m.georef.clone(), ..Default::default() }
+    let colors = sum
+        .iter()
+        .map(|s| {
+            if s[3] == 0 {
+                [128, 128, 128]
+            } else {
+                [
+                    (s[0] / s[3]) as u8,
+                    (s[1] / s[3]) as u8,
+                    (s[2] / s[3]) as u8,
+                ]
+            }
+        })
+        .collect();
+    Mesh {
+        origin: m.origin,
+        positions: m.positions.clone(),
+        triangles: m.triangles.clone(),
+        colors,
+        georef: m.georef.clone(),
+        ..Default::default()
+    }
 }
 
 fn write_readme(out: &Path, opts: &SynthOptions, s: &SynthStats, town: &Town) -> Result<()> {

@@ -77,10 +77,25 @@ impl Builder {
 
     /// A quad subdivided into an `nu × nv` grid (shared vertices), so the MAP's vertex noise
     /// bends the surface like a photogrammetry mesh.
-    pub fn grid_quad(&mut self, p: [[f64; 3]; 4], uv: [[f32; 2]; 4], nu: usize, nv: usize, tex: Tex, owner: Owner) {
+    pub fn grid_quad(
+        &mut self,
+        p: [[f64; 3]; 4],
+        uv: [[f32; 2]; 4],
+        nu: usize,
+        nv: usize,
+        tex: Tex,
+        owner: Owner,
+    ) {
         let (nu, nv) = (nu.max(1), nv.max(1));
-        let lerp3 = |a: [f64; 3], b: [f64; 3], t: f64| [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t];
-        let lerp2 = |a: [f32; 2], b: [f32; 2], t: f32| [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t];
+        let lerp3 = |a: [f64; 3], b: [f64; 3], t: f64| {
+            [
+                a[0] + (b[0] - a[0]) * t,
+                a[1] + (b[1] - a[1]) * t,
+                a[2] + (b[2] - a[2]) * t,
+            ]
+        };
+        let lerp2 =
+            |a: [f32; 2], b: [f32; 2], t: f32| [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t];
         let v0 = self.pos.len() as u32;
         let t0 = self.uv.len() as u32;
         for j in 0..=nv {
@@ -100,8 +115,18 @@ impl Builder {
             for i in 0..nu as u32 {
                 let a = j * row + i;
                 let q = [a, a + 1, a + 1 + row, a + row];
-                self.tri_idx([v0 + q[0], v0 + q[1], v0 + q[2]], [t0 + q[0], t0 + q[1], t0 + q[2]], tex, owner);
-                self.tri_idx([v0 + q[0], v0 + q[2], v0 + q[3]], [t0 + q[0], t0 + q[2], t0 + q[3]], tex, owner);
+                self.tri_idx(
+                    [v0 + q[0], v0 + q[1], v0 + q[2]],
+                    [t0 + q[0], t0 + q[1], t0 + q[2]],
+                    tex,
+                    owner,
+                );
+                self.tri_idx(
+                    [v0 + q[0], v0 + q[2], v0 + q[3]],
+                    [t0 + q[0], t0 + q[2], t0 + q[3]],
+                    tex,
+                    owner,
+                );
             }
         }
     }
@@ -114,7 +139,12 @@ impl Builder {
         for k in 0..o.tris.len() {
             let v = o.tris[k];
             let t = o.tri_uv[k];
-            self.tri_idx([v[0] + vo, v[1] + vo, v[2] + vo], [t[0] + to, t[1] + to, t[2] + to], o.tri_tex[k], o.tri_owner[k]);
+            self.tri_idx(
+                [v[0] + vo, v[1] + vo, v[2] + vo],
+                [t[0] + to, t[1] + to, t[2] + to],
+                o.tri_tex[k],
+                o.tri_owner[k],
+            );
         }
     }
 
@@ -131,11 +161,19 @@ impl Builder {
         let materials = textures
             .iter()
             .enumerate()
-            .map(|(i, t)| Material { name: t.name.clone(), diffuse: [200, 200, 200], texture: Some(i) })
+            .map(|(i, t)| Material {
+                name: t.name.clone(),
+                diffuse: [200, 200, 200],
+                texture: Some(i),
+            })
             .collect();
         Mesh {
             origin: Vector3::zeros(),
-            positions: self.pos.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect(),
+            positions: self
+                .pos
+                .iter()
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect(),
             triangles: self.tris.clone(),
             texcoords: self.uv.clone(),
             tri_texcoords: self.tri_uv.clone(),

@@ -6,17 +6,17 @@
 //! rendered from DETAIL with simple lighting and sensor effects; GT poses and noisy priors are
 //! written in the layout the localizer reads (see [`dataset`]).
 
-pub mod rng;
-pub mod noise;
-pub mod textures;
-pub mod terrain;
-pub mod geom;
-pub mod facade;
 pub mod buildings;
-pub mod props;
-pub mod town;
-pub mod queries;
 pub mod dataset;
+pub mod facade;
+pub mod geom;
+pub mod noise;
+pub mod props;
+pub mod queries;
+pub mod rng;
+pub mod terrain;
+pub mod textures;
+pub mod town;
 
 pub use dataset::{generate_dataset, SynthOptions, SynthStats};
 pub use queries::PriorNoise;

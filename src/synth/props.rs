@@ -69,26 +69,81 @@ fn free(buildings: &[Building], x: f64, y: f64, margin: f64) -> bool {
 }
 
 impl Props {
-    fn add_box(&mut self, l: &Layout, x: f64, y: f64, z_off: f64, size: [f64; 3], yaw: f64, swatch: Swatch, owner: Owner) {
+    fn add_box(
+        &mut self,
+        l: &Layout,
+        x: f64,
+        y: f64,
+        z_off: f64,
+        size: [f64; 3],
+        yaw: f64,
+        swatch: Swatch,
+        owner: Owner,
+    ) {
         let z = l.height(x, y) + z_off;
-        self.boxes.push(BoxObj { c: [x, y, z], size, yaw, swatch, owner });
+        self.boxes.push(BoxObj {
+            c: [x, y, z],
+            size,
+            yaw,
+            swatch,
+            owner,
+        });
     }
 
     fn lamp(&mut self, l: &Layout, x: f64, y: f64, arm_dir: [f64; 2]) {
         let yaw = arm_dir[1].atan2(arm_dir[0]);
-        self.add_box(l, x, y, -0.2, [0.14, 0.14, 5.4], 0.0, Swatch::MetalDark, Owner::Small);
+        self.add_box(
+            l,
+            x,
+            y,
+            -0.2,
+            [0.14, 0.14, 5.4],
+            0.0,
+            Swatch::MetalDark,
+            Owner::Small,
+        );
         let (hx, hy) = (x + arm_dir[0] * 0.6, y + arm_dir[1] * 0.6);
-        self.add_box(l, hx, hy, 5.0, [1.3, 0.1, 0.1], yaw, Swatch::MetalDark, Owner::Small);
+        self.add_box(
+            l,
+            hx,
+            hy,
+            5.0,
+            [1.3, 0.1, 0.1],
+            yaw,
+            Swatch::MetalDark,
+            Owner::Small,
+        );
         let (lx, ly) = (x + arm_dir[0] * 1.1, y + arm_dir[1] * 1.1);
-        self.add_box(l, lx, ly, 4.75, [0.6, 0.3, 0.25], yaw, Swatch::LampHead, Owner::Small);
+        self.add_box(
+            l,
+            lx,
+            ly,
+            4.75,
+            [0.6, 0.3, 0.25],
+            yaw,
+            Swatch::LampHead,
+            Owner::Small,
+        );
         self.lamps.push([lx, ly]);
         self.obstacles.push([x, y, 0.6]);
     }
 
     fn tree(&mut self, rng: &mut Rng, l: &Layout, x: f64, y: f64, big: bool) {
-        let crown_r = if big { rng.range(2.5, 4.0) } else { rng.range(1.6, 2.6) };
+        let crown_r = if big {
+            rng.range(2.5, 4.0)
+        } else {
+            rng.range(1.6, 2.6)
+        };
         let trunk_h = rng.range(2.2, 3.5) + if big { 1.0 } else { 0.0 };
-        self.trees.push(Tree { x, y, z: l.height(x, y), trunk_h, crown_r, leaves: rng.int(0, N_LEAVES as i64 - 1) as usize, seed: rng.next_u64() });
+        self.trees.push(Tree {
+            x,
+            y,
+            z: l.height(x, y),
+            trunk_h,
+            crown_r,
+            leaves: rng.int(0, N_LEAVES as i64 - 1) as usize,
+            seed: rng.next_u64(),
+        });
         self.obstacles.push([x, y, 1.2]);
     }
 }
@@ -98,10 +153,16 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
     let mut rng = Rng::fork(seed, 3);
     let mut p = Props::default();
     let corridor = l.road_half_w + l.walk_w;
-    let near_junction = |along: f64, crossing: &[f64], m: f64| crossing.iter().any(|c| (along - c).abs() < corridor + m);
+    let near_junction = |along: f64, crossing: &[f64], m: f64| {
+        crossing.iter().any(|c| (along - c).abs() < corridor + m)
+    };
     // Along every road: lamps on the kerb, trees at the back of the sidewalk, parked cars.
     for dir in 0..2 {
-        let (lines, crossing) = if dir == 0 { (&l.road_x, &l.road_y) } else { (&l.road_y, &l.road_x) };
+        let (lines, crossing) = if dir == 0 {
+            (&l.road_x, &l.road_y)
+        } else {
+            (&l.road_y, &l.road_x)
+        };
         for &c in lines {
             for side in [-1.0, 1.0] {
                 let mut s = -l.half + rng.range(2.0, 10.0);
@@ -111,18 +172,40 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
                         let off = c + side * (l.road_half_w + 0.45);
                         let toff = c + side * (corridor - 1.0);
                         let (lx, ly) = if dir == 0 { (off, s) } else { (s, off) };
-                        let (tx, ty) = if dir == 0 { (toff, s + 6.0) } else { (s + 6.0, toff) };
+                        let (tx, ty) = if dir == 0 {
+                            (toff, s + 6.0)
+                        } else {
+                            (s + 6.0, toff)
+                        };
                         let arm = if dir == 0 { [-side, 0.0] } else { [0.0, -side] };
                         if k % 2 == 0 && l.half - lx.abs() > 1.0 && l.half - ly.abs() > 1.0 {
                             p.lamp(l, lx, ly, arm);
                         }
-                        if rng.chance(0.55) && free(buildings, tx, ty, 2.0) && !near_junction(s + 6.0, crossing, 1.0) && l.half - tx.abs() > 3.0 && l.half - ty.abs() > 3.0 {
+                        if rng.chance(0.55)
+                            && free(buildings, tx, ty, 2.0)
+                            && !near_junction(s + 6.0, crossing, 1.0)
+                            && l.half - tx.abs() > 3.0
+                            && l.half - ty.abs() > 3.0
+                        {
                             p.tree(&mut rng, l, tx, ty, false);
                         }
                         if rng.chance(0.35) {
-                            let (bx, by) = if dir == 0 { (c + side * (corridor - 0.5), s + 3.0) } else { (s + 3.0, c + side * (corridor - 0.5)) };
+                            let (bx, by) = if dir == 0 {
+                                (c + side * (corridor - 0.5), s + 3.0)
+                            } else {
+                                (s + 3.0, c + side * (corridor - 0.5))
+                            };
                             if free(buildings, bx, by, 0.5) {
-                                p.add_box(l, bx, by, 0.0, [0.5, 0.5, 0.9], 0.0, Swatch::BinGreen, Owner::Small);
+                                p.add_box(
+                                    l,
+                                    bx,
+                                    by,
+                                    0.0,
+                                    [0.5, 0.5, 0.9],
+                                    0.0,
+                                    Swatch::BinGreen,
+                                    Owner::Small,
+                                );
                                 p.obstacles.push([bx, by, 0.5]);
                             }
                         }
@@ -131,7 +214,11 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
                     let coff = c + side * (l.road_half_w - 1.1);
                     if !near_junction(s, crossing, 4.0) && rng.chance(0.5) {
                         let (x, y) = if dir == 0 { (coff, s) } else { (s, coff) };
-                        let yaw = if dir == 0 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+                        let yaw = if dir == 0 {
+                            std::f64::consts::FRAC_PI_2
+                        } else {
+                            0.0
+                        };
                         let col = rng.int(0, N_CARS as i64 - 1) as usize;
                         car(&mut p, l, x, y, yaw, col, &mut rng);
                     }
@@ -147,10 +234,35 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
                     let sx = c + (corridor - 0.6);
                     let sy = x + corridor + 1.5;
                     let (sx, sy) = if dir == 0 { (sx, sy) } else { (sy, sx) };
-                    if free(buildings, sx, sy, 0.5) && l.half - sx.abs() > 1.0 && l.half - sy.abs() > 1.0 {
-                        p.add_box(l, sx, sy, -0.2, [0.08, 0.08, 2.8], 0.0, Swatch::MetalLight, Owner::Small);
+                    if free(buildings, sx, sy, 0.5)
+                        && l.half - sx.abs() > 1.0
+                        && l.half - sy.abs() > 1.0
+                    {
+                        p.add_box(
+                            l,
+                            sx,
+                            sy,
+                            -0.2,
+                            [0.08, 0.08, 2.8],
+                            0.0,
+                            Swatch::MetalLight,
+                            Owner::Small,
+                        );
                         let k = rng.int(0, N_SIGNS as i64 - 1) as usize;
-                        p.add_box(l, sx, sy, 2.3, [0.7, 0.05, 0.7], if dir == 0 { 0.0 } else { std::f64::consts::FRAC_PI_2 }, Swatch::Sign(k), Owner::Small);
+                        p.add_box(
+                            l,
+                            sx,
+                            sy,
+                            2.3,
+                            [0.7, 0.05, 0.7],
+                            if dir == 0 {
+                                0.0
+                            } else {
+                                std::f64::consts::FRAC_PI_2
+                            },
+                            Swatch::Sign(k),
+                            Owner::Small,
+                        );
                         p.obstacles.push([sx, sy, 0.5]);
                     }
                 }
@@ -167,11 +279,35 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
                 for k in 0..8 {
                     let a = k as f64 * std::f64::consts::TAU / 8.0;
                     let (x, y) = (cx + 4.0 * a.cos(), cy + 4.0 * a.sin());
-                    p.boxes.push(BoxObj { c: [x, y, z - 0.2], size: [0.5, 3.4, 0.9], yaw: a, swatch: Swatch::Stone, owner: Owner::Large });
+                    p.boxes.push(BoxObj {
+                        c: [x, y, z - 0.2],
+                        size: [0.5, 3.4, 0.9],
+                        yaw: a,
+                        swatch: Swatch::Stone,
+                        owner: Owner::Large,
+                    });
                 }
-                p.boxes.push(BoxObj { c: [cx, cy, z - 0.2], size: [7.0, 7.0, 0.7], yaw: 0.3927, swatch: Swatch::Water, owner: Owner::Large });
-                p.boxes.push(BoxObj { c: [cx, cy, z], size: [0.9, 0.9, 3.5], yaw: 0.2, swatch: Swatch::Stone, owner: Owner::Large });
-                p.boxes.push(BoxObj { c: [cx, cy, z + 3.5], size: [1.6, 1.6, 0.4], yaw: 0.6, swatch: Swatch::Stone, owner: Owner::Large });
+                p.boxes.push(BoxObj {
+                    c: [cx, cy, z - 0.2],
+                    size: [7.0, 7.0, 0.7],
+                    yaw: 0.3927,
+                    swatch: Swatch::Water,
+                    owner: Owner::Large,
+                });
+                p.boxes.push(BoxObj {
+                    c: [cx, cy, z],
+                    size: [0.9, 0.9, 3.5],
+                    yaw: 0.2,
+                    swatch: Swatch::Stone,
+                    owner: Owner::Large,
+                });
+                p.boxes.push(BoxObj {
+                    c: [cx, cy, z + 3.5],
+                    size: [1.6, 1.6, 0.4],
+                    yaw: 0.6,
+                    swatch: Swatch::Stone,
+                    owner: Owner::Large,
+                });
                 p.obstacles.push([cx, cy, 5.5]);
                 let rr = 0.5 * (b.x1 - b.x0).min(b.y1 - b.y0);
                 for k in 0..12 {
@@ -180,40 +316,95 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
                     if k % 3 == 0 {
                         p.tree(&mut rng, l, x, y, true);
                     } else {
-                        p.add_box(l, x, y, 0.0, [1.8, 0.6, 0.45], a + std::f64::consts::FRAC_PI_2, Swatch::Wood, Owner::Small);
+                        p.add_box(
+                            l,
+                            x,
+                            y,
+                            0.0,
+                            [1.8, 0.6, 0.45],
+                            a + std::f64::consts::FRAC_PI_2,
+                            Swatch::Wood,
+                            Owner::Small,
+                        );
                         p.obstacles.push([x, y, 1.0]);
                     }
                 }
                 let mut t = b.x0 + 1.0;
                 while t < b.x1 - 1.0 {
                     for &y in &[b.y0 + 0.5, b.y1 - 0.5] {
-                        p.add_box(l, t, y, 0.0, [0.2, 0.2, 0.9], 0.0, Swatch::MetalLight, Owner::Small);
+                        p.add_box(
+                            l,
+                            t,
+                            y,
+                            0.0,
+                            [0.2, 0.2, 0.9],
+                            0.0,
+                            Swatch::MetalLight,
+                            Owner::Small,
+                        );
                     }
                     t += 2.5;
                 }
                 // Kiosk: a large box with signage-like swatch.
                 let (kx, ky) = (b.x0 + 4.0, b.y1 - 4.0);
-                p.add_box(l, kx, ky, -0.1, [3.0, 2.2, 2.8], 0.1, Swatch::Car(3), Owner::Large);
+                p.add_box(
+                    l,
+                    kx,
+                    ky,
+                    -0.1,
+                    [3.0, 2.2, 2.8],
+                    0.1,
+                    Swatch::Car(3),
+                    Owner::Large,
+                );
                 p.obstacles.push([kx, ky, 2.5]);
             }
             BlockKind::Park => {
                 let n = ((b.x1 - b.x0) * (b.y1 - b.y0) / 60.0) as usize;
                 for _ in 0..n {
-                    let (x, y) = (rng.range(b.x0 + 2.0, b.x1 - 2.0), rng.range(b.y0 + 2.0, b.y1 - 2.0));
-                    if (x - cx).abs() > 3.0 && (y - cy).abs() > 3.0 && l.ground(x, y) == Ground::Park {
-                        p.tree(&mut rng, l, x, y, rng.chance(0.5));
+                    let (x, y) = (
+                        rng.range(b.x0 + 2.0, b.x1 - 2.0),
+                        rng.range(b.y0 + 2.0, b.y1 - 2.0),
+                    );
+                    if (x - cx).abs() > 3.0
+                        && (y - cy).abs() > 3.0
+                        && l.ground(x, y) == Ground::Park
+                    {
+                        let big = rng.chance(0.5);
+                        p.tree(&mut rng, l, x, y, big);
                     }
                 }
                 for k in 0..4 {
-                    let (x, y) = if k % 2 == 0 { (cx + 2.2, cy + (k as f64 - 1.5) * 5.0) } else { (cx + (k as f64 - 1.5) * 5.0, cy - 2.2) };
-                    p.add_box(l, x, y, 0.0, [1.8, 0.6, 0.45], if k % 2 == 0 { std::f64::consts::FRAC_PI_2 } else { 0.0 }, Swatch::Wood, Owner::Small);
+                    let (x, y) = if k % 2 == 0 {
+                        (cx + 2.2, cy + (k as f64 - 1.5) * 5.0)
+                    } else {
+                        (cx + (k as f64 - 1.5) * 5.0, cy - 2.2)
+                    };
+                    p.add_box(
+                        l,
+                        x,
+                        y,
+                        0.0,
+                        [1.8, 0.6, 0.45],
+                        if k % 2 == 0 {
+                            std::f64::consts::FRAC_PI_2
+                        } else {
+                            0.0
+                        },
+                        Swatch::Wood,
+                        Owner::Small,
+                    );
                 }
             }
             BlockKind::Buildings => {
                 for _ in 0..6 {
-                    let (x, y) = (rng.range(b.x0 + 3.0, b.x1 - 3.0), rng.range(b.y0 + 3.0, b.y1 - 3.0));
+                    let (x, y) = (
+                        rng.range(b.x0 + 3.0, b.x1 - 3.0),
+                        rng.range(b.y0 + 3.0, b.y1 - 3.0),
+                    );
                     if free(buildings, x, y, 3.0) {
-                        p.tree(&mut rng, l, x, y, rng.chance(0.3));
+                        let big = rng.chance(0.3);
+                        p.tree(&mut rng, l, x, y, big);
                     }
                 }
             }
@@ -226,13 +417,23 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
         }
         let r = b.parts[0];
         for _ in 0..rng.int(0, 3) {
-            let (sx, sy, sz) = (rng.range(1.0, 3.0), rng.range(1.0, 2.5), rng.range(0.8, 2.2));
+            let (sx, sy, sz) = (
+                rng.range(1.0, 3.0),
+                rng.range(1.0, 2.5),
+                rng.range(0.8, 2.2),
+            );
             if r[2] - r[0] < sx + 2.0 || r[3] - r[1] < sy + 2.0 {
                 continue;
             }
             let x = rng.range(r[0] + 1.0 + sx * 0.5, r[2] - 1.0 - sx * 0.5);
             let y = rng.range(r[1] + 1.0 + sy * 0.5, r[3] - 1.0 - sy * 0.5);
-            p.boxes.push(BoxObj { c: [x, y, b.eave_z], size: [sx, sy, sz], yaw: 0.0, swatch: Swatch::Grille, owner: Owner::Large });
+            p.boxes.push(BoxObj {
+                c: [x, y, b.eave_z],
+                size: [sx, sy, sz],
+                yaw: 0.0,
+                swatch: Swatch::Grille,
+                owner: Owner::Large,
+            });
         }
     }
     p
@@ -240,9 +441,27 @@ pub fn plan(l: &Layout, buildings: &[Building], seed: u64) -> Props {
 
 fn car(p: &mut Props, l: &Layout, x: f64, y: f64, yaw: f64, col: usize, rng: &mut Rng) {
     let len = rng.range(3.9, 4.7);
-    p.add_box(l, x, y, 0.15, [len, 1.8, 0.85], yaw, Swatch::Car(col), Owner::Large);
+    p.add_box(
+        l,
+        x,
+        y,
+        0.15,
+        [len, 1.8, 0.85],
+        yaw,
+        Swatch::Car(col),
+        Owner::Large,
+    );
     let (dx, dy) = (yaw.cos() * -0.2, yaw.sin() * -0.2);
-    p.add_box(l, x + dx, y + dy, 1.0, [len * 0.55, 1.6, 0.55], yaw, Swatch::CarGlass, Owner::Large);
+    p.add_box(
+        l,
+        x + dx,
+        y + dy,
+        1.0,
+        [len * 0.55, 1.6, 0.55],
+        yaw,
+        Swatch::CarGlass,
+        Owner::Large,
+    );
     p.obstacles.push([x, y, 2.4]);
 }
 
@@ -252,12 +471,27 @@ pub fn paint_atlas(seed: u64) -> (AtlasSet, AtlasSet, Vec<(Swatch, Region)>) {
     let mut day = AtlasSet::new(1024, 2);
     let mut night = AtlasSet::new(1024, 2);
     let mut regions = Vec::new();
-    let mut swatches = vec![Swatch::MetalDark, Swatch::MetalLight, Swatch::Bark, Swatch::CarGlass, Swatch::Wood, Swatch::Grille, Swatch::BinGreen, Swatch::Stone, Swatch::Water, Swatch::LampHead];
+    let mut swatches = vec![
+        Swatch::MetalDark,
+        Swatch::MetalLight,
+        Swatch::Bark,
+        Swatch::CarGlass,
+        Swatch::Wood,
+        Swatch::Grille,
+        Swatch::BinGreen,
+        Swatch::Stone,
+        Swatch::Water,
+        Swatch::LampHead,
+    ];
     swatches.extend((0..N_LEAVES).map(Swatch::Leaves));
     swatches.extend((0..N_CARS).map(Swatch::Car));
     swatches.extend((0..N_SIGNS).map(Swatch::Sign));
     for sw in swatches {
-        let n = if matches!(sw, Swatch::Leaves(_)) { 160 } else { 96 };
+        let n = if matches!(sw, Swatch::Leaves(_)) {
+            160
+        } else {
+            96
+        };
         let mut c = Canvas::new(n, n, [0.5; 3]);
         let s = rng.next_u64();
         let fill = |c: &mut Canvas, col: Rgb| c.rect(0.0, 0.0, n as f64, n as f64, col);
@@ -273,24 +507,59 @@ pub fn paint_atlas(seed: u64) -> (AtlasSet, AtlasSet, Vec<(Swatch, Region)>) {
                 }
             }
             Swatch::Leaves(_) => {
-                let base: Rgb = [rng.range(0.12, 0.3) as f32, rng.range(0.3, 0.5) as f32, rng.range(0.08, 0.2) as f32];
+                let base: Rgb = [
+                    rng.range(0.12, 0.3) as f32,
+                    rng.range(0.3, 0.5) as f32,
+                    rng.range(0.08, 0.2) as f32,
+                ];
                 fill(&mut c, base);
                 for _ in 0..400 {
                     let (x, y) = (rng.range(0.0, n as f64), rng.range(0.0, n as f64));
-                    let col = scale(mix(base, [0.55, 0.65, 0.25], rng.range(0.0, 0.6) as f32), rng.range(0.5, 1.3) as f32);
+                    let col = scale(
+                        mix(base, [0.55, 0.65, 0.25], rng.range(0.0, 0.6) as f32),
+                        rng.range(0.5, 1.3) as f32,
+                    );
                     c.disc(x, y, rng.range(1.5, 5.0), col);
                 }
             }
             Swatch::Car(k) => {
-                let cols: [Rgb; N_CARS] = [[0.7, 0.1, 0.1], [0.1, 0.2, 0.6], [0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.6, 0.6, 0.62], [0.8, 0.7, 0.1], [0.2, 0.45, 0.25], [0.45, 0.3, 0.2]];
+                let cols: [Rgb; N_CARS] = [
+                    [0.7, 0.1, 0.1],
+                    [0.1, 0.2, 0.6],
+                    [0.9, 0.9, 0.9],
+                    [0.1, 0.1, 0.1],
+                    [0.6, 0.6, 0.62],
+                    [0.8, 0.7, 0.1],
+                    [0.2, 0.45, 0.25],
+                    [0.45, 0.3, 0.2],
+                ];
                 fill(&mut c, cols[k]);
                 // Door lines, wheels-ish dark band, plate.
                 c.rect(0.0, n as f64 * 0.75, n as f64, n as f64, [0.05, 0.05, 0.05]);
-                c.rect(n as f64 * 0.48, 0.0, n as f64 * 0.5, n as f64 * 0.75, scale(cols[k], 0.6));
-                c.rect(n as f64 * 0.4, n as f64 * 0.5, n as f64 * 0.6, n as f64 * 0.6, [0.95, 0.95, 0.9]);
+                c.rect(
+                    n as f64 * 0.48,
+                    0.0,
+                    n as f64 * 0.5,
+                    n as f64 * 0.75,
+                    scale(cols[k], 0.6),
+                );
+                c.rect(
+                    n as f64 * 0.4,
+                    n as f64 * 0.5,
+                    n as f64 * 0.6,
+                    n as f64 * 0.6,
+                    [0.95, 0.95, 0.9],
+                );
             }
             Swatch::CarGlass => {
-                c.vgradient(0.0, 0.0, n as f64, n as f64, [0.5, 0.6, 0.7], [0.08, 0.1, 0.12]);
+                c.vgradient(
+                    0.0,
+                    0.0,
+                    n as f64,
+                    n as f64,
+                    [0.5, 0.6, 0.7],
+                    [0.08, 0.1, 0.12],
+                );
             }
             Swatch::Wood => {
                 fill(&mut c, [0.5, 0.32, 0.18]);
@@ -321,7 +590,14 @@ pub fn paint_atlas(seed: u64) -> (AtlasSet, AtlasSet, Vec<(Swatch, Region)>) {
                     }
                     2 => {
                         c.disc(h / 2.0, h / 2.0, h * 0.45, [0.05, 0.25, 0.7]);
-                        c.line(h * 0.3, h * 0.7, h * 0.7, h * 0.3, h * 0.12, [0.95, 0.95, 0.95]);
+                        c.line(
+                            h * 0.3,
+                            h * 0.7,
+                            h * 0.7,
+                            h * 0.3,
+                            h * 0.12,
+                            [0.95, 0.95, 0.95],
+                        );
                     }
                     _ => {
                         c.rect(0.0, 0.0, h, h, [0.95, 0.75, 0.1]);
@@ -331,7 +607,14 @@ pub fn paint_atlas(seed: u64) -> (AtlasSet, AtlasSet, Vec<(Swatch, Region)>) {
                 }
             }
             Swatch::Stone => fill(&mut c, [0.75, 0.72, 0.66]),
-            Swatch::Water => c.vgradient(0.0, 0.0, n as f64, n as f64, [0.3, 0.45, 0.55], [0.2, 0.35, 0.45]),
+            Swatch::Water => c.vgradient(
+                0.0,
+                0.0,
+                n as f64,
+                n as f64,
+                [0.3, 0.45, 0.55],
+                [0.2, 0.35, 0.45],
+            ),
             Swatch::LampHead => {
                 fill(&mut c, [0.85, 0.85, 0.8]);
                 glow = Some([1.0, 0.85, 0.55]);
@@ -351,35 +634,92 @@ pub fn paint_atlas(seed: u64) -> (AtlasSet, AtlasSet, Vec<(Swatch, Region)>) {
 }
 
 fn region_of(regions: &[(Swatch, Region)], s: Swatch) -> Region {
-    regions.iter().find(|(k, _)| *k == s).map(|(_, r)| *r).unwrap_or(regions[0].1)
+    regions
+        .iter()
+        .find(|(k, _)| *k == s)
+        .map(|(_, r)| *r)
+        .unwrap_or(regions[0].1)
 }
 
 /// Adds an oriented box (sides and top; the bottom is never seen).
 pub fn add_box(out: &mut Builder, bx: &BoxObj, atlas: &AtlasSet, r: &Region) {
     let (c, s) = (bx.yaw.cos(), bx.yaw.sin());
     let (hx, hy) = (bx.size[0] * 0.5, bx.size[1] * 0.5);
-    let corner = |dx: f64, dy: f64, z: f64| [bx.c[0] + c * dx - s * dy, bx.c[1] + s * dx + c * dy, z];
+    let corner =
+        |dx: f64, dy: f64, z: f64| [bx.c[0] + c * dx - s * dy, bx.c[1] + s * dx + c * dy, z];
     let (z0, z1) = (bx.c[2], bx.c[2] + bx.size[2]);
     let pts = [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)];
-    let uv = [atlas.uv(r, 0.0, 0.0), atlas.uv(r, 1.0, 0.0), atlas.uv(r, 1.0, 1.0), atlas.uv(r, 0.0, 1.0)];
+    let uv = [
+        atlas.uv(r, 0.0, 0.0),
+        atlas.uv(r, 1.0, 0.0),
+        atlas.uv(r, 1.0, 1.0),
+        atlas.uv(r, 0.0, 1.0),
+    ];
     for i in 0..4 {
         let (a, b) = (pts[i], pts[(i + 1) % 4]);
-        out.quad([corner(a.0, a.1, z0), corner(b.0, b.1, z0), corner(b.0, b.1, z1), corner(a.0, a.1, z1)], uv, Tex::Props, bx.owner);
+        out.quad(
+            [
+                corner(a.0, a.1, z0),
+                corner(b.0, b.1, z0),
+                corner(b.0, b.1, z1),
+                corner(a.0, a.1, z1),
+            ],
+            uv,
+            Tex::Props,
+            bx.owner,
+        );
     }
-    out.quad([corner(pts[0].0, pts[0].1, z1), corner(pts[1].0, pts[1].1, z1), corner(pts[2].0, pts[2].1, z1), corner(pts[3].0, pts[3].1, z1)], uv, Tex::Props, bx.owner);
+    out.quad(
+        [
+            corner(pts[0].0, pts[0].1, z1),
+            corner(pts[1].0, pts[1].1, z1),
+            corner(pts[2].0, pts[2].1, z1),
+            corner(pts[3].0, pts[3].1, z1),
+        ],
+        uv,
+        Tex::Props,
+        bx.owner,
+    );
 }
 
 /// Unit icosphere with `sub` subdivisions: vertices and CCW (outward) triangles.
 pub fn icosphere(sub: usize) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     let t = (1.0 + 5f64.sqrt()) / 2.0;
     let mut v: Vec<[f64; 3]> = vec![
-        [-1.0, t, 0.0], [1.0, t, 0.0], [-1.0, -t, 0.0], [1.0, -t, 0.0],
-        [0.0, -1.0, t], [0.0, 1.0, t], [0.0, -1.0, -t], [0.0, 1.0, -t],
-        [t, 0.0, -1.0], [t, 0.0, 1.0], [-t, 0.0, -1.0], [-t, 0.0, 1.0],
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
     ];
     let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-        [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1],
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
     ];
     let norm = |p: [f64; 3]| {
         let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
@@ -395,7 +735,11 @@ pub fn icosphere(sub: usize) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
             let key = (a.min(b), a.max(b));
             *cache.entry(key).or_insert_with(|| {
                 let (pa, pb) = (v[a as usize], v[b as usize]);
-                v.push(norm([(pa[0] + pb[0]) * 0.5, (pa[1] + pb[1]) * 0.5, (pa[2] + pb[2]) * 0.5]));
+                v.push(norm([
+                    (pa[0] + pb[0]) * 0.5,
+                    (pa[1] + pb[1]) * 0.5,
+                    (pa[2] + pb[2]) * 0.5,
+                ]));
                 (v.len() - 1) as u32
             })
         };
@@ -411,24 +755,53 @@ pub fn icosphere(sub: usize) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
 }
 
 /// Adds a textured ellipsoid blob (radii `r`, centre `c`), its surface bumped by noise.
-fn blob(out: &mut Builder, c: [f64; 3], r: [f64; 3], sub: usize, seed: u64, bump: f64, atlas: &AtlasSet, reg: &Region, owner: Owner) {
+fn blob(
+    out: &mut Builder,
+    c: [f64; 3],
+    r: [f64; 3],
+    sub: usize,
+    seed: u64,
+    bump: f64,
+    atlas: &AtlasSet,
+    reg: &Region,
+    owner: Owner,
+) {
     let (v, f) = icosphere(sub);
     let v0 = out.pos.len() as u32;
     let t0 = out.uv.len() as u32;
     for p in &v {
         let k = 1.0 + bump * noise::fbm(seed, p[0] * 1.7 + 5.0, p[1] * 1.7 + p[2] * 1.3 + 5.0, 2);
-        out.pos.push([c[0] + p[0] * r[0] * k, c[1] + p[1] * r[1] * k, c[2] + p[2] * r[2] * k]);
+        out.pos.push([
+            c[0] + p[0] * r[0] * k,
+            c[1] + p[1] * r[1] * k,
+            c[2] + p[2] * r[2] * k,
+        ]);
         // Planar mapping (no seam): the swatch is noise, so stretching does not show.
-        out.uv.push(atlas.uv(reg, (0.5 + 0.35 * (p[0] + p[1]) * 0.7071).clamp(0.0, 1.0), (0.5 + 0.45 * p[2]).clamp(0.0, 1.0)));
+        out.uv.push(atlas.uv(
+            reg,
+            (0.5 + 0.35 * (p[0] + p[1]) * 0.7071).clamp(0.0, 1.0),
+            (0.5 + 0.45 * p[2]).clamp(0.0, 1.0),
+        ));
     }
     for t in &f {
-        out.tri_idx([v0 + t[0], v0 + t[1], v0 + t[2]], [t0 + t[0], t0 + t[1], t0 + t[2]], Tex::Props, owner);
+        out.tri_idx(
+            [v0 + t[0], v0 + t[1], v0 + t[2]],
+            [t0 + t[0], t0 + t[1], t0 + t[2]],
+            Tex::Props,
+            owner,
+        );
     }
 }
 
 /// Adds the props' geometry. `map`: drop small objects, blob the trees, keep cars and rooftop
 /// units as single boxes.
-pub fn build(p: &Props, atlas: &AtlasSet, regions: &[(Swatch, Region)], out: &mut Builder, map: bool) {
+pub fn build(
+    p: &Props,
+    atlas: &AtlasSet,
+    regions: &[(Swatch, Region)],
+    out: &mut Builder,
+    map: bool,
+) {
     for t in &p.trees {
         let leaves = region_of(regions, Swatch::Leaves(t.leaves));
         let crown_z = t.z + t.trunk_h + t.crown_r * 0.7;
@@ -436,19 +809,47 @@ pub fn build(p: &Props, atlas: &AtlasSet, regions: &[(Swatch, Region)], out: &mu
             // Photogrammetry sees a tree as one blob down to the ground.
             let top = crown_z + t.crown_r * 0.8;
             let h = (top - t.z) * 0.5;
-            blob(out, [t.x, t.y, t.z + h - 0.2], [t.crown_r * 1.05, t.crown_r * 1.05, h], 2, t.seed, 0.12, atlas, &leaves, Owner::Tree);
+            blob(
+                out,
+                [t.x, t.y, t.z + h - 0.2],
+                [t.crown_r * 1.05, t.crown_r * 1.05, h],
+                2,
+                t.seed,
+                0.12,
+                atlas,
+                &leaves,
+                Owner::Tree,
+            );
             continue;
         }
         let bark = region_of(regions, Swatch::Bark);
         let n = 6;
         let rt = 0.12 + t.crown_r * 0.03;
         for i in 0..n {
-            let (a0, a1) = (i as f64 * std::f64::consts::TAU / n as f64, (i + 1) as f64 * std::f64::consts::TAU / n as f64);
+            let (a0, a1) = (
+                i as f64 * std::f64::consts::TAU / n as f64,
+                (i + 1) as f64 * std::f64::consts::TAU / n as f64,
+            );
             let (x0, y0) = (t.x + rt * a0.cos(), t.y + rt * a0.sin());
             let (x1, y1) = (t.x + rt * a1.cos(), t.y + rt * a1.sin());
             let zt = t.z + t.trunk_h + 0.5;
-            let uv = [atlas.uv(&bark, 0.0, 0.0), atlas.uv(&bark, 1.0, 0.0), atlas.uv(&bark, 1.0, 1.0), atlas.uv(&bark, 0.0, 1.0)];
-            out.quad([[x0, y0, t.z - 0.2], [x1, y1, t.z - 0.2], [x1, y1, zt], [x0, y0, zt]], uv, Tex::Props, Owner::Tree);
+            let uv = [
+                atlas.uv(&bark, 0.0, 0.0),
+                atlas.uv(&bark, 1.0, 0.0),
+                atlas.uv(&bark, 1.0, 1.0),
+                atlas.uv(&bark, 0.0, 1.0),
+            ];
+            out.quad(
+                [
+                    [x0, y0, t.z - 0.2],
+                    [x1, y1, t.z - 0.2],
+                    [x1, y1, zt],
+                    [x0, y0, zt],
+                ],
+                uv,
+                Tex::Props,
+                Owner::Tree,
+            );
         }
         let mut rng = Rng::new(t.seed);
         let k = rng.int(3, 5);
@@ -456,7 +857,17 @@ pub fn build(p: &Props, atlas: &AtlasSet, regions: &[(Swatch, Region)], out: &mu
             let (dx, dy) = rng.disc(t.crown_r * 0.45);
             let dz = rng.range(-0.3, 0.5) * t.crown_r;
             let rr = t.crown_r * rng.range(0.55, 0.75);
-            blob(out, [t.x + dx, t.y + dy, crown_z + dz], [rr, rr, rr * 0.9], 1, t.seed.wrapping_add(j as u64), 0.35, atlas, &leaves, Owner::Tree);
+            blob(
+                out,
+                [t.x + dx, t.y + dy, crown_z + dz],
+                [rr, rr, rr * 0.9],
+                1,
+                t.seed.wrapping_add(j as u64),
+                0.35,
+                atlas,
+                &leaves,
+                Owner::Tree,
+            );
         }
     }
     for b in &p.boxes {

@@ -116,7 +116,13 @@ struct ViewCheck {
 }
 
 fn check_view(map: &Map, town: &Town, cam: &Camera, pose: &Pose) -> Result<ViewCheck> {
-    let req = RenderRequest { color: false, depth: true, scale: 0.125, threads: 1, ..Default::default() };
+    let req = RenderRequest {
+        color: false,
+        depth: true,
+        scale: 0.125,
+        threads: 1,
+        ..Default::default()
+    };
     let r = map.render(cam, pose, &req)?;
     let n = r.tri_ids.len().max(1) as f64;
     let mut cov = 0usize;
@@ -139,7 +145,12 @@ fn check_view(map: &Map, town: &Town, cam: &Camera, pose: &Pose) -> Result<ViewC
             mid += 1;
         }
     }
-    Ok(ViewCheck { coverage: cov as f64 / n, building: bld as f64 / n, near: near as f64 / n, mid: mid as f64 / n })
+    Ok(ViewCheck {
+        coverage: cov as f64 / n,
+        building: bld as f64 / n,
+        near: near as f64 / n,
+        mid: mid as f64 / n,
+    })
 }
 
 fn standable(town: &Town, x: f64, y: f64) -> bool {
@@ -147,18 +158,29 @@ fn standable(town: &Town, x: f64, y: f64) -> bool {
     if x.abs() > l.half - 2.0 || y.abs() > l.half - 2.0 {
         return false;
     }
-    if !matches!(l.ground(x, y), Ground::Sidewalk | Ground::Plaza | Ground::Park | Ground::Road) {
+    if !matches!(
+        l.ground(x, y),
+        Ground::Sidewalk | Ground::Plaza | Ground::Park | Ground::Road
+    ) {
         return false;
     }
     if town.buildings.iter().any(|b| b.contains(x, y, 1.0)) {
         return false;
     }
-    !town.props.obstacles.iter().any(|o| (x - o[0]).powi(2) + (y - o[1]).powi(2) < (o[2] + 0.5).powi(2))
+    !town
+        .props
+        .obstacles
+        .iter()
+        .any(|o| (x - o[0]).powi(2) + (y - o[1]).powi(2) < (o[2] + 0.5).powi(2))
 }
 
 /// Plans a phone view: on a sidewalk, plaza or street, 1.5 m above the ground, looking at a
 /// building facade 5–40 m away.
-fn plan_phone(town: &Town, map: &Map, rng: &mut Rng) -> Result<(Camera, Vector3<f64>, f64, f64, f64)> {
+fn plan_phone(
+    town: &Town,
+    map: &Map,
+    rng: &mut Rng,
+) -> Result<(Camera, Vector3<f64>, f64, f64, f64)> {
     let l = &town.layout;
     for _ in 0..400 {
         let b = rng.pick(&town.buildings);
@@ -184,7 +206,8 @@ fn plan_phone(town: &Town, map: &Map, rng: &mut Rng) -> Result<(Camera, Vector3<
         let tz = (b.base_z + rng.range(2.0, 10.0)).min(b.eave_z - 0.5);
         let (dx, dy) = (mx - x, my - y);
         let yaw = dx.atan2(dy).to_degrees() + rng.range(-15.0, 15.0);
-        let pitch = ((tz - z).atan2((dx * dx + dy * dy).sqrt()).to_degrees() + 3.0 * rng.normal()).clamp(-5.0, 25.0);
+        let pitch = ((tz - z).atan2((dx * dx + dy * dy).sqrt()).to_degrees() + 3.0 * rng.normal())
+            .clamp(-5.0, 25.0);
         let roll = 1.5 * rng.normal();
         let cam = pinhole(640, 480, rng.range(55.0, 68.0))?;
         let center = Vector3::new(x, y, z);
@@ -194,11 +217,17 @@ fn plan_phone(town: &Town, map: &Map, rng: &mut Rng) -> Result<(Camera, Vector3<
             return Ok((cam, center, yaw, pitch, roll));
         }
     }
-    Err(Error::Numerical("synth: no acceptable phone view found in 400 tries".into()))
+    Err(Error::Numerical(
+        "synth: no acceptable phone view found in 400 tries".into(),
+    ))
 }
 
 /// Plans a UAV view: 20–60 m above the ground, pitch −30…−60°, looking at the town.
-fn plan_uav(town: &Town, map: &Map, rng: &mut Rng) -> Result<(Camera, Vector3<f64>, f64, f64, f64)> {
+fn plan_uav(
+    town: &Town,
+    map: &Map,
+    rng: &mut Rng,
+) -> Result<(Camera, Vector3<f64>, f64, f64, f64)> {
     let l = &town.layout;
     for _ in 0..400 {
         let (tx, ty) = if rng.chance(0.6) && !town.buildings.is_empty() {
@@ -223,7 +252,11 @@ fn plan_uav(town: &Town, map: &Map, rng: &mut Rng) -> Result<(Camera, Vector3<f6
             continue;
         }
         // Keep clear of rooftops.
-        if town.buildings.iter().any(|b| b.contains(x, y, 8.0) && b.top_z() > z - 8.0) {
+        if town
+            .buildings
+            .iter()
+            .any(|b| b.contains(x, y, 8.0) && b.top_z() > z - 8.0)
+        {
             continue;
         }
         let roll = rng.normal();
@@ -231,17 +264,21 @@ fn plan_uav(town: &Town, map: &Map, rng: &mut Rng) -> Result<(Camera, Vector3<f6
         let center = Vector3::new(x, y, z);
         let pose = pose_from_center_ypr(center, yaw, pitch, roll)?;
         let v = check_view(map, town, &cam, &pose)?;
-        if v.coverage > 0.85 && v.building > 0.15 && v.near == 0.0 {
+        if v.coverage > 0.7 && v.building > 0.15 && v.near == 0.0 {
             return Ok((cam, center, yaw, pitch, roll));
         }
     }
-    Err(Error::Numerical("synth: no acceptable UAV view found in 400 tries".into()))
+    Err(Error::Numerical(
+        "synth: no acceptable UAV view found in 400 tries".into(),
+    ))
 }
 
 /// Plans `n` queries: alternating phone and UAV, about a third at night.
 pub fn plan(town: &Town, map: &Map, n: usize, seed: u64) -> Result<Vec<QuerySpec>> {
     if town.buildings.is_empty() {
-        return Err(Error::Degenerate("synth: the town has no buildings to look at".into()));
+        return Err(Error::Degenerate(
+            "synth: the town has no buildings to look at".into(),
+        ));
     }
     let mut rng = Rng::fork(seed, 6);
     let mut out = Vec::with_capacity(n);
@@ -253,9 +290,26 @@ pub fn plan(town: &Town, map: &Map, n: usize, seed: u64) -> Result<Vec<QuerySpec
             Kind::Uav => plan_uav(town, map, &mut rng)?,
         };
         let pose = pose_from_center_ypr(center, yaw, pitch, roll)?;
-        let name = format!("{}_{}_{:04}", kind.name(), if night { "night" } else { "day" }, i);
+        let name = format!(
+            "{}_{}_{:04}",
+            kind.name(),
+            if night { "night" } else { "day" },
+            i
+        );
         let agl_m = center.z - town.layout.height(center.x, center.y);
-        out.push(QuerySpec { name, kind, night, camera, pose, center, yaw_deg: yaw, pitch_deg: pitch, roll_deg: roll, agl_m, seed: rng.next_u64() });
+        out.push(QuerySpec {
+            name,
+            kind,
+            night,
+            camera,
+            pose,
+            center,
+            yaw_deg: yaw,
+            pitch_deg: pitch,
+            roll_deg: roll,
+            agl_m,
+            seed: rng.next_u64(),
+        });
     }
     Ok(out)
 }
@@ -275,7 +329,11 @@ impl Sun {
         let mut r = Rng::fork(seed, 7);
         let az = r.range(120.0f64, 240.0).to_radians();
         let el = r.range(28.0f64, 55.0).to_radians();
-        Sun { dir: Vector3::new(az.sin() * el.cos(), az.cos() * el.cos(), el.sin()), ambient: 0.42, intensity: 0.75 }
+        Sun {
+            dir: Vector3::new(az.sin() * el.cos(), az.cos() * el.cos(), el.sin()),
+            ambient: 0.42,
+            intensity: 0.75,
+        }
     }
 }
 
@@ -284,7 +342,14 @@ impl Sun {
 pub fn render_query(q: &QuerySpec, day: &Map, night: &Map, sun: &Sun) -> Result<Vec<u8>> {
     let ss = 2.0;
     let map = if q.night { night } else { day };
-    let req = RenderRequest { color: true, depth: false, normals: !q.night, scale: ss, threads: 0, ..Default::default() };
+    let req = RenderRequest {
+        color: true,
+        depth: false,
+        normals: !q.night,
+        scale: ss,
+        threads: 0,
+        ..Default::default()
+    };
     let r = map.render(&q.camera, &q.pose, &req)?;
     let (w2, h2) = (r.width as usize, r.height as usize);
     let mut rng = Rng::new(q.seed);
@@ -295,23 +360,42 @@ pub fn render_query(q: &QuerySpec, day: &Map, night: &Map, sun: &Sun) -> Result<
     for y in 0..h2 {
         for x in 0..w2 {
             let i = y * w2 + x;
-            let c = [r.color[3 * i] as f64 / 255.0, r.color[3 * i + 1] as f64 / 255.0, r.color[3 * i + 2] as f64 / 255.0];
+            let c = [
+                r.color[3 * i] as f64 / 255.0,
+                r.color[3 * i + 1] as f64 / 255.0,
+                r.color[3 * i + 2] as f64 / 255.0,
+            ];
             let out = if r.tri_ids[i] == u32::MAX {
                 // Sky by elevation of the pixel ray.
-                let b = r.camera.unproject(&Vector2::new(x as f64 + 0.5, y as f64 + 0.5)).unwrap_or(Vector3::z());
+                let b = r
+                    .camera
+                    .unproject(&Vector2::new(x as f64 + 0.5, y as f64 + 0.5))
+                    .unwrap_or(Vector3::z());
                 let d = r_wc * b;
                 let el = d.z.clamp(-1.0, 1.0).max(0.0);
                 if q.night {
                     let t = el.powf(0.5);
-                    [0.09 * (1.0 - t) + 0.01 * t, 0.06 * (1.0 - t) + 0.015 * t, 0.05 * (1.0 - t) + 0.04 * t]
+                    [
+                        0.09 * (1.0 - t) + 0.01 * t,
+                        0.06 * (1.0 - t) + 0.015 * t,
+                        0.05 * (1.0 - t) + 0.04 * t,
+                    ]
                 } else {
                     let t = el.powf(0.6);
-                    [0.78 * (1.0 - t) + 0.32 * t, 0.84 * (1.0 - t) + 0.52 * t, 0.9 * (1.0 - t) + 0.86 * t]
+                    [
+                        0.78 * (1.0 - t) + 0.32 * t,
+                        0.84 * (1.0 - t) + 0.52 * t,
+                        0.9 * (1.0 - t) + 0.86 * t,
+                    ]
                 }
             } else if q.night {
                 c
             } else {
-                let n = r.normals.get(i).map(|n| Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64)).unwrap_or(Vector3::z());
+                let n = r
+                    .normals
+                    .get(i)
+                    .map(|n| Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64))
+                    .unwrap_or(Vector3::z());
                 let ndl = n.dot(&sun.dir).max(0.0);
                 // Sky light from above: surfaces facing up get more ambient.
                 let amb = sun.ambient * (0.8 + 0.2 * n.z.max(0.0));
@@ -341,7 +425,11 @@ pub fn render_query(q: &QuerySpec, day: &Map, night: &Map, sun: &Sun) -> Result<
         }
     }
     // Slight optical blur.
-    let sigma = if q.night { rng.range(0.6, 0.9) } else { rng.range(0.4, 0.7) };
+    let sigma = if q.night {
+        rng.range(0.6, 0.9)
+    } else {
+        rng.range(0.4, 0.7)
+    };
     let mut canvas = super::textures::Canvas { w, h, px: img };
     canvas = canvas.blur(sigma);
     // Vignetting, white balance, night cast, noise.
@@ -375,6 +463,7 @@ pub fn render_query(q: &QuerySpec, day: &Map, night: &Map, sun: &Sun) -> Result<
 pub fn encode_jpeg(rgb: &[u8], w: u32, h: u32, quality: u8) -> Result<Vec<u8>> {
     let mut buf = Vec::new();
     let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, quality);
-    image::ImageEncoder::write_image(enc, rgb, w, h, image::ExtendedColorType::Rgb8).map_err(|e| Error::Image(format!("jpeg encode: {e}")))?;
+    image::ImageEncoder::write_image(enc, rgb, w, h, image::ExtendedColorType::Rgb8)
+        .map_err(|e| Error::Image(format!("jpeg encode: {e}")))?;
     Ok(buf)
 }

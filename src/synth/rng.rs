@@ -10,13 +10,17 @@ pub struct Rng {
 impl Rng {
     /// A generator seeded with `seed`.
     pub fn new(seed: u64) -> Self {
-        Rng { state: seed ^ 0x9E37_79B9_7F4A_7C15 }
+        Rng {
+            state: seed ^ 0x9E37_79B9_7F4A_7C15,
+        }
     }
 
     /// An independent stream derived from this seed and a label (so adding draws to one part
     /// of the generator does not change the others).
     pub fn fork(seed: u64, label: u64) -> Self {
-        let mut r = Rng::new(seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ label.wrapping_mul(0x8CB9_2BA7_2F3D_8DD7));
+        let mut r = Rng::new(
+            seed.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ label.wrapping_mul(0x8CB9_2BA7_2F3D_8DD7),
+        );
         r.next_u64();
         r
     }

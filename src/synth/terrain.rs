@@ -100,7 +100,17 @@ impl Layout {
         }
         let relief_m = rng.range(1.5, 3.0);
         let slope = [rng.range(-0.015, 0.015), rng.range(-0.015, 0.015)];
-        Layout { seed, half, road_x, road_y, road_half_w, walk_w, blocks, relief_m, slope }
+        Layout {
+            seed,
+            half,
+            road_x,
+            road_y,
+            road_half_w,
+            walk_w,
+            blocks,
+            relief_m,
+            slope,
+        }
     }
 
     /// Terrain height at (x, y): gentle relief of a few metres plus a slight slope.
@@ -111,14 +121,24 @@ impl Layout {
 
     /// Distance to the nearest road centre line along x and along y.
     fn road_dist(&self, x: f64, y: f64) -> (f64, f64) {
-        let dx = self.road_x.iter().map(|r| (x - r).abs()).fold(f64::INFINITY, f64::min);
-        let dy = self.road_y.iter().map(|r| (y - r).abs()).fold(f64::INFINITY, f64::min);
+        let dx = self
+            .road_x
+            .iter()
+            .map(|r| (x - r).abs())
+            .fold(f64::INFINITY, f64::min);
+        let dy = self
+            .road_y
+            .iter()
+            .map(|r| (y - r).abs())
+            .fold(f64::INFINITY, f64::min);
         (dx, dy)
     }
 
     /// The block containing (x, y), if any.
     pub fn block_at(&self, x: f64, y: f64) -> Option<&Block> {
-        self.blocks.iter().find(|b| x >= b.x0 && x <= b.x1 && y >= b.y0 && y <= b.y1)
+        self.blocks
+            .iter()
+            .find(|b| x >= b.x0 && x <= b.x1 && y >= b.y0 && y <= b.y1)
     }
 
     /// Ground class at (x, y).
@@ -185,8 +205,15 @@ pub fn ground_color(l: &Layout, x: f64, y: f64, lamps: &[[f64; 2]]) -> (Rgb, Rgb
                 let cy = (cell.1 as f64 + 0.2 + 0.6 * hash01(s ^ 0x15, cell.0, cell.1)) * 9.0;
                 let r = ((x - cx).powi(2) + (y - cy).powi(2)).sqrt();
                 if r < 0.35 {
-                    c = if r > 0.3 { [0.15, 0.15, 0.15] } else { scale([0.35, 0.33, 0.3], 1.0 + grain) };
-                } else if (x - cx).abs() < 1.2 && (y - cy).abs() < 0.7 && hash01(s ^ 0x16, cell.0, cell.1) < 0.4 {
+                    c = if r > 0.3 {
+                        [0.15, 0.15, 0.15]
+                    } else {
+                        scale([0.35, 0.33, 0.3], 1.0 + grain)
+                    };
+                } else if (x - cx).abs() < 1.2
+                    && (y - cy).abs() < 0.7
+                    && hash01(s ^ 0x16, cell.0, cell.1) < 0.4
+                {
                     c = scale([0.2, 0.2, 0.22], 1.0 + grain);
                 }
             }
@@ -198,7 +225,10 @@ pub fn ground_color(l: &Layout, x: f64, y: f64, lamps: &[[f64; 2]]) -> (Rgb, Rgb
             let fx = (x / 0.4).rem_euclid(1.0);
             let fy = (y / 0.4).rem_euclid(1.0);
             let t = hash01(s ^ 0x21, ix, iy) as f32;
-            let mut c = scale([0.6, 0.58, 0.55], 0.85 + 0.3 * t + 0.3 * grain + 0.25 * blotch);
+            let mut c = scale(
+                [0.6, 0.58, 0.55],
+                0.85 + 0.3 * t + 0.3 * grain + 0.25 * blotch,
+            );
             if !(0.06..0.94).contains(&fx) || !(0.06..0.94).contains(&fy) {
                 c = scale(c, 0.6);
             }
@@ -210,12 +240,18 @@ pub fn ground_color(l: &Layout, x: f64, y: f64, lamps: &[[f64; 2]]) -> (Rgb, Rgb
         Ground::Plaza => {
             // Large slabs in two tones, in concentric rings around the plaza centre.
             let b = l.block_at(x, y).copied();
-            let (cx, cy) = b.map(|b| ((b.x0 + b.x1) * 0.5, (b.y0 + b.y1) * 0.5)).unwrap_or((0.0, 0.0));
+            let (cx, cy) = b
+                .map(|b| ((b.x0 + b.x1) * 0.5, (b.y0 + b.y1) * 0.5))
+                .unwrap_or((0.0, 0.0));
             let r = ((x - cx).powi(2) + (y - cy).powi(2)).sqrt();
             let ring = (r / 2.5).floor() as i64;
             let (ix, iy) = ((x / 1.2).floor() as i64, (y / 1.2).floor() as i64);
             let t = hash01(s ^ 0x31, ix, iy) as f32;
-            let base = if ring % 2 == 0 { [0.72, 0.66, 0.58] } else { [0.55, 0.5, 0.48] };
+            let base = if ring % 2 == 0 {
+                [0.72, 0.66, 0.58]
+            } else {
+                [0.55, 0.5, 0.48]
+            };
             let mut c = scale(base, 0.85 + 0.3 * t + 0.3 * grain);
             let fx = (x / 1.2).rem_euclid(1.0);
             let fy = (y / 1.2).rem_euclid(1.0);
@@ -229,13 +265,19 @@ pub fn ground_color(l: &Layout, x: f64, y: f64, lamps: &[[f64; 2]]) -> (Rgb, Rgb
             c
         }
         Ground::Park | Ground::Yard => {
-            let mut c = mix([0.22, 0.38, 0.14], [0.4, 0.45, 0.2], (0.5 + blotch * 1.6).clamp(0.0, 1.0));
+            let mut c = mix(
+                [0.22, 0.38, 0.14],
+                [0.4, 0.45, 0.2],
+                (0.5 + blotch * 1.6).clamp(0.0, 1.0),
+            );
             c = scale(c, 1.0 + 0.6 * grain);
             // Gravel paths: a cross through parks, random patches in yards.
             let b = l.block_at(x, y).copied();
             if let Some(b) = b {
                 let (cx, cy) = ((b.x0 + b.x1) * 0.5, (b.y0 + b.y1) * 0.5);
-                let path = (x - cx).abs() < 1.2 || (y - cy).abs() < 1.2 || ((x - cx) - (y - cy)).abs() < 1.0;
+                let path = (x - cx).abs() < 1.2
+                    || (y - cy).abs() < 1.2
+                    || ((x - cx) - (y - cy)).abs() < 1.0;
                 if g == Ground::Park && path {
                     c = scale([0.62, 0.56, 0.45], 1.0 + 0.8 * grain);
                 }
@@ -246,7 +288,11 @@ pub fn ground_color(l: &Layout, x: f64, y: f64, lamps: &[[f64; 2]]) -> (Rgb, Rgb
             c
         }
     };
-    c = [c[0].clamp(0.0, 1.0), c[1].clamp(0.0, 1.0), c[2].clamp(0.0, 1.0)];
+    c = [
+        c[0].clamp(0.0, 1.0),
+        c[1].clamp(0.0, 1.0),
+        c[2].clamp(0.0, 1.0),
+    ];
     // Night: mostly dark, with warm pools of light under the street lamps.
     let mut glow = 0.0f32;
     for lp in lamps {
@@ -255,19 +301,35 @@ pub fn ground_color(l: &Layout, x: f64, y: f64, lamps: &[[f64; 2]]) -> (Rgb, Rgb
             glow += (1.6 / (1.0 + d2 / 6.0)) as f32;
         }
     }
-    let n = [c[0] * (0.05 + glow * 1.0), c[1] * (0.05 + glow * 0.8), c[2] * (0.05 + glow * 0.5)];
+    let n = [
+        c[0] * (0.05 + glow * 1.0),
+        c[1] * (0.05 + glow * 0.8),
+        c[2] * (0.05 + glow * 0.5),
+    ];
     (c, n)
 }
 
 /// Paints the day and night textures of the ground tile [x0, x0+tile] × [y0, y0+tile] with
 /// `px` texels per side (row 0 = north edge).
-pub fn paint_tile(l: &Layout, x0: f64, y0: f64, tile_m: f64, px: usize, lamps: &[[f64; 2]]) -> (Canvas, Canvas) {
+pub fn paint_tile(
+    l: &Layout,
+    x0: f64,
+    y0: f64,
+    tile_m: f64,
+    px: usize,
+    lamps: &[[f64; 2]],
+) -> (Canvas, Canvas) {
     let mut day = Canvas::new(px, px, [0.0; 3]);
     let mut night = Canvas::new(px, px, [0.0; 3]);
     let near: Vec<[f64; 2]> = lamps
         .iter()
         .copied()
-        .filter(|p| p[0] > x0 - 13.0 && p[0] < x0 + tile_m + 13.0 && p[1] > y0 - 13.0 && p[1] < y0 + tile_m + 13.0)
+        .filter(|p| {
+            p[0] > x0 - 13.0
+                && p[0] < x0 + tile_m + 13.0
+                && p[1] > y0 - 13.0
+                && p[1] < y0 + tile_m + 13.0
+        })
         .collect();
     let step = tile_m / px as f64;
     for r in 0..px {
@@ -290,7 +352,13 @@ mod tests {
     fn layout_has_plaza_roads_and_gentle_terrain() {
         let l = Layout::new(5, 150.0, 3, 0.0);
         assert_eq!(l.blocks.len(), 9);
-        assert_eq!(l.blocks.iter().filter(|b| b.kind == BlockKind::Plaza).count(), 1);
+        assert_eq!(
+            l.blocks
+                .iter()
+                .filter(|b| b.kind == BlockKind::Plaza)
+                .count(),
+            1
+        );
         assert_eq!(l.ground(l.road_x[1], 0.3), Ground::Road);
         let mut hmin = f64::INFINITY;
         let mut hmax = f64::NEG_INFINITY;

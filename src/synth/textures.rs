@@ -10,7 +10,11 @@ pub type Rgb = [f32; 3];
 
 /// Mixes two colours, `t = 0` gives `a`.
 pub fn mix(a: Rgb, b: Rgb, t: f32) -> Rgb {
-    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
 }
 
 /// Scales a colour.
@@ -29,7 +33,11 @@ pub struct Canvas {
 impl Canvas {
     /// A `w × h` canvas filled with `c`.
     pub fn new(w: usize, h: usize, c: Rgb) -> Self {
-        Canvas { w, h, px: vec![c; w * h] }
+        Canvas {
+            w,
+            h,
+            px: vec![c; w * h],
+        }
     }
 
     /// Pixel at (x, y), clamped to the border.
@@ -120,7 +128,17 @@ impl Canvas {
     /// Multiplies every pixel of a rectangle by `1 + amp·fbm` (grain, stains). `cell_px` is
     /// the noise feature size in pixels; `(ox, oy)` offsets the noise so regions differ.
     #[allow(clippy::too_many_arguments)]
-    pub fn grain(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, seed: u64, cell_px: f64, amp: f32, octaves: u32) {
+    pub fn grain(
+        &mut self,
+        x0: f64,
+        y0: f64,
+        x1: f64,
+        y1: f64,
+        seed: u64,
+        cell_px: f64,
+        amp: f32,
+        octaves: u32,
+    ) {
         let (a, b, cc, d) = self.clip(x0, y0, x1, y1);
         let inv = 1.0 / cell_px.max(0.5);
         for y in b..d {
@@ -162,7 +180,9 @@ impl Canvas {
             return self.clone();
         }
         let r = (sigma * 2.5).ceil() as i64;
-        let k: Vec<f32> = (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32).collect();
+        let k: Vec<f32> = (-r..=r)
+            .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+            .collect();
         let ks: f32 = k.iter().sum();
         let k: Vec<f32> = k.iter().map(|v| v / ks).collect();
         let mut tmp = Canvas::new(self.w, self.h, [0.0; 3]);
@@ -220,7 +240,12 @@ impl Canvas {
                 rgb.push((c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
             }
         }
-        TextureImage { name: name.to_string(), width: self.w as u32, height: self.h as u32, rgb }
+        TextureImage {
+            name: name.to_string(),
+            width: self.w as u32,
+            height: self.h as u32,
+            rgb,
+        }
     }
 }
 
@@ -251,7 +276,14 @@ impl AtlasSet {
     /// Atlases of `size × size` with `pad` pixels of border replication around each region.
     /// `pad` should be even so a 2× downsample keeps regions on whole pixels.
     pub fn new(size: usize, pad: usize) -> Self {
-        AtlasSet { size, pad, atlases: Vec::new(), cursor_x: 0, cursor_y: 0, shelf_h: 0 }
+        AtlasSet {
+            size,
+            pad,
+            atlases: Vec::new(),
+            cursor_x: 0,
+            cursor_y: 0,
+            shelf_h: 0,
+        }
     }
 
     /// Places `src` (clamped to fit) and returns its region.
@@ -274,7 +306,11 @@ impl AtlasSet {
         }
         let (x, y) = (self.cursor_x + p, self.cursor_y + p);
         let atlas = self.atlases.len() - 1;
-        let fitted = if src.w != w || src.h != h { resample(src, w, h) } else { src.clone() };
+        let fitted = if src.w != w || src.h != h {
+            resample(src, w, h)
+        } else {
+            src.clone()
+        };
         blit_u8(&mut self.atlases[atlas], &fitted, x, y, p);
         self.cursor_x += ow;
         self.shelf_h = self.shelf_h.max(oh);
@@ -283,7 +319,9 @@ impl AtlasSet {
 
     fn open(&mut self) {
         let n = self.atlases.len();
-        self.atlases.push(Canvas::new(self.size, self.size, [0.5, 0.5, 0.5]).to_texture(&format!("atlas{n}")));
+        self.atlases.push(
+            Canvas::new(self.size, self.size, [0.5, 0.5, 0.5]).to_texture(&format!("atlas{n}")),
+        );
         self.cursor_x = 0;
         self.cursor_y = 0;
         self.shelf_h = 0;
@@ -324,8 +362,22 @@ fn blit_u8(page: &mut TextureImage, src: &Canvas, x: usize, y: usize, pad: usize
 
 /// A float canvas from an RGB8 texture.
 pub fn canvas_of(t: &TextureImage) -> Canvas {
-    let px = t.rgb.chunks_exact(3).map(|c| [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]).collect();
-    Canvas { w: t.width as usize, h: t.height as usize, px }
+    let px = t
+        .rgb
+        .chunks_exact(3)
+        .map(|c| {
+            [
+                c[0] as f32 / 255.0,
+                c[1] as f32 / 255.0,
+                c[2] as f32 / 255.0,
+            ]
+        })
+        .collect();
+    Canvas {
+        w: t.width as usize,
+        h: t.height as usize,
+        px,
+    }
 }
 
 /// Nearest-neighbour resample (only used when a region had to be clamped or evened).
@@ -348,7 +400,11 @@ pub fn photogrammetry_look(src: &Canvas, blur_sigma_px: f64) -> Canvas {
     c.map(|p| {
         let wb = [p[0] * 1.07 + 0.015, p[1] * 1.0 + 0.01, p[2] * 0.88 + 0.02];
         // Mild contrast loss and lift of the shadows (haze, auto exposure of the aerial survey).
-        [wb[0].powf(0.92) * 0.95, wb[1].powf(0.92) * 0.95, wb[2].powf(0.92) * 0.95]
+        [
+            wb[0].powf(0.92) * 0.95,
+            wb[1].powf(0.92) * 0.95,
+            wb[2].powf(0.92) * 0.95,
+        ]
     });
     c
 }
@@ -369,7 +425,10 @@ mod tests {
             assert!(r.x + r.w + 2 <= 256 && r.y + r.h + 2 <= 256);
             for q in &regions[i + 1..] {
                 if q.atlas == r.atlas {
-                    let sep = q.x >= r.x + r.w + 4 || r.x >= q.x + q.w + 4 || q.y >= r.y + r.h + 4 || r.y >= q.y + q.h + 4;
+                    let sep = q.x >= r.x + r.w + 4
+                        || r.x >= q.x + q.w + 4
+                        || q.y >= r.y + r.h + 4
+                        || r.y >= q.y + q.h + 4;
                     assert!(sep, "{r:?} {q:?}");
                 }
             }

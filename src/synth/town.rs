@@ -27,7 +27,9 @@ impl TownSize {
             "tiny" => Ok(TownSize::Tiny),
             "small" => Ok(TownSize::Small),
             "full" => Ok(TownSize::Full),
-            _ => Err(crate::Error::invalid(format!("town size {s:?}: expected tiny, small or full"))),
+            _ => Err(crate::Error::invalid(format!(
+                "town size {s:?}: expected tiny, small or full"
+            ))),
         }
     }
     /// The name accepted by [`TownSize::parse`].
@@ -66,7 +68,11 @@ impl TownParams {
                 size_m: 80.0,
                 blocks_per_side: 2,
                 park_prob: 0.0,
-                lots: LotParams { lot_w: (9.0, 16.0), depth: (10.0, 13.0), empty_prob: 0.05 },
+                lots: LotParams {
+                    lot_w: (9.0, 16.0),
+                    depth: (10.0, 13.0),
+                    empty_prob: 0.05,
+                },
                 facade_texel_m: 0.14,
                 ground_tiles: 1,
                 ground_px: 512,
@@ -79,7 +85,11 @@ impl TownParams {
                 size_m: 150.0,
                 blocks_per_side: 3,
                 park_prob: 0.0,
-                lots: LotParams { lot_w: (7.0, 15.0), depth: (11.0, 16.0), empty_prob: 0.1 },
+                lots: LotParams {
+                    lot_w: (7.0, 15.0),
+                    depth: (11.0, 16.0),
+                    empty_prob: 0.1,
+                },
                 facade_texel_m: 0.06,
                 ground_tiles: 3,
                 ground_px: 1024,
@@ -92,7 +102,11 @@ impl TownParams {
                 size_m: 300.0,
                 blocks_per_side: 5,
                 park_prob: 0.15,
-                lots: LotParams { lot_w: (11.0, 24.0), depth: (12.0, 18.0), empty_prob: 0.15 },
+                lots: LotParams {
+                    lot_w: (11.0, 24.0),
+                    depth: (12.0, 18.0),
+                    empty_prob: 0.15,
+                },
                 facade_texel_m: 0.08,
                 ground_tiles: 6,
                 ground_px: 768,
@@ -126,7 +140,10 @@ fn tile_mesh(l: &Layout, b: &mut Builder, x0: f64, y0: f64, tile: f64, cell: f64
     let t0 = b.uv.len() as u32;
     for j in 0..=n {
         for i in 0..=n {
-            let (x, y) = (x0 + tile * i as f64 / n as f64, y0 + tile * j as f64 / n as f64);
+            let (x, y) = (
+                x0 + tile * i as f64 / n as f64,
+                y0 + tile * j as f64 / n as f64,
+            );
             b.pos.push([x, y, l.height(x, y)]);
             b.uv.push([(i as f64 / n as f64) as f32, (j as f64 / n as f64) as f32]);
         }
@@ -136,8 +153,18 @@ fn tile_mesh(l: &Layout, b: &mut Builder, x0: f64, y0: f64, tile: f64, cell: f64
         for i in 0..n as u32 {
             let a = j * row + i;
             let q = [a, a + 1, a + 1 + row, a + row];
-            b.tri_idx([v0 + q[0], v0 + q[1], v0 + q[2]], [t0 + q[0], t0 + q[1], t0 + q[2]], Tex::Ground(k), Owner::Ground);
-            b.tri_idx([v0 + q[0], v0 + q[2], v0 + q[3]], [t0 + q[0], t0 + q[2], t0 + q[3]], Tex::Ground(k), Owner::Ground);
+            b.tri_idx(
+                [v0 + q[0], v0 + q[1], v0 + q[2]],
+                [t0 + q[0], t0 + q[1], t0 + q[2]],
+                Tex::Ground(k),
+                Owner::Ground,
+            );
+            b.tri_idx(
+                [v0 + q[0], v0 + q[2], v0 + q[3]],
+                [t0 + q[0], t0 + q[2], t0 + q[3]],
+                Tex::Ground(k),
+                Owner::Ground,
+            );
         }
     }
 }
@@ -148,7 +175,11 @@ fn vertex_noise(p: [f64; 3], amp: f64, seed: u64) -> [f64; 3] {
     let q = |v: f64| (v * 1000.0).round() as i64;
     let (a, b, c) = (q(p[0]), q(p[1]), q(p[2]));
     let h = |k: u64| {
-        let u = hash01(seed ^ k, a.wrapping_mul(31).wrapping_add(c), b.wrapping_mul(17).wrapping_sub(c));
+        let u = hash01(
+            seed ^ k,
+            a.wrapping_mul(31).wrapping_add(c),
+            b.wrapping_mul(17).wrapping_sub(c),
+        );
         let w = hash01(seed ^ (k + 99), b.wrapping_add(c.wrapping_mul(7)), a);
         (u + w - 1.0) * amp
     };
@@ -158,7 +189,12 @@ fn vertex_noise(p: [f64; 3], amp: f64, seed: u64) -> [f64; 3] {
 /// Generates the town for `seed`.
 pub fn generate(seed: u64, size: TownSize) -> crate::Result<Town> {
     let params = TownParams::of(size);
-    let layout = Layout::new(seed, params.size_m, params.blocks_per_side, params.park_prob);
+    let layout = Layout::new(
+        seed,
+        params.size_m,
+        params.blocks_per_side,
+        params.park_prob,
+    );
     let buildings = buildings::plan(&layout, seed, &params.lots);
     let props = props::plan(&layout, &buildings, seed);
 
@@ -173,12 +209,20 @@ pub fn generate(seed: u64, size: TownSize) -> crate::Result<Town> {
             let x0 = -layout.half + i as f64 * tile;
             let y0 = -layout.half + j as f64 * tile;
             let inside = i >= 0 && j >= 0 && i < n && j < n;
-            let px = if inside { params.ground_px } else { params.apron_px };
+            let px = if inside {
+                params.ground_px
+            } else {
+                params.apron_px
+            };
             let (d, nt) = terrain::paint_tile(&layout, x0, y0, tile, px, &props.lamps);
             let k = ground_day.len();
             ground_day.push(d.to_texture(&format!("ground{k}")));
             ground_night.push(nt.to_texture(&format!("ground{k}_night")));
-            let cell = if inside { params.terrain_cell_m } else { tile / 4.0 };
+            let cell = if inside {
+                params.terrain_cell_m
+            } else {
+                tile / 4.0
+            };
             tile_mesh(&layout, &mut gb, x0, y0, tile, cell, k as u16);
         }
     }
@@ -189,7 +233,16 @@ pub fn generate(seed: u64, size: TownSize) -> crate::Result<Town> {
     let mut atlas_night = AtlasSet::new(params.atlas_px, 4);
     let painted: Vec<_> = buildings
         .iter()
-        .map(|b| buildings::paint(&layout, b, &mut rng, params.facade_texel_m, &mut atlas_day, &mut atlas_night))
+        .map(|b| {
+            buildings::paint(
+                &layout,
+                b,
+                &mut rng,
+                params.facade_texel_m,
+                &mut atlas_day,
+                &mut atlas_night,
+            )
+        })
         .collect();
     let (props_day, props_night, swatches) = props::paint_atlas(seed);
 
@@ -217,7 +270,10 @@ pub fn generate(seed: u64, size: TownSize) -> crate::Result<Town> {
     let tex_map: Vec<TextureImage> = tex_day
         .iter()
         .enumerate()
-        .map(|(i, t)| textures::photogrammetry_look(&textures::canvas_of(t), 0.7).to_texture(&format!("map{i}")))
+        .map(|(i, t)| {
+            textures::photogrammetry_look(&textures::canvas_of(t), 0.7)
+                .to_texture(&format!("map{i}"))
+        })
         .collect();
     let detail_owner = detail.tri_owner.clone();
     let detail_mesh = detail.to_mesh(tex_day, n_ground, n_atlas);
@@ -226,5 +282,14 @@ pub fn generate(seed: u64, size: TownSize) -> crate::Result<Town> {
     let map_mesh = map.to_mesh(tex_map, n_ground, n_atlas);
     detail_mesh.validate()?;
     map_mesh.validate()?;
-    Ok(Town { params, layout, buildings, props, detail: detail_mesh, detail_night, detail_owner, map: map_mesh })
+    Ok(Town {
+        params,
+        layout,
+        buildings,
+        props,
+        detail: detail_mesh,
+        detail_night,
+        detail_owner,
+        map: map_mesh,
+    })
 }

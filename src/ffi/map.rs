@@ -1,0 +1,187 @@
+//! Maps through the C ABI: load, render, surface height, priors from sensors.
+
+use super::*;
+use crate::geo::crs::Crs;
+use crate::geo::prior::{prior_pose, PriorKind, SensorPrior};
+use crate::render::{Map, MapOptions, RenderRequest};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+/// A loaded map (mesh + BVH + textures). Immutable after load: share one `rl_map` between any
+/// number of threads and localizers.
+pub struct rl_map {
+    pub(crate) inner: Map,
+}
+
+/// Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`) or a tile folder, with an optional
+/// ContextCapture `metadata.xml` beside it. `*out` is set only on success.
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_load(path: *const c_char, out: *mut *mut rl_map) -> rl_status {
+    guard(|| {
+        let p = arg_str(path, "path")?;
+        let out = arg_mut(out, "out")?;
+        let map = Map::load(std::path::Path::new(p), &MapOptions::default())?;
+        *out = Box::into_raw(Box::new(rl_map { inner: map }));
+        Ok(())
+    })
+}
+
+/// Frees a map (NULL is a no-op). No localizer may use it afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_free(map: *mut rl_map) {
+    if !map.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(map))));
+    }
+}
+
+/// Number of triangles and world-coordinate bounds (`lo[3]`, `hi[3]`, map CRS) of a map. Any
+/// output pointer may be NULL.
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_info(map: *const rl_map, num_triangles: *mut u64, lo: *mut f64, hi: *mut f64) -> rl_status {
+    guard(|| {
+        let m = &arg(map, "map")?.inner;
+        let (l, h) = m.bounds();
+        if !num_triangles.is_null() {
+            *num_triangles = m.mesh().num_triangles() as u64;
+        }
+        if !lo.is_null() {
+            std::ptr::copy_nonoverlapping(l.as_ptr(), lo, 3);
+        }
+        if !hi.is_null() {
+            std::ptr::copy_nonoverlapping(h.as_ptr(), hi, 3);
+        }
+        Ok(())
+    })
+}
+
+/// Renders the map at `camera` and `pose` (world-to-camera). `color` (RGB8, rows of
+/// `color_stride_bytes` ≥ 3·width) and `depth` (float32 z-depth in metres, NaN where nothing is
+/// hit, `width·height` values) are optional (NULL to skip) but not both; buffers are written only
+/// on success.
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_render(
+    map: *const rl_map,
+    camera: *const rl_camera,
+    pose: *const rl_pose,
+    color: *mut u8,
+    color_stride_bytes: usize,
+    depth: *mut f32,
+) -> rl_status {
+    guard(|| {
+        let m = &arg(map, "map")?.inner;
+        let cam = arg(camera, "camera")?.to_camera()?;
+        let pose = arg(pose, "pose")?.to_pose()?;
+        if color.is_null() && depth.is_null() {
+            return err(RL_ERR_NULL_POINTER, "color and depth are both NULL: nothing to render");
+        }
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        if !color.is_null() && color_stride_bytes < 3 * w {
+            return err(RL_ERR_INVALID_ARGUMENT, format!("color_stride_bytes {color_stride_bytes} < 3·width = {}", 3 * w));
+        }
+        let req = RenderRequest { color: !color.is_null(), depth: !depth.is_null(), ..RenderRequest::default() };
+        let r = m.render(&cam, &pose, &req)?;
+        if !color.is_null() {
+            for y in 0..h {
+                std::ptr::copy_nonoverlapping(r.color[y * 3 * w..].as_ptr(), color.add(y * color_stride_bytes), 3 * w);
+            }
+        }
+        if !depth.is_null() {
+            std::ptr::copy_nonoverlapping(r.depth.as_ptr(), depth, w * h);
+        }
+        Ok(())
+    })
+}
+
+/// Height of the map surface under (x, y) (map CRS), by a vertical ray. `RL_ERR_OUTSIDE_MAP` when
+/// there is no surface there.
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_surface_height(map: *const rl_map, x: f64, y: f64, z_out: *mut f64) -> rl_status {
+    guard(|| {
+        let m = &arg(map, "map")?.inner;
+        let out = arg_mut(z_out, "z_out")?;
+        if !(x.is_finite() && y.is_finite()) {
+            return err(RL_ERR_INVALID_ARGUMENT, format!("x, y must be finite, got {x}, {y}"));
+        }
+        match m.surface_height(x, y)? {
+            Some(z) => {
+                *out = z;
+                Ok(())
+            }
+            None => err(RL_ERR_OUTSIDE_MAP, format!("no map surface under ({x}, {y})")),
+        }
+    })
+}
+
+/// Sensor readings for a prior. Fields with a `has_` flag are optional.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct rl_sensor_prior {
+    /// Must be `sizeof(rl_sensor_prior)`.
+    pub struct_size: u32,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub has_altitude: i32,
+    /// Ellipsoidal height (WGS84 / CGCS2000), metres.
+    pub altitude_m: f64,
+    /// Compass heading, degrees clockwise from true north.
+    pub heading_deg: f64,
+    /// 1: use `gravity` (device frame, specific force pointing up at rest); 0: use pitch/roll.
+    pub has_gravity: i32,
+    pub gravity: [f64; 3],
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    /// Device-to-camera mounting rotation (w, x, y, z); all zeros means identity.
+    pub device_to_camera: [f64; 4],
+    /// 0: phone (height = map surface + `height_above_ground_m`); 1: UAV (altitude kept).
+    pub kind: i32,
+    pub height_above_ground_m: f64,
+    /// The map's CRS as text ("EPSG:32650", "ENU:lat,lon,h"); NULL: the map's own metadata.xml SRS.
+    pub crs: *const c_char,
+}
+
+/// A prior pose (world-to-camera, map CRS) from GPS, compass and gravity (or pitch and roll).
+#[no_mangle]
+pub unsafe extern "C" fn rl_prior_from_sensors(map: *const rl_map, sensors: *const rl_sensor_prior, out: *mut rl_pose) -> rl_status {
+    guard(|| {
+        let m = &arg(map, "map")?.inner;
+        let s = arg(sensors, "sensors")?;
+        let out = arg_mut(out, "out")?;
+        if s.struct_size as usize != std::mem::size_of::<rl_sensor_prior>() {
+            return err(RL_ERR_VERSION_MISMATCH, format!("rl_sensor_prior.struct_size {} != {}", s.struct_size, std::mem::size_of::<rl_sensor_prior>()));
+        }
+        let crs_text = if s.crs.is_null() {
+            match &m.mesh().georef {
+                Some(g) => g.srs.clone(),
+                None => return err(RL_ERR_INVALID_ARGUMENT, "the map has no georeference (metadata.xml); pass crs"),
+            }
+        } else {
+            arg_str(s.crs, "crs")?.to_string()
+        };
+        let crs = Crs::parse(&crs_text)?;
+        let d = s.device_to_camera;
+        let mount = if d.iter().all(|v| *v == 0.0) {
+            UnitQuaternion::identity()
+        } else {
+            crate::error::ensure_finite("device_to_camera", &d)?;
+            UnitQuaternion::from_quaternion(Quaternion::new(d[0], d[1], d[2], d[3]))
+        };
+        let sp = SensorPrior {
+            latitude_deg: s.latitude_deg,
+            longitude_deg: s.longitude_deg,
+            altitude_m: (s.has_altitude != 0).then_some(s.altitude_m),
+            heading_deg: s.heading_deg,
+            gravity: (s.has_gravity != 0).then_some(s.gravity),
+            pitch_deg: (s.has_gravity == 0).then_some(s.pitch_deg),
+            roll_deg: (s.has_gravity == 0).then_some(s.roll_deg),
+            device_to_camera: mount,
+        };
+        let kind = match s.kind {
+            0 => PriorKind::Phone { height_above_ground_m: s.height_above_ground_m },
+            1 => PriorKind::Uav,
+            k => return err(RL_ERR_INVALID_ARGUMENT, format!("unknown prior kind {k}")),
+        };
+        // Map world coordinates are the map CRS coordinates, so no extra origin.
+        let p = prior_pose(&sp, &crs, Vector3::zeros(), kind, &|x, y| m.surface_height(x, y))?;
+        *out = rl_pose::from_pose(&p);
+        Ok(())
+    })
+}

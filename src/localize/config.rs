@@ -1,0 +1,307 @@
+//! Localizer configuration: profiles with documented defaults, every constant configurable.
+//!
+//! Defaults follow the paper (k = 15 seeds, ±5 m in x-y, ±60° yaw, 3 iterations) and add a
+//! coarse-to-fine schedule: seeds are scored on reduced-scale renders with the cheap matcher,
+//! full resolution and the learned matcher are spent on the best seed and the refinement.
+
+use crate::error::{Error, Result};
+
+/// How the prior's height is obtained.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum HeightMode {
+    /// Map surface under the prior's x-y plus this height (phone: 1.5 m).
+    AboveSurface { height_m: f64 },
+    /// Keep the prior's own height (UAV altitude, or a prior that already has a good height).
+    KeepPrior,
+}
+
+/// What decides the best seed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SeedScoring {
+    /// Inliers of a fundamental-matrix RANSAC between query and render (the paper).
+    Fundamental,
+    /// Inliers of an essential-matrix RANSAC (intrinsics known).
+    Essential,
+    /// Inliers of an absolute-pose RANSAC on the matches lifted through the render's depth.
+    Pnp,
+}
+
+/// Which matcher a stage uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MatcherKind {
+    /// Mutual nearest neighbour on cosine similarity (cheap).
+    Mnn,
+    /// LighterGlue (learned, slower, better across domains).
+    LighterGlue,
+}
+
+/// Seed pattern around the prior.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeedConfig {
+    /// Number of seeds k (the prior itself is always seed 0).
+    pub count: usize,
+    /// Radius of the x-y disc around the prior, metres.
+    pub radius_m: f64,
+    /// Half range of yaw offsets, degrees (seeds span ±yaw_range_deg).
+    pub yaw_range_deg: f64,
+    /// Half range of pitch offsets, degrees (0: keep the prior's pitch).
+    pub pitch_range_deg: f64,
+    /// Half range of height offsets, metres.
+    pub height_range_m: f64,
+}
+
+/// Full localizer configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LocalizerConfig {
+    pub height: HeightMode,
+    pub seeds: SeedConfig,
+    /// Render → match → PnP iterations after seed selection.
+    pub iterations: usize,
+    /// Render scale for scoring seeds (relative to the query size).
+    pub coarse_scale: f64,
+    /// Render scale for the refinement iterations.
+    pub fine_scale: f64,
+    pub coarse_matcher: MatcherKind,
+    pub fine_matcher: MatcherKind,
+    pub seed_scoring: SeedScoring,
+    /// Seeds carried from coarse scoring to a full-resolution check (best first).
+    pub fine_seeds: usize,
+    /// Keypoints per image.
+    pub max_keypoints: usize,
+    /// RANSAC threshold for two-view pruning, pixels at the matching scale.
+    pub two_view_threshold_px: f64,
+    /// RANSAC threshold for the absolute pose, pixels at full query resolution.
+    pub pnp_threshold_px: f64,
+    pub ransac_max_iterations: usize,
+    pub ransac_confidence: f64,
+    /// Reject lifted points where the render's depth changes by more than this fraction within
+    /// one pixel (depth discontinuities).
+    pub max_depth_jump_ratio: f64,
+    /// Reject lifted points on surfaces seen at a grazing angle: |cos(normal, ray)| below this.
+    pub min_view_cos: f64,
+    /// Early stop when the pose changes by less than this (metres and degrees).
+    pub stop_translation_m: f64,
+    pub stop_rotation_deg: f64,
+    /// Not localized below this many PnP inliers…
+    pub min_inliers: usize,
+    /// …or below this inlier ratio of the lifted matches.
+    pub min_inlier_ratio: f64,
+    /// Not localized when the final camera centre is farther than this from the prior (metres);
+    /// default: twice the seed radius plus 5 m.
+    pub max_center_jump_m: f64,
+    /// Not localized when the final heading differs from the prior's by more than this.
+    pub max_yaw_jump_deg: f64,
+    /// Seed for every random choice (RANSAC), so results are reproducible.
+    pub rng_seed: u64,
+    /// Threads for rendering (0: all cores).
+    pub threads: usize,
+}
+
+impl LocalizerConfig {
+    /// Phone profile: height = map surface + 1.5 m, ±5 m x-y, ±60° yaw, k = 15 (the paper).
+    pub fn phone() -> Self {
+        let seeds = SeedConfig { count: 15, radius_m: 5.0, yaw_range_deg: 60.0, pitch_range_deg: 0.0, height_range_m: 0.0 };
+        LocalizerConfig {
+            height: HeightMode::AboveSurface { height_m: 1.5 },
+            max_center_jump_m: 2.0 * seeds.radius_m + 5.0,
+            max_yaw_jump_deg: seeds.yaw_range_deg + 30.0,
+            seeds,
+            iterations: 3,
+            coarse_scale: 0.5,
+            fine_scale: 1.0,
+            coarse_matcher: MatcherKind::Mnn,
+            fine_matcher: MatcherKind::LighterGlue,
+            seed_scoring: SeedScoring::Pnp,
+            fine_seeds: 1,
+            max_keypoints: 1024,
+            two_view_threshold_px: 2.0,
+            pnp_threshold_px: 4.0,
+            ransac_max_iterations: 2000,
+            ransac_confidence: 0.9999,
+            max_depth_jump_ratio: 0.03,
+            min_view_cos: 0.1,
+            stop_translation_m: 0.01,
+            stop_rotation_deg: 0.05,
+            min_inliers: 30,
+            min_inlier_ratio: 0.15,
+            rng_seed: 0,
+            threads: 0,
+        }
+    }
+
+    /// UAV profile: altitude kept, ±5 m x-y, ±30° yaw.
+    pub fn uav() -> Self {
+        let mut c = LocalizerConfig::phone();
+        c.height = HeightMode::KeepPrior;
+        c.seeds.yaw_range_deg = 30.0;
+        c.seeds.count = 15;
+        c.max_yaw_jump_deg = c.seeds.yaw_range_deg + 30.0;
+        c
+    }
+
+    /// A profile by name: `phone` or `uav`.
+    pub fn profile(name: &str) -> Result<Self> {
+        match name {
+            "phone" => Ok(Self::phone()),
+            "uav" | "drone" => Ok(Self::uav()),
+            _ => Err(Error::invalid(format!("unknown profile {name:?} (expected phone or uav)"))),
+        }
+    }
+
+    /// Checks every value's domain.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |name: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Error::invalid(format!("{name} must be positive, got {v}"))) }
+        };
+        let nonneg = |name: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Error::invalid(format!("{name} must be ≥ 0, got {v}"))) }
+        };
+        if let HeightMode::AboveSurface { height_m } = self.height {
+            if !height_m.is_finite() {
+                return Err(Error::invalid(format!("height above surface must be finite, got {height_m}")));
+            }
+        }
+        if self.seeds.count == 0 {
+            return Err(Error::invalid("seed count must be ≥ 1"));
+        }
+        nonneg("seeds.radius_m", self.seeds.radius_m)?;
+        nonneg("seeds.yaw_range_deg", self.seeds.yaw_range_deg)?;
+        nonneg("seeds.pitch_range_deg", self.seeds.pitch_range_deg)?;
+        nonneg("seeds.height_range_m", self.seeds.height_range_m)?;
+        if !(self.coarse_scale > 0.0 && self.coarse_scale <= 2.0) || !(self.fine_scale > 0.0 && self.fine_scale <= 2.0) {
+            return Err(Error::invalid(format!("render scales must be in (0, 2], got {} and {}", self.coarse_scale, self.fine_scale)));
+        }
+        if self.fine_seeds == 0 {
+            return Err(Error::invalid("fine_seeds must be ≥ 1"));
+        }
+        if self.max_keypoints < 8 {
+            return Err(Error::invalid(format!("max_keypoints must be ≥ 8, got {}", self.max_keypoints)));
+        }
+        pos("two_view_threshold_px", self.two_view_threshold_px)?;
+        pos("pnp_threshold_px", self.pnp_threshold_px)?;
+        if self.ransac_max_iterations == 0 {
+            return Err(Error::invalid("ransac_max_iterations must be ≥ 1"));
+        }
+        if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
+            return Err(Error::invalid(format!("ransac_confidence must be in (0, 1), got {}", self.ransac_confidence)));
+        }
+        pos("max_depth_jump_ratio", self.max_depth_jump_ratio)?;
+        nonneg("min_view_cos", self.min_view_cos)?;
+        nonneg("stop_translation_m", self.stop_translation_m)?;
+        nonneg("stop_rotation_deg", self.stop_rotation_deg)?;
+        if self.min_inliers < 4 {
+            return Err(Error::invalid(format!("min_inliers must be ≥ 4, got {}", self.min_inliers)));
+        }
+        nonneg("min_inlier_ratio", self.min_inlier_ratio)?;
+        pos("max_center_jump_m", self.max_center_jump_m)?;
+        pos("max_yaw_jump_deg", self.max_yaw_jump_deg)?;
+        Ok(())
+    }
+
+    /// Applies `key = value` lines (a config file; `#` starts a comment). Keys are the field
+    /// names, with `seeds.` for the seed pattern; `height = surface:1.5` or `height = prior`;
+    /// matchers `mnn` / `lighterglue`; scoring `fundamental` / `essential` / `pnp`.
+    pub fn apply_text(&mut self, text: &str, origin: &str) -> Result<()> {
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let (k, v) = line
+                .split_once('=')
+                .ok_or_else(|| Error::parse(origin, i + 1, format!("expected `key = value`, got {line:?}")))?;
+            self.set(k.trim(), v.trim()).map_err(|e| Error::parse(origin, i + 1, e.to_string()))?;
+        }
+        self.validate()
+    }
+
+    /// Sets one value by key (see [`LocalizerConfig::apply_text`]).
+    pub fn set(&mut self, key: &str, v: &str) -> Result<()> {
+        let f = || v.parse::<f64>().map_err(|_| Error::invalid(format!("{key}: {v:?} is not a number")));
+        let u = || v.parse::<usize>().map_err(|_| Error::invalid(format!("{key}: {v:?} is not a count")));
+        let matcher = || match v {
+            "mnn" => Ok(MatcherKind::Mnn),
+            "lighterglue" => Ok(MatcherKind::LighterGlue),
+            _ => Err(Error::invalid(format!("{key}: unknown matcher {v:?} (mnn, lighterglue)"))),
+        };
+        match key {
+            "height" => {
+                self.height = if v == "prior" {
+                    HeightMode::KeepPrior
+                } else if let Some(h) = v.strip_prefix("surface:") {
+                    HeightMode::AboveSurface { height_m: h.trim().parse().map_err(|_| Error::invalid(format!("height: {v:?}")))? }
+                } else {
+                    return Err(Error::invalid(format!("height: expected `prior` or `surface:<m>`, got {v:?}")));
+                }
+            }
+            "seeds.count" => self.seeds.count = u()?,
+            "seeds.radius_m" => self.seeds.radius_m = f()?,
+            "seeds.yaw_range_deg" => self.seeds.yaw_range_deg = f()?,
+            "seeds.pitch_range_deg" => self.seeds.pitch_range_deg = f()?,
+            "seeds.height_range_m" => self.seeds.height_range_m = f()?,
+            "iterations" => self.iterations = u()?,
+            "coarse_scale" => self.coarse_scale = f()?,
+            "fine_scale" => self.fine_scale = f()?,
+            "coarse_matcher" => self.coarse_matcher = matcher()?,
+            "fine_matcher" => self.fine_matcher = matcher()?,
+            "seed_scoring" => {
+                self.seed_scoring = match v {
+                    "fundamental" => SeedScoring::Fundamental,
+                    "essential" => SeedScoring::Essential,
+                    "pnp" => SeedScoring::Pnp,
+                    _ => return Err(Error::invalid(format!("seed_scoring: {v:?} (fundamental, essential, pnp)"))),
+                }
+            }
+            "fine_seeds" => self.fine_seeds = u()?,
+            "max_keypoints" => self.max_keypoints = u()?,
+            "two_view_threshold_px" => self.two_view_threshold_px = f()?,
+            "pnp_threshold_px" => self.pnp_threshold_px = f()?,
+            "ransac_max_iterations" => self.ransac_max_iterations = u()?,
+            "ransac_confidence" => self.ransac_confidence = f()?,
+            "max_depth_jump_ratio" => self.max_depth_jump_ratio = f()?,
+            "min_view_cos" => self.min_view_cos = f()?,
+            "stop_translation_m" => self.stop_translation_m = f()?,
+            "stop_rotation_deg" => self.stop_rotation_deg = f()?,
+            "min_inliers" => self.min_inliers = u()?,
+            "min_inlier_ratio" => self.min_inlier_ratio = f()?,
+            "max_center_jump_m" => self.max_center_jump_m = f()?,
+            "max_yaw_jump_deg" => self.max_yaw_jump_deg = f()?,
+            "rng_seed" => self.rng_seed = v.parse().map_err(|_| Error::invalid(format!("rng_seed: {v:?}")))?,
+            "threads" => self.threads = u()?,
+            _ => return Err(Error::invalid(format!("unknown key {key:?}"))),
+        }
+        Ok(())
+    }
+}
+
+impl Default for LocalizerConfig {
+    fn default() -> Self {
+        LocalizerConfig::phone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn profiles_validate_and_config_text_applies() {
+        LocalizerConfig::phone().validate().unwrap();
+        LocalizerConfig::uav().validate().unwrap();
+        let mut c = LocalizerConfig::phone();
+        c.apply_text("# fountain\nheight = prior\nseeds.radius_m = 0.3\nfine_matcher = mnn\n", "cfg").unwrap();
+        assert_eq!(c.height, HeightMode::KeepPrior);
+        assert_eq!(c.seeds.radius_m, 0.3);
+        assert_eq!(c.fine_matcher, MatcherKind::Mnn);
+    }
+
+    #[test]
+    fn bad_config_lines_name_the_line() {
+        let mut c = LocalizerConfig::phone();
+        let e = c.apply_text("iterations = 2\nseeds.count = x\n", "f.cfg").unwrap_err().to_string();
+        assert!(e.contains("f.cfg:2"), "{e}");
+        assert!(c.apply_text("bogus = 1", "f").is_err());
+        assert!(c.apply_text("pnp_threshold_px = nan", "f").is_err());
+        assert!(LocalizerConfig::profile("boat").is_err());
+    }
+}

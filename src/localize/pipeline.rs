@@ -1,0 +1,393 @@
+//! The render-and-compare localizer.
+//!
+//! 1. Prior: the height rule of the profile (map surface + 1.5 m for a phone, kept for a UAV).
+//! 2. Seeds around the prior, each rendered at a reduced scale and matched with the cheap
+//!    matcher; scored by inliers (PnP on lifted matches, or the paper's F/E pruning).
+//! 3. The best seed(s): render at full scale, match with the learned matcher, lift through the
+//!    render's depth, absolute pose in LO-RANSAC; repeat from the new pose (early stop when the
+//!    update is small).
+//! 4. A pose only when the evidence suffices; otherwise "not localized" with the reason.
+
+use super::config::{HeightMode, LocalizerConfig, MatcherKind, SeedScoring};
+use super::imageops::Rgb8;
+use super::lift::{lift_point, LiftStats};
+use super::result::{confidence, IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};
+use super::seeds::{heading_diff_deg, seed_poses};
+use crate::camera::Camera;
+use crate::error::{Error, Result};
+use crate::estimate::{self, AbsolutePoseOptions, RansacOptions};
+use crate::features::{Extractor, Features, ImageView, Match, Matcher, MutualNearest};
+use crate::pose::Pose;
+use crate::render::{Map, RenderRequest, Rendered};
+use nalgebra::{Vector2, Vector3};
+use std::time::Instant;
+
+/// A localizer: its configuration, feature extractor and matchers (models loaded once).
+///
+/// Not `Sync`: one per thread (it owns model state and scratch buffers); the [`Map`] it
+/// localizes against is shared.
+pub struct Localizer {
+    config: LocalizerConfig,
+    extractor: Box<dyn Extractor>,
+    mnn: MutualNearest,
+    learned: Option<Box<dyn Matcher>>,
+}
+
+/// 2-D–3-D correspondences of one render, with the match index each came from.
+struct Lifted {
+    x2d: Vec<Vector2<f64>>,
+    x3d: Vec<Vector3<f64>>,
+    stats: LiftStats,
+}
+
+/// What one seed's fine refinement reached.
+struct Track {
+    seed: usize,
+    pose: Pose,
+    inliers: usize,
+    ratio: f64,
+    x2d: Vec<Vector2<f64>>,
+    x3d: Vec<Vector3<f64>>,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Localizer {
+    /// A localizer from an extractor and, optionally, a learned matcher (needed when a stage's
+    /// matcher is [`MatcherKind::LighterGlue`]).
+    pub fn new(config: LocalizerConfig, extractor: Box<dyn Extractor>, learned: Option<Box<dyn Matcher>>) -> Result<Self> {
+        config.validate()?;
+        let needs_learned = config.fine_matcher == MatcherKind::LighterGlue || config.coarse_matcher == MatcherKind::LighterGlue;
+        if needs_learned && learned.is_none() {
+            return Err(Error::invalid("the configuration uses LighterGlue but no learned matcher was given"));
+        }
+        Ok(Localizer { config, extractor, mnn: MutualNearest::default(), learned })
+    }
+
+    /// A localizer with XFeat and LighterGlue loaded from `dir` (`xfeat_backbone.onnx`,
+    /// `xfeat_lighterglue.onnx`, as written by `make models`).
+    #[cfg(feature = "learned")]
+    pub fn from_models_dir(config: LocalizerConfig, dir: &std::path::Path) -> Result<Self> {
+        use crate::features::{LighterGlue, LighterGlueOptions, XFeat, XFeatOptions};
+        let backbone = dir.join("xfeat_backbone.onnx");
+        let lg = dir.join("xfeat_lighterglue.onnx");
+        for p in [&backbone, &lg] {
+            if !p.is_file() {
+                return Err(Error::Model(format!("model file {} not found (run `make models`)", p.display())));
+            }
+        }
+        let xopts = XFeatOptions { max_keypoints: config.max_keypoints, ..XFeatOptions::default() };
+        let extractor = Box::new(XFeat::new(&backbone, xopts)?);
+        let needs_learned = config.fine_matcher == MatcherKind::LighterGlue || config.coarse_matcher == MatcherKind::LighterGlue;
+        let learned: Option<Box<dyn Matcher>> =
+            if needs_learned { Some(Box::new(LighterGlue::new(&lg, LighterGlueOptions::default())?)) } else { None };
+        Localizer::new(config, extractor, learned)
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &LocalizerConfig {
+        &self.config
+    }
+
+    /// Replaces the configuration (validated first; the models stay loaded).
+    pub fn set_config(&mut self, config: LocalizerConfig) -> Result<()> {
+        config.validate()?;
+        let needs_learned = config.fine_matcher == MatcherKind::LighterGlue || config.coarse_matcher == MatcherKind::LighterGlue;
+        if needs_learned && self.learned.is_none() {
+            return Err(Error::invalid("the configuration uses LighterGlue but this localizer has no learned matcher"));
+        }
+        self.config = config;
+        Ok(())
+    }
+
+    /// The prior after the profile's height rule, or `PriorOutsideMap`.
+    pub fn prepare_prior(&self, map: &Map, prior: &Pose) -> Result<Pose> {
+        if !prior.is_finite() {
+            return Err(Error::invalid("prior pose has non-finite values"));
+        }
+        let c = prior.center();
+        let (lo, hi) = map.bounds();
+        let margin = self.config.seeds.radius_m;
+        if c.x < lo.x - margin || c.x > hi.x + margin || c.y < lo.y - margin || c.y > hi.y + margin {
+            return Err(Error::PriorOutsideMap(format!(
+                "prior centre ({:.2}, {:.2}) is outside the map's x-y bounds [{:.2}, {:.2}] × [{:.2}, {:.2}]",
+                c.x, c.y, lo.x, hi.x, lo.y, hi.y
+            )));
+        }
+        match self.config.height {
+            HeightMode::KeepPrior => Ok(*prior),
+            HeightMode::AboveSurface { height_m } => match map.surface_height(c.x, c.y)? {
+                Some(z) => Ok(Pose::from_center(&prior.q, &Vector3::new(c.x, c.y, z + height_m))),
+                None => Err(Error::PriorOutsideMap(format!("no map surface under the prior at ({:.2}, {:.2})", c.x, c.y))),
+            },
+        }
+    }
+
+    fn run_matcher(&mut self, kind: MatcherKind, f0: &Features, f1: &Features) -> Result<Vec<Match>> {
+        if f0.keypoints.is_empty() || f1.keypoints.is_empty() {
+            return Ok(Vec::new());
+        }
+        match kind {
+            MatcherKind::Mnn => self.mnn.match_pair(f0, f1),
+            MatcherKind::LighterGlue => match self.learned.as_mut() {
+                Some(m) => m.match_pair(f0, f1),
+                None => Err(Error::invalid("LighterGlue requested but not loaded")),
+            },
+        }
+    }
+
+    fn render(map: &Map, cam: &Camera, pose: &Pose, threads: usize) -> Result<Rendered> {
+        let req = RenderRequest { color: true, depth: true, normals: true, scale: 1.0, threads, ..RenderRequest::default() };
+        map.render(cam, pose, &req)
+    }
+
+    fn lift(&self, fq: &Features, fr: &Features, matches: &[Match], r: &Rendered, pose: &Pose) -> Lifted {
+        let mut out = Lifted { x2d: Vec::with_capacity(matches.len()), x3d: Vec::with_capacity(matches.len()), stats: LiftStats::default() };
+        for m in matches {
+            let (Some(q), Some(k)) = (fq.keypoints.get(m.i0 as usize), fr.keypoints.get(m.i1 as usize)) else { continue };
+            let px = Vector2::new(k[0] as f64, k[1] as f64);
+            if let Some(x) = lift_point(r, pose, &px, self.config.max_depth_jump_ratio, self.config.min_view_cos, &mut out.stats) {
+                out.x2d.push(Vector2::new(q[0] as f64, q[1] as f64));
+                out.x3d.push(x);
+            }
+        }
+        out
+    }
+
+    fn pnp_options(&self, threshold_px: f64, seed: u64) -> AbsolutePoseOptions {
+        let mut o = AbsolutePoseOptions::default();
+        o.ransac = RansacOptions {
+            threshold_px,
+            max_iterations: self.config.ransac_max_iterations,
+            confidence: self.config.ransac_confidence,
+            seed,
+            ..RansacOptions::default()
+        };
+        o
+    }
+
+    /// Localizes one query image with its camera and prior (world-to-camera, map CRS).
+    ///
+    /// Errors for bad input (image size different from the camera's, NaN prior, prior outside
+    /// the map); an `Ok` result whose `outcome` says "not localized" when evidence is lacking.
+    pub fn localize(&mut self, map: &Map, image: &ImageView, camera: &Camera, prior: &Pose) -> Result<LocalizeResult> {
+        let t_all = Instant::now();
+        let mut times = StageTimes::default();
+        if image.width != camera.width || image.height != camera.height {
+            return Err(Error::invalid(format!(
+                "image size {}x{} differs from its intrinsics {}x{}",
+                image.width, image.height, camera.width, camera.height
+            )));
+        }
+        let t = Instant::now();
+        let prior = self.prepare_prior(map, prior)?;
+        times.prior_ms = ms(t);
+        let cfg = self.config.clone();
+        let threads = cfg.threads;
+
+        // Query features at the coarse and fine scales (the same when the scales are equal).
+        let query = Rgb8::from_view(image)?;
+        let cam_c = camera.scaled(cfg.coarse_scale)?;
+        let cam_f = camera.scaled(cfg.fine_scale)?;
+        let t = Instant::now();
+        let q_c = query.resized(cam_c.width, cam_c.height);
+        let fq_c = self.extractor.extract(&q_c.view()?)?;
+        let fq_f = if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
+            fq_c.clone()
+        } else {
+            let q_f = query.resized(cam_f.width, cam_f.height);
+            self.extractor.extract(&q_f.view()?)?
+        };
+        times.extract_ms += ms(t);
+
+        let mut result = LocalizeResult {
+            outcome: Err(NotLocalized::NoMatches),
+            prior,
+            best_guess: None,
+            inliers: 0,
+            inlier_ratio: 0.0,
+            confidence: 0.0,
+            covariance: None,
+            inlier_points_px: Vec::new(),
+            seeds: Vec::new(),
+            iterations: Vec::new(),
+            times,
+        };
+        if fq_c.keypoints.is_empty() || fq_f.keypoints.len() < 4 {
+            result.times.total_ms = ms(t_all);
+            return Ok(result);
+        }
+
+        // Coarse scoring of every seed.
+        let seeds = seed_poses(&prior, &cfg.seeds);
+        let mut starts: Vec<(usize, usize, Pose)> = Vec::new(); // (inliers, seed, start pose)
+        let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
+        for (i, seed) in seeds.iter().enumerate() {
+            let t_seed = Instant::now();
+            let t = Instant::now();
+            let r = Self::render(map, &cam_c, seed, threads)?;
+            result.times.render_ms += ms(t);
+            let t = Instant::now();
+            let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
+            result.times.extract_ms += ms(t);
+            let t = Instant::now();
+            let matches = self.run_matcher(cfg.coarse_matcher, &fq_c, &fr)?;
+            result.times.match_ms += ms(t);
+            let t = Instant::now();
+            let mut start = *seed;
+            let inliers = match cfg.seed_scoring {
+                SeedScoring::Pnp => {
+                    let l = self.lift(&fq_c, &fr, &matches, &r, seed);
+                    match estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_c, &self.pnp_options(coarse_thr, cfg.rng_seed.wrapping_add(i as u64))) {
+                        Ok(res) => {
+                            if res.num_inliers >= cfg.min_inliers.min(12) {
+                                start = res.pose;
+                            }
+                            res.num_inliers
+                        }
+                        Err(_) => 0,
+                    }
+                }
+                SeedScoring::Essential | SeedScoring::Fundamental => {
+                    let (xq, xr): (Vec<_>, Vec<_>) = matches
+                        .iter()
+                        .filter_map(|m| {
+                            let q = fq_c.keypoints.get(m.i0 as usize)?;
+                            let k = fr.keypoints.get(m.i1 as usize)?;
+                            Some((Vector2::new(q[0] as f64, q[1] as f64), Vector2::new(k[0] as f64, k[1] as f64)))
+                        })
+                        .unzip();
+                    let ro = RansacOptions {
+                        threshold_px: cfg.two_view_threshold_px,
+                        max_iterations: cfg.ransac_max_iterations,
+                        confidence: cfg.ransac_confidence,
+                        seed: cfg.rng_seed.wrapping_add(i as u64),
+                        ..RansacOptions::default()
+                    };
+                    let res = if cfg.seed_scoring == SeedScoring::Essential {
+                        estimate::estimate_essential(&xq, &xr, &cam_c, &r.camera, &ro)
+                    } else {
+                        estimate::estimate_fundamental(&xq, &xr, &ro)
+                    };
+                    res.map(|r| r.num_inliers).unwrap_or(0)
+                }
+            };
+            result.times.estimate_ms += ms(t);
+            result.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: ms(t_seed) });
+            if inliers > 0 {
+                starts.push((inliers, i, start));
+            }
+        }
+        // Best first; ties by seed index, so the order is deterministic.
+        starts.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+        starts.truncate(cfg.fine_seeds);
+        if starts.is_empty() {
+            result.times.total_ms = ms(t_all);
+            return Ok(result);
+        }
+
+        // Fine refinement from each selected seed.
+        let fine_thr = cfg.pnp_threshold_px * cfg.fine_scale;
+        let mut tracks: Vec<Track> = Vec::new();
+        for &(_, seed_idx, start) in &starts {
+            let mut pose = start;
+            let mut best: Option<Track> = None;
+            for it in 0..cfg.iterations.max(1) {
+                let t_it = Instant::now();
+                let t = Instant::now();
+                let r = Self::render(map, &cam_f, &pose, threads)?;
+                result.times.render_ms += ms(t);
+                let t = Instant::now();
+                let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
+                result.times.extract_ms += ms(t);
+                let t = Instant::now();
+                let matches = self.run_matcher(cfg.fine_matcher, &fq_f, &fr)?;
+                result.times.match_ms += ms(t);
+                let t = Instant::now();
+                let l = self.lift(&fq_f, &fr, &matches, &r, &pose);
+                let est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_f, &self.pnp_options(fine_thr, cfg.rng_seed.wrapping_add(1000 + it as u64)));
+                result.times.estimate_ms += ms(t);
+                let Ok(est) = est else {
+                    result.iterations.push(IterDiag { from_seed: seed_idx, pose, matches: matches.len(), lifted: l.x2d.len(), time_ms: ms(t_it), ..IterDiag::default() });
+                    break;
+                };
+                let delta_m = est.pose.center_dist_to(&pose);
+                let delta_deg = est.pose.angle_deg_to(&pose);
+                result.iterations.push(IterDiag {
+                    from_seed: seed_idx,
+                    pose,
+                    matches: matches.len(),
+                    lifted: l.x2d.len(),
+                    inliers: est.num_inliers,
+                    delta_m,
+                    delta_deg,
+                    time_ms: ms(t_it),
+                });
+                let ratio = est.num_inliers as f64 / l.x2d.len().max(1) as f64;
+                let (x2d, x3d): (Vec<_>, Vec<_>) =
+                    l.x2d.iter().zip(&l.x3d).zip(&est.inliers).filter(|(_, &inl)| inl).map(|((a, b), _)| (*a, *b)).unzip();
+                // Keep the iteration with the most support: a later render can be worse if the
+                // pose degraded, and the last one is not always the best.
+                if best.as_ref().map_or(true, |b| est.num_inliers >= b.inliers) {
+                    best = Some(Track { seed: seed_idx, pose: est.pose, inliers: est.num_inliers, ratio, x2d, x3d });
+                }
+                pose = est.pose;
+                if delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
+                    break;
+                }
+            }
+            if let Some(b) = best {
+                tracks.push(b);
+            }
+        }
+        tracks.sort_by(|a, b| b.inliers.cmp(&a.inliers).then(a.seed.cmp(&b.seed)));
+        let Some(best) = tracks.first() else {
+            result.times.total_ms = ms(t_all);
+            return Ok(result);
+        };
+        result.best_guess = Some(best.pose);
+        result.inliers = best.inliers;
+        result.inlier_ratio = best.ratio;
+        result.confidence = confidence(best.inliers, best.ratio);
+        let inv = 1.0 / cfg.fine_scale;
+        result.inlier_points_px = best.x2d.iter().map(|p| [p.x * inv, p.y * inv]).collect();
+
+        // Covariance from a final refinement on the inliers.
+        let t = Instant::now();
+        if best.x2d.len() >= 6 {
+            if let Ok(rr) = estimate::refine_pose(&best.pose, &best.x2d, &best.x3d, &cam_f, &estimate::RefineOptions::default()) {
+                if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
+                    result.best_guess = Some(rr.pose);
+                    result.covariance = Some(rr.covariance);
+                }
+            }
+        }
+        result.times.estimate_ms += ms(t);
+        let final_pose = result.best_guess.unwrap_or(best.pose);
+
+        result.outcome = if best.inliers < cfg.min_inliers || best.ratio < cfg.min_inlier_ratio {
+            Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
+        } else if let Some(second) = tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64) {
+            let d = second.pose.center_dist_to(&best.pose);
+            let a = second.pose.angle_deg_to(&best.pose);
+            if d > 1.0 || a > 5.0 {
+                Err(NotLocalized::SeedsDisagree { distance_m: d, angle_deg: a })
+            } else {
+                Ok(final_pose)
+            }
+        } else {
+            Ok(final_pose)
+        };
+        if result.outcome.is_ok() {
+            let jump = (final_pose.center() - prior.center()).xy().norm();
+            let yaw = heading_diff_deg(&final_pose, &prior);
+            if jump > cfg.max_center_jump_m || yaw > cfg.max_yaw_jump_deg {
+                result.outcome = Err(NotLocalized::PoseJumped { distance_m: jump, yaw_deg: yaw });
+            }
+        }
+        result.times.total_ms = ms(t_all);
+        Ok(result)
+    }
+}

@@ -1,0 +1,76 @@
+//! End to end: a tiny synthetic town (generated here, seeded), localized from its noisy priors
+//! with the real renderer, XFeat + LighterGlue on tract and our LO-RANSAC.
+#![cfg(feature = "learned")]
+
+mod common;
+
+use renderloc::eval::dataset::load_rgb8;
+use renderloc::eval::{evaluate, Dataset, Threshold};
+use renderloc::features::{ImageView, PixelFormat};
+use renderloc::localize::{Localizer, LocalizerConfig};
+use renderloc::render::{Map, MapOptions};
+use renderloc::synth::dataset::{generate_dataset, SynthOptions};
+use renderloc::synth::town::TownSize;
+use std::path::PathBuf;
+
+fn models() -> PathBuf {
+    let d = std::env::var_os("RENDERLOC_MODELS").map(PathBuf::from).unwrap_or_else(|| common::root().join("build/models"));
+    assert!(d.join("xfeat_backbone.onnx").is_file(), "models not found in {} (run `make models`)", d.display());
+    d
+}
+
+#[test]
+fn tiny_town_queries_localize_within_1m_10deg() {
+    let out = common::scratch("e2e_town");
+    let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
+    generate_dataset(&out, &opts).expect("synth");
+    let ds = Dataset::load(&out.join("queries"), &out.join("queries_intrinsics.txt"), &out.join("priors.txt"), Some(&out.join("gt_poses.txt"))).unwrap();
+    let map = Map::load(&out.join("map/town.obj"), &MapOptions::default()).unwrap();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &models()).unwrap();
+    let mut results = Vec::new();
+    for q in &ds.queries {
+        let cfg = if q.name.starts_with("uav") { LocalizerConfig::uav() } else { LocalizerConfig::phone() };
+        loc.set_config(cfg).unwrap();
+        let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+        let r = loc.localize(&map, &ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap(), &q.camera, &q.prior).unwrap();
+        eprintln!("{}: {:?} inliers {} ({:.0} ms)", q.name, r.outcome.as_ref().map(|_| "localized"), r.inliers, r.times.total_ms);
+        if let Ok(p) = r.outcome {
+            results.push((q.name.clone(), p));
+        }
+    }
+    let th = [Threshold { meters: 1.0, degrees: 10.0 }];
+    let g = evaluate(&results, &ds.gt, &th);
+    eprintln!("{}", renderloc::eval::format_table(&g, &th));
+    let all = &g[0];
+    assert!(all.recall[0] >= 0.75, "recall at (1 m, 10°) {} < 75 % on the tiny town", all.recall[0]);
+}
+
+#[test]
+fn textureless_query_is_not_localized_and_bad_inputs_are_errors() {
+    let out = common::scratch("e2e_blank");
+    let opts = SynthOptions { seed: 3, size: TownSize::Tiny, queries: Some(1), ..SynthOptions::default() };
+    generate_dataset(&out, &opts).expect("synth");
+    let ds = Dataset::load(&out.join("queries"), &out.join("queries_intrinsics.txt"), &out.join("priors.txt"), None).unwrap();
+    let map = Map::load(&out.join("map/town.obj"), &MapOptions::default()).unwrap();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &models()).unwrap();
+    let q = &ds.queries[0];
+    let (w, h) = (q.camera.width, q.camera.height);
+    let grey = vec![128u8; (w * h * 3) as usize];
+    let view = ImageView::new(&grey, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let r = loc.localize(&map, &view, &q.camera, &q.prior).unwrap();
+    assert!(r.outcome.is_err(), "a blank image must not be localized");
+    assert!(r.pose().is_none());
+    // Image size different from its intrinsics.
+    let small = vec![0u8; 30 * 20 * 3];
+    let v = ImageView::new(&small, 30, 20, 90, PixelFormat::Rgb8).unwrap();
+    let e = loc.localize(&map, &v, &q.camera, &q.prior).unwrap_err().to_string();
+    assert!(e.contains("differs from its intrinsics"), "{e}");
+    // A prior far outside the map.
+    let far = renderloc::Pose::from_center(&q.prior.q, &(q.prior.center() + nalgebra::Vector3::new(1e5, 0.0, 0.0)));
+    let e = loc.localize(&map, &view, &q.camera, &far).unwrap_err();
+    assert!(matches!(e, renderloc::Error::PriorOutsideMap(_)), "{e}");
+    // NaN prior.
+    let mut nan = q.prior;
+    nan.t.x = f64::NAN;
+    assert!(loc.localize(&map, &view, &q.camera, &nan).is_err());
+}
