@@ -413,12 +413,14 @@ mod tests {
             assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         }
         assert_eq!(cubic_weights(0.0), [0.0, 1.0, 0.0, 0.0]);
-        // a linear ramp is reproduced exactly inside the map
+        // Keys' kernel with A = −0.75 (torch's) reproduces constants, not ramps: check a constant
+        // inside the map, and the ramp only with the bilinear sampler.
         let (w, h) = (8usize, 6usize);
-        let map: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 * 2.0 + (i / w) as f32).collect();
+        let flat = vec![3.5f32; w * h];
         let mut out = [0f32];
-        bicubic(&map, 1, w, h, 3.3, 2.6, &mut out);
-        assert!((out[0] - (3.3 * 2.0 + 2.6)).abs() < 1e-4, "{}", out[0]);
+        bicubic(&flat, 1, w, h, 3.3, 2.6, &mut out);
+        assert!((out[0] - 3.5).abs() < 1e-5, "{}", out[0]);
+        let map: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 * 2.0 + (i / w) as f32).collect();
         assert!((bilinear(&map, w, h, 3.3, 2.6) - (3.3 * 2.0 + 2.6)).abs() < 1e-4);
         // zero padding outside
         assert!((bilinear(&map, w, h, -0.5, 0.0) - 0.0).abs() < 1e-6);
