@@ -109,7 +109,13 @@ impl Localizer {
         }
         let c = prior.center();
         let (lo, hi) = map.bounds();
-        let margin = self.config.seeds.radius_m;
+        // A phone stands on the map (its surface decides below); a camera keeping its own height
+        // (UAV, or a handheld camera in front of an object model) may look at the map from
+        // outside its footprint, up to about one map size away.
+        let margin = match self.config.height {
+            HeightMode::AboveSurface { .. } => self.config.seeds.radius_m,
+            HeightMode::KeepPrior => self.config.seeds.radius_m + (hi.x - lo.x).max(hi.y - lo.y),
+        };
         if c.x < lo.x - margin || c.x > hi.x + margin || c.y < lo.y - margin || c.y > hi.y + margin {
             return Err(Error::PriorOutsideMap(format!(
                 "prior centre ({:.2}, {:.2}) is outside the map's x-y bounds [{:.2}, {:.2}] × [{:.2}, {:.2}]",
