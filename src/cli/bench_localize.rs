@@ -60,12 +60,7 @@ pub fn run(a: Args) -> Result<()> {
         None => None,
     };
     let make_cfg = |name: &str| -> Result<LocalizerConfig> {
-        let base = name.rsplit('/').next().unwrap_or(name).to_ascii_lowercase();
-        let mut c = if a.profile == "auto" {
-            if base.starts_with("uav") || base.starts_with("drone") { LocalizerConfig::uav() } else { LocalizerConfig::phone() }
-        } else {
-            LocalizerConfig::profile(&a.profile)?
-        };
+        let mut c = super::localize::profile_for(&a.profile, name)?;
         if let (Some(t), Some(p)) = (&cfg_text, &a.config) {
             c.apply_text(t, &p.display().to_string())?;
         }

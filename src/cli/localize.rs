@@ -60,7 +60,8 @@ pub fn models_dir(explicit: &Option<PathBuf>) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("build/models"))
 }
 
-fn profile_for(profile: &str, name: &str) -> Result<LocalizerConfig> {
+/// The profile's config for query `name` (`auto`: `uav` for names starting with uav/drone).
+pub fn profile_for(profile: &str, name: &str) -> Result<LocalizerConfig> {
     if profile != "auto" {
         return LocalizerConfig::profile(profile);
     }

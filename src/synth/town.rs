@@ -103,9 +103,10 @@ impl TownParams {
                 blocks_per_side: 5,
                 park_prob: 0.15,
                 lots: LotParams {
-                    lot_w: (11.0, 24.0),
+                    // Wide lots keep the full town at 40–80 buildings.
+                    lot_w: (18.0, 32.0),
                     depth: (12.0, 18.0),
-                    empty_prob: 0.15,
+                    empty_prob: 0.3,
                 },
                 facade_texel_m: 0.08,
                 ground_tiles: 6,
