@@ -100,6 +100,8 @@ examples:
 	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/pnp.c -o $(EX)/pnp $(PCLIBS) -lm
 	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/render.c -o $(EX)/render $(PCLIBS) -lm
 	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/localize.c -o $(EX)/localize $(PCLIBS)
+	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/bad_input.c -o $(EX)/bad_input $(PCLIBS) -lm
+	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/bad_input.c -o $(EX)/bad_input_asan $(PCLIBS) -lm
 	g++ -std=c++17 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/pnp.cpp -o $(EX)/pnp_cpp $(PCLIBS)
 	g++ -std=c++17 -Wall -Wextra -O1 $(PCFLAGS) $$(pkg-config --cflags opencv4) examples_c/localize_opencv.cpp -o $(EX)/localize_opencv $(PCLIBS) $$(pkg-config --libs opencv4)
 	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/pnp.c -o $(EX)/pnp_asan $(PCLIBS) -lm
@@ -118,6 +120,10 @@ test-c: examples
 	$(EX)/render $(FOUNTAIN)/mesh.ply "$(CAM0)" "$(POSE0)" $(EX)/fountain_q0000
 	$(EX)/localize $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" object
 	$(EX)/localize_opencv $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" object
+	$(EX)/bad_input $(FOUNTAIN)/mesh.ply
+	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/bad_input_asan $(FOUNTAIN)/mesh.ply
+	# Only the C ABI is exported from the shared library.
+	! nm -D --defined-only $(EXPFX)/lib/librenderloc.so | awk '{print $$3}' | grep -v '^rl_' | grep .
 	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/pnp_asan
 	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/pnp_cpp_asan
 	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/render_asan $(FOUNTAIN)/mesh.ply "$(CAM0)" "$(POSE0)" $(EX)/asan
