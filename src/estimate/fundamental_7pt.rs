@@ -16,88 +16,13 @@ use super::p3p_lambda_twist::solve_cubic_real;
 /// Null space of a 7×9 matrix by Gauss–Jordan elimination with partial pivoting: the two null
 /// vectors, or `None` when the rank is below 7.
 pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9])> {
-    let mut pivot_col = [usize::MAX; 7];
-    let mut row = 0;
-    let scale = a
-        .iter()
-        .flat_map(|r| r.iter())
-        .fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(scale > 0.0) || !scale.is_finite() {
-        return None;
-    }
-    let mut free = [0usize; 2];
-    let mut nfree = 0;
-    for col in 0..9 {
-        if row == 7 {
-            if nfree < 2 {
-                free[nfree] = col;
-            }
-            nfree += 1;
-            continue;
-        }
-        let (mut best, mut bv) = (row, a[row][col].abs());
-        for r in row + 1..7 {
-            if a[r][col].abs() > bv {
-                best = r;
-                bv = a[r][col].abs();
-            }
-        }
-        if bv < 1e-12 * scale {
-            if nfree < 2 {
-                free[nfree] = col;
-            }
-            nfree += 1;
-            continue;
-        }
-        a.swap(row, best);
-        let p = a[row][col];
-        for c in 0..9 {
-            a[row][c] /= p;
-        }
-        for r in 0..7 {
-            if r != row {
-                let f = a[r][col];
-                if f != 0.0 {
-                    for c in 0..9 {
-                        a[r][c] -= f * a[row][c];
-                    }
-                }
-            }
-        }
-        pivot_col[row] = col;
-        row += 1;
-    }
-    if nfree != 2 || row != 7 {
-        return None;
-    }
-    let mut v = [[0.0; 9]; 2];
-    for k in 0..2 {
-        v[k][free[k]] = 1.0;
-        for r in 0..7 {
-            v[k][pivot_col[r]] = -a[r][free[k]];
-        }
-    }
-    Some((v[0], v[1]))
+    let mut out = [[0.0; 9]; 2];
+    super::essential_5pt::null_space_rows(a, &mut out).then_some((out[0], out[1]))
 }
 
 /// det(A + γB) = det A + γ·tr(adj(A)B) + γ²·tr(adj(B)A) + γ³·det B, as (c3, c2, c1, c0).
 pub(crate) fn det_pencil(a: &Matrix3<f64>, b: &Matrix3<f64>) -> (f64, f64, f64, f64) {
-    let adj = |m: &Matrix3<f64>| -> Matrix3<f64> {
-        let c = |r0: usize, r1: usize, c0: usize, c1: usize| {
-            m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)]
-        };
-        Matrix3::new(
-            c(1, 2, 1, 2),
-            -c(0, 2, 1, 2),
-            c(0, 1, 1, 2),
-            -c(1, 2, 0, 2),
-            c(0, 2, 0, 2),
-            -c(0, 1, 0, 2),
-            c(1, 2, 0, 1),
-            -c(0, 2, 0, 1),
-            c(0, 1, 0, 1),
-        )
-    };
+    let adj = super::p3p_lambda_twist::adjugate;
     (
         b.determinant(),
         (adj(b) * a).trace(),

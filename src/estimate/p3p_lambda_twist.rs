@@ -93,7 +93,8 @@ pub(crate) fn solve_quadratic_real(a: f64, b: f64, c: f64, roots: &mut [f64; 2])
     2
 }
 
-fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
+/// The adjugate (transposed cofactor matrix) of a 3×3 matrix.
+pub(crate) fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
     let c = |r0: usize, r1: usize, c0: usize, c1: usize| {
         m[(r0, c0)] * m[(r1, c1)] - m[(r0, c1)] * m[(r1, c0)]
     };

@@ -56,12 +56,9 @@ impl Dataset {
     }
 }
 
-/// Loads an image file as RGB8 (`width`, `height`, bytes).
+/// Loads an image file as RGB8 (`width`, `height`, bytes); the decoder is
+/// [`crate::features::image::load_rgb`].
 pub fn load_rgb8(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
-    let img = image::open(path).map_err(|e| match e {
-        image::ImageError::IoError(io) => Error::io(path, io),
-        other => Error::Image(format!("{}: {other}", path.display())),
-    })?;
-    let rgb = img.to_rgb8();
-    Ok((rgb.width(), rgb.height(), rgb.into_raw()))
+    let img = crate::features::image::load_rgb(path)?;
+    Ok((img.width, img.height, img.data))
 }
