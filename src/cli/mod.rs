@@ -7,6 +7,7 @@ mod bench_localize;
 mod bench_match;
 mod bench_pnp;
 mod bench_render;
+mod bench_soak;
 mod eval;
 mod height;
 mod localize;
@@ -52,6 +53,8 @@ enum BenchCmd {
     Match(bench_match::Args),
     /// Localization stage breakdown.
     Localize(bench_localize::Args),
+    /// Many localizations in one process through the C ABI: memory, descriptors, map integrity.
+    Soak(bench_soak::Args),
 }
 
 pub fn main() -> i32 {
@@ -69,6 +72,7 @@ pub fn main() -> i32 {
             BenchCmd::Render(a) => bench_render::run(a),
             BenchCmd::Match(a) => bench_match::run(a),
             BenchCmd::Localize(a) => bench_localize::run(a),
+            BenchCmd::Soak(a) => bench_soak::run(a),
         },
     };
     match r {
