@@ -1,5 +1,6 @@
 /* Localize one query photo: load a map, create a localizer, print the pose and outcome.
- * usage: localize MAP QUERY_IMAGE "MODEL W H params..." "qw qx qy qz tx ty tz" [phone|uav|object]
+ * usage: localize MAP QUERY_IMAGE "MODEL W H params..." "qw qx qy qz tx ty tz" [phone|uav|object] [light]
+ * ("light": 4 seeds, 256 keypoints, one iteration; for runs under valgrind).
  * Models: $RENDERLOC_MODELS (xfeat_backbone.onnx, xfeat_lighterglue.onnx). */
 #include <stdio.h>
 #include <string.h>
@@ -30,6 +31,11 @@ int main(int argc, char **argv) {
         cfg.seed_radius_m = 0.3;
         cfg.seed_yaw_range_deg = 20;
         cfg.max_center_jump_m = 1.0;
+    }
+    if (argc > 6 && strcmp(argv[6], "light") == 0) {
+        cfg.num_seeds = 4;
+        cfg.max_keypoints = 256;
+        cfg.iterations = 1;
     }
     rl_map *map = NULL;
     rl_localizer *loc = NULL;

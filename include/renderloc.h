@@ -158,6 +158,8 @@ typedef struct rl_localizer_config {
   // Render threads (0: all cores).
   uint32_t threads;
   uint64_t rng_seed;
+  // Largest query image accepted (width × height); bigger ones are `RL_ERR_RESOURCE_LIMIT`.
+  uint64_t max_image_pixels;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.
@@ -191,6 +193,26 @@ typedef struct rl_result {
   double time_match_ms;
   double time_estimate_ms;
 } rl_result;
+
+// Limits and options of [`rl_map_load_ex`]. Initialise with [`rl_map_options_default`].
+// `struct_size` lets the struct grow: fields beyond an older caller's size take defaults.
+typedef struct rl_map_options {
+  // `sizeof(rl_map_options)` as the caller compiled it (set by the default initialiser).
+  uint32_t struct_size;
+  // 1: a missing or undecodable texture is an error (default 0: diffuse-colour fallback).
+  int32_t strict_textures;
+  // Most triangles the map may have (`RL_ERR_RESOURCE_LIMIT` beyond).
+  uint64_t max_triangles;
+  // Most vertices the map may have.
+  uint64_t max_vertices;
+  // Most decoded texture bytes (RGB8).
+  uint64_t max_texture_bytes;
+  // Memory budget in bytes for the whole map, BVH included; 0: three quarters of the
+  // machine's available memory. Checked before allocating, so a huge map fails fast.
+  uint64_t max_memory_bytes;
+  // 1: do not decode textures (renders use diffuse colours).
+  int32_t skip_textures;
+} rl_map_options;
 
 // Sensor readings for a prior. Fields with a `has_` flag are optional.
 typedef struct rl_sensor_prior {
@@ -325,6 +347,13 @@ void rl_localizer_free(struct rl_localizer *loc);
 // Returns `RL_OK` with `result->outcome` saying whether it was localized; an error status for
 // bad input (image size different from the camera, NaN prior, prior outside the map…).
 rl_status rl_localize(struct rl_localizer *loc, const struct rl_map *map, const struct rl_image *image, const struct rl_camera *camera, const struct rl_pose *prior, struct rl_result *result);
+
+// Fills `*options` with the defaults; `size` is `sizeof(rl_map_options)` as the caller knows it
+// (only that many bytes are written).
+rl_status rl_map_options_default(struct rl_map_options *options, size_t size);
+
+// Loads a map like [`rl_map_load`] with explicit limits (`options` NULL: defaults).
+rl_status rl_map_load_ex(const char *path, const struct rl_map_options *options, struct rl_map **out);
 
 // Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`) or a tile folder, with an optional
 // ContextCapture `metadata.xml` beside it. `*out` is set only on success.

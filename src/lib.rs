@@ -19,6 +19,7 @@ pub mod localize;
 pub mod eval;
 pub mod synth;
 pub mod ffi;
+pub mod fuzzing;
 
 pub use error::{Error, Result};
 pub use pose::Pose;

@@ -117,12 +117,21 @@ pub struct Camera {
     pub params: Vec<f64>,
 }
 
+/// Largest image side a camera may have, pixels: beyond any real sensor, and it keeps
+/// `width · height` far from overflowing buffer sizes.
+pub const MAX_CAMERA_SIDE: u32 = 1 << 16;
+
 impl Camera {
     /// Validated constructor: parameter count, finite values, positive focal lengths and size.
     pub fn new(model: CameraModel, width: u32, height: u32, params: Vec<f64>) -> Result<Self> {
         if width == 0 || height == 0 {
             return Err(Error::invalid(format!(
                 "camera size {width}x{height} must be positive"
+            )));
+        }
+        if width > MAX_CAMERA_SIDE || height > MAX_CAMERA_SIDE {
+            return Err(Error::invalid(format!(
+                "camera size {width}x{height} exceeds {MAX_CAMERA_SIDE} pixels per side"
             )));
         }
         if params.len() != model.num_params() {

@@ -29,25 +29,9 @@ const EXPECTED_MATCHER: &str = "inputs `kpts0` (1,M,2), `kpts1` (1,N,2), `desc0`
 float32; outputs `matches0` (K,2) int64 + `mscores0` (K), or `matches0` (1,M) + `mscores0` (1,M), or `scores` \
 (1,M+1,N+1)";
 
-/// `key = value` lines of `<model>.manifest`, if the file exists. `#` starts a comment.
+/// `key = value` lines of `<model>.manifest`, if the file exists (see [`super::manifest`]).
 fn manifest(model: &Path) -> Result<HashMap<String, String>> {
-    let mut p = model.as_os_str().to_owned();
-    p.push(".manifest");
-    let p = PathBuf::from(p);
-    let mut m = HashMap::new();
-    if !p.is_file() {
-        return Ok(m);
-    }
-    let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
-    for (i, line) in text.lines().enumerate() {
-        let line = line.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let (k, v) = line.split_once('=').ok_or_else(|| Error::parse(&p, i + 1, "expected `key = value`"))?;
-        m.insert(k.trim().to_string(), v.trim().to_string());
-    }
-    Ok(m)
+    super::manifest::read_manifest(model)
 }
 
 fn name<'a>(man: &'a HashMap<String, String>, key: &'a str) -> &'a str {

@@ -12,6 +12,7 @@
 use crate::{Error, Result};
 
 pub mod image;
+pub mod manifest;
 pub mod mnn;
 pub mod viz;
 

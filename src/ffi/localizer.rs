@@ -44,6 +44,8 @@ pub struct rl_localizer_config {
     /// Render threads (0: all cores).
     pub threads: u32,
     pub rng_seed: u64,
+    /// Largest query image accepted (width × height); bigger ones are `RL_ERR_RESOURCE_LIMIT`.
+    pub max_image_pixels: u64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -88,6 +90,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         max_center_jump_m: c.max_center_jump_m,
         threads: c.threads as u32,
         rng_seed: c.rng_seed,
+        max_image_pixels: c.max_image_pixels as u64,
     }
 }
 
@@ -100,10 +103,7 @@ pub unsafe extern "C" fn rl_localizer_config_default(config: *mut rl_localizer_c
         if config.is_null() {
             return err(RL_ERR_NULL_POINTER, "config is NULL");
         }
-        let ours = std::mem::size_of::<rl_localizer_config>();
-        if size < 8 || size > ours {
-            return err(RL_ERR_VERSION_MISMATCH, format!("config size {size}: this renderloc knows sizes 8..={ours}"));
-        }
+        check_config_size(size)?;
         let c = match profile {
             RL_PROFILE_PHONE => LocalizerConfig::phone(),
             RL_PROFILE_UAV => LocalizerConfig::uav(),
@@ -116,14 +116,22 @@ pub unsafe extern "C" fn rl_localizer_config_default(config: *mut rl_localizer_c
     })
 }
 
+/// A config size this library can read: 8 (size and profile only) up to ours, never cutting the
+/// `models_dir` pointer in two.
+fn check_config_size(size: usize) -> FfiResult<()> {
+    let ours = std::mem::size_of::<rl_localizer_config>();
+    let ptr_end = std::mem::offset_of!(rl_localizer_config, models_dir) + std::mem::size_of::<*const c_char>();
+    if size < 8 || size > ours || (size > 8 && size < ptr_end) {
+        return err(RL_ERR_VERSION_MISMATCH, format!("config struct_size {size}: this renderloc reads 8 or {ptr_end}..={ours}"));
+    }
+    Ok(())
+}
+
 /// Reads a caller's config: the known prefix of its `struct_size`, defaults for the rest.
 unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConfig, Option<String>)> {
     let size = arg(p as *const u32, "config")? as *const u32;
     let size = *size as usize;
-    let ours = std::mem::size_of::<rl_localizer_config>();
-    if size < 8 || size > ours {
-        return err(RL_ERR_VERSION_MISMATCH, format!("config struct_size {size}: this renderloc knows sizes 8..={ours}"));
-    }
+    check_config_size(size)?;
     // The profile comes first so that missing fields take that profile's defaults.
     let profile = *(p as *const i32).add(1);
     let base = match profile {
@@ -152,6 +160,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.max_center_jump_m = c.max_center_jump_m;
     cfg.threads = c.threads as usize;
     cfg.rng_seed = c.rng_seed;
+    cfg.max_image_pixels = usize::try_from(c.max_image_pixels).unwrap_or(usize::MAX);
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))

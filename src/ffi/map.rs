@@ -12,6 +12,88 @@ pub struct rl_map {
     pub(crate) inner: Map,
 }
 
+/// Limits and options of [`rl_map_load_ex`]. Initialise with [`rl_map_options_default`].
+/// `struct_size` lets the struct grow: fields beyond an older caller's size take defaults.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct rl_map_options {
+    /// `sizeof(rl_map_options)` as the caller compiled it (set by the default initialiser).
+    pub struct_size: u32,
+    /// 1: a missing or undecodable texture is an error (default 0: diffuse-colour fallback).
+    pub strict_textures: i32,
+    /// Most triangles the map may have (`RL_ERR_RESOURCE_LIMIT` beyond).
+    pub max_triangles: u64,
+    /// Most vertices the map may have.
+    pub max_vertices: u64,
+    /// Most decoded texture bytes (RGB8).
+    pub max_texture_bytes: u64,
+    /// Memory budget in bytes for the whole map, BVH included; 0: three quarters of the
+    /// machine's available memory. Checked before allocating, so a huge map fails fast.
+    pub max_memory_bytes: u64,
+    /// 1: do not decode textures (renders use diffuse colours).
+    pub skip_textures: i32,
+}
+
+fn map_options_from(o: &MapOptions) -> rl_map_options {
+    rl_map_options {
+        struct_size: std::mem::size_of::<rl_map_options>() as u32,
+        strict_textures: o.load.strict_textures as i32,
+        max_triangles: o.load.max_triangles as u64,
+        max_vertices: o.load.max_vertices as u64,
+        max_texture_bytes: o.load.max_texture_bytes as u64,
+        max_memory_bytes: o.load.max_memory_bytes as u64,
+        skip_textures: o.load.skip_textures as i32,
+    }
+}
+
+/// Fills `*options` with the defaults; `size` is `sizeof(rl_map_options)` as the caller knows it
+/// (only that many bytes are written).
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_options_default(options: *mut rl_map_options, size: usize) -> rl_status {
+    guard(|| {
+        if options.is_null() {
+            return err(RL_ERR_NULL_POINTER, "options is NULL");
+        }
+        let ours = std::mem::size_of::<rl_map_options>();
+        if size < 4 || size > ours {
+            return err(RL_ERR_VERSION_MISMATCH, format!("options size {size}: this renderloc knows sizes 4..={ours}"));
+        }
+        let mut v = map_options_from(&MapOptions::default());
+        v.struct_size = size as u32;
+        std::ptr::copy_nonoverlapping(&v as *const _ as *const u8, options as *mut u8, size);
+        Ok(())
+    })
+}
+
+/// Loads a map like [`rl_map_load`] with explicit limits (`options` NULL: defaults).
+#[no_mangle]
+pub unsafe extern "C" fn rl_map_load_ex(path: *const c_char, options: *const rl_map_options, out: *mut *mut rl_map) -> rl_status {
+    guard(|| {
+        let p = arg_str(path, "path")?;
+        let out = arg_mut(out, "out")?;
+        let mut mo = MapOptions::default();
+        if !options.is_null() {
+            let size = *(options as *const u32) as usize;
+            let ours = std::mem::size_of::<rl_map_options>();
+            if !(4..=ours).contains(&size) {
+                return err(RL_ERR_VERSION_MISMATCH, format!("rl_map_options.struct_size {size}: this renderloc knows sizes 4..={ours}"));
+            }
+            let mut o = map_options_from(&mo);
+            std::ptr::copy_nonoverlapping(options as *const u8, &mut o as *mut _ as *mut u8, size);
+            let cap = |v: u64| usize::try_from(v).unwrap_or(usize::MAX);
+            mo.load.strict_textures = o.strict_textures != 0;
+            mo.load.max_triangles = cap(o.max_triangles);
+            mo.load.max_vertices = cap(o.max_vertices);
+            mo.load.max_texture_bytes = cap(o.max_texture_bytes);
+            mo.load.max_memory_bytes = cap(o.max_memory_bytes);
+            mo.load.skip_textures = o.skip_textures != 0;
+        }
+        let map = Map::load(std::path::Path::new(p), &mo)?;
+        *out = Box::into_raw(Box::new(rl_map { inner: map }));
+        Ok(())
+    })
+}
+
 /// Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`) or a tile folder, with an optional
 /// ContextCapture `metadata.xml` beside it. `*out` is set only on success.
 #[no_mangle]

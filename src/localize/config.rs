@@ -95,7 +95,12 @@ pub struct LocalizerConfig {
     pub rng_seed: u64,
     /// Threads for rendering (0: all cores).
     pub threads: usize,
+    /// Largest query image accepted (width × height); bigger ones are `Error::ResourceLimit`.
+    pub max_image_pixels: usize,
 }
+
+/// Upper cap of `max_keypoints`: beyond it the matchers' memory grows without a gain.
+pub const MAX_KEYPOINTS_CAP: usize = 16384;
 
 impl LocalizerConfig {
     /// Phone profile: height = map surface + 1.5 m, ±5 m x-y, ±60° yaw, k = 15 (the paper).
@@ -126,6 +131,7 @@ impl LocalizerConfig {
             min_inlier_ratio: 0.15,
             rng_seed: 0,
             threads: 0,
+            max_image_pixels: 100_000_000,
         }
     }
 
@@ -174,8 +180,14 @@ impl LocalizerConfig {
         if self.fine_seeds == 0 {
             return Err(Error::invalid("fine_seeds must be ≥ 1"));
         }
-        if self.max_keypoints < 8 {
-            return Err(Error::invalid(format!("max_keypoints must be ≥ 8, got {}", self.max_keypoints)));
+        if !(8..=MAX_KEYPOINTS_CAP).contains(&self.max_keypoints) {
+            return Err(Error::invalid(format!("max_keypoints must be in [8, {MAX_KEYPOINTS_CAP}], got {}", self.max_keypoints)));
+        }
+        if self.max_image_pixels == 0 {
+            return Err(Error::invalid("max_image_pixels must be ≥ 1"));
+        }
+        if self.threads > 1024 {
+            return Err(Error::invalid(format!("threads must be ≤ 1024, got {}", self.threads)));
         }
         pos("two_view_threshold_px", self.two_view_threshold_px)?;
         pos("pnp_threshold_px", self.pnp_threshold_px)?;
@@ -268,6 +280,7 @@ impl LocalizerConfig {
             "max_yaw_jump_deg" => self.max_yaw_jump_deg = f()?,
             "rng_seed" => self.rng_seed = v.parse().map_err(|_| Error::invalid(format!("rng_seed: {v:?}")))?,
             "threads" => self.threads = u()?,
+            "max_image_pixels" => self.max_image_pixels = u()?,
             _ => return Err(Error::invalid(format!("unknown key {key:?}"))),
         }
         Ok(())

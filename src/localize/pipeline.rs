@@ -181,6 +181,13 @@ impl Localizer {
     pub fn localize(&mut self, map: &Map, image: &ImageView, camera: &Camera, prior: &Pose) -> Result<LocalizeResult> {
         let t_all = Instant::now();
         let mut times = StageTimes::default();
+        let pixels = image.width as usize * image.height as usize;
+        if pixels > self.config.max_image_pixels {
+            return Err(Error::ResourceLimit(format!(
+                "query image {}x{} has more than max_image_pixels = {} pixels",
+                image.width, image.height, self.config.max_image_pixels
+            )));
+        }
         if image.width != camera.width || image.height != camera.height {
             return Err(Error::invalid(format!(
                 "image size {}x{} differs from its intrinsics {}x{}",

@@ -21,6 +21,11 @@
 //!   `stats.degenerate_triangles_skipped`. A mesh with no triangle left is an error.
 //! - `max_triangles`, `max_vertices`, `max_texture_bytes` → `Error::ResourceLimit`, checked from
 //!   PLY headers and image headers before allocating.
+//! - A memory budget (`max_memory_bytes`; default three quarters of the machine's available
+//!   memory): the map's estimated footprint (geometry, textures and the BVH to come) is checked
+//!   from the PLY header and the texture headers up front, and every 64 Ki triangles while an OBJ
+//!   streams, so a map too big for the machine fails fast with `Error::ResourceLimit` instead of
+//!   an out-of-memory kill.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -29,6 +34,26 @@ use nalgebra::Vector3;
 
 use super::{Georef, Material, Mesh, TextureImage};
 use crate::{Error, Result};
+
+/// Estimated bytes per triangle of a loaded, renderable map: vertex, index, material and texcoord
+/// arrays plus Embree's BVH (measured about 100 B/triangle on a 1M-triangle scene).
+pub const EST_BYTES_PER_TRIANGLE: usize = 110;
+
+/// The memory budget `opts` gives: the explicit one, or three quarters of `MemAvailable`.
+fn memory_budget(opts: &LoadOptions) -> usize {
+    if opts.max_memory_bytes > 0 {
+        return opts.max_memory_bytes;
+    }
+    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
+        s.lines()
+            .find_map(|l| l.strip_prefix("MemAvailable:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<usize>().ok())
+    });
+    match avail {
+        Some(kb) => kb.saturating_mul(1024) / 4 * 3,
+        None => usize::MAX,
+    }
+}
 
 /// Options of [`load`].
 #[derive(Clone, Debug)]
@@ -41,6 +66,10 @@ pub struct LoadOptions {
     pub max_vertices: usize,
     /// Most decoded texture bytes (RGB8) the map may have.
     pub max_texture_bytes: usize,
+    /// Memory budget for the loaded map in bytes, BVH included (estimated at
+    /// [`EST_BYTES_PER_TRIANGLE`] per triangle plus decoded textures); 0: three quarters of the
+    /// available memory (`MemAvailable` of `/proc/meminfo`; no budget where that is unknown).
+    pub max_memory_bytes: usize,
     /// Skip texture decoding (materials keep their diffuse colour; no missing-file check).
     pub skip_textures: bool,
     /// An explicit `metadata.xml`; `None` searches beside the mesh (see [`find_metadata`]).
@@ -54,6 +83,7 @@ impl Default for LoadOptions {
             max_triangles: 500_000_000,
             max_vertices: 500_000_000,
             max_texture_bytes: 16 << 30,
+            max_memory_bytes: 0,
             skip_textures: false,
             metadata_xml: None,
         }
@@ -163,6 +193,8 @@ pub(crate) struct Builder<'a> {
     /// Index of the shared (0, 0) texcoord given to untextured faces of a textured mesh.
     dummy_uv: Option<u32>,
     default_material: Option<u16>,
+    /// Memory budget in bytes (see [`LoadOptions::max_memory_bytes`]).
+    budget: usize,
 }
 
 impl<'a> Builder<'a> {
@@ -184,7 +216,22 @@ impl<'a> Builder<'a> {
             tex_paths: Vec::new(),
             dummy_uv: None,
             default_material: None,
+            budget: memory_budget(opts),
         }
+    }
+
+    /// Fails when `tris` triangles and `texture_bytes` of textures would exceed the budget.
+    pub fn check_memory(&self, tris: usize, texture_bytes: usize) -> Result<()> {
+        let need = tris.saturating_mul(EST_BYTES_PER_TRIANGLE).saturating_add(texture_bytes);
+        if need > self.budget {
+            return Err(Error::ResourceLimit(format!(
+                "the map needs about {:.2} GB ({tris} triangles, {:.2} GB of textures), over the memory budget of {:.2} GB (LoadOptions::max_memory_bytes)",
+                need as f64 / 1e9,
+                texture_bytes as f64 / 1e9,
+                self.budget as f64 / 1e9
+            )));
+        }
+        Ok(())
     }
 
     /// Appends a vertex given in file coordinates; `where_` names the place for errors.
@@ -239,13 +286,14 @@ impl<'a> Builder<'a> {
 
     /// Caps the triangle count; `extra` more triangles are about to be added.
     pub fn check_triangles(&self, extra: usize) -> Result<()> {
-        if self.mesh.triangles.len().saturating_add(extra) > self.opts.max_triangles {
+        let n = self.mesh.triangles.len().saturating_add(extra);
+        if n > self.opts.max_triangles {
             return Err(Error::ResourceLimit(format!(
                 "more than max_triangles = {} triangles",
                 self.opts.max_triangles
             )));
         }
-        Ok(())
+        self.check_memory(n, 0)
     }
 
     /// Appends a triangle (global vertex / texcoord indices, already range-checked).
@@ -256,11 +304,16 @@ impl<'a> Builder<'a> {
         uv: Option<[u32; 3]>,
         material: u16,
     ) -> Result<()> {
-        if self.mesh.triangles.len() >= self.opts.max_triangles {
+        let n = self.mesh.triangles.len();
+        if n >= self.opts.max_triangles {
             return Err(Error::ResourceLimit(format!(
                 "more than max_triangles = {} triangles",
                 self.opts.max_triangles
             )));
+        }
+        // Streaming formats (OBJ) learn their size as they go: check the budget now and then.
+        if n % 65536 == 65535 {
+            self.check_memory(n + 1, 0)?;
         }
         match uv {
             Some(t) => {
@@ -435,6 +488,7 @@ impl<'a> Builder<'a> {
             }
             dims.push(d);
         }
+        self.check_memory(self.mesh.triangles.len(), total)?;
         let decoded = decode_parallel(&paths);
         // Undecodable textures fall back like missing ones; indices are remapped.
         let mut remap = vec![None; paths.len()];

@@ -113,3 +113,40 @@ def test_map_render_and_height_on_fountain():
     with pytest.raises(rl.Error) as e:
         m.surface_height(c[0] + 1e6, c[1])
     assert e.value.status_name == "RL_ERR_OUTSIDE_MAP"
+
+
+def test_localizer_localizes_a_cv2_bgr_image_of_the_fountain():
+    models = os.environ.get("RENDERLOC_MODELS", str(ROOT / "build" / "models"))
+    fountain = SHARED / "data" / "fountain"
+    m = rl.Map(fountain / "mesh.ply")
+    cam = rl.Camera.from_colmap("PINHOLE 640 480 525 525 320 240")
+
+    def pose_of(path, name):
+        for line in path.read_text().splitlines():
+            v = line.split()
+            if v and v[0] == name:
+                return rl.Pose([float(x) for x in v[1:5]], [float(x) for x in v[5:8]])
+        raise KeyError(name)
+
+    name = "q0000.jpg" if "q0000.jpg" in (fountain / "priors.txt").read_text() else "q0000"
+    prior, gt = pose_of(fountain / "priors.txt", name), pose_of(fountain / "gt_poses.txt", name)
+    # The fountain's settings (configs/fountain.cfg): the prior's height is good, noise 0.3 m / 20°.
+    cfg = rl.LocalizerConfig(rl.LocalizerConfig.PHONE, models_dir=models, height_from_map=0, num_seeds=15, seed_radius_m=0.3,
+                             seed_yaw_range_deg=20.0, max_center_jump_m=1.0)
+    loc = rl.Localizer(m, cfg)
+    bgr = cv2.imread(str(fountain / "queries" / "q0000.jpg"))
+    assert bgr is not None and bgr.shape == (480, 640, 3)
+    r = loc.localize(bgr, cam, prior)
+    assert r["localized"], r["outcome"]
+    err_m = np.linalg.norm(r["pose"].center - gt.center)
+    R = r["pose"].R @ gt.R.T
+    err_deg = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    assert err_m < 0.05 and err_deg < 2.0, (err_m, err_deg)
+    assert r["inliers"] >= 30 and 0 < r["confidence"] <= 1
+    # A grey image of the same size is a valid call that does not localize.
+    r = loc.localize(np.full((480, 640), 128, np.uint8), cam, prior)
+    assert not r["localized"] and r["pose"] is None
+    # A wrong-size image is an error with its status.
+    with pytest.raises(rl.Error) as e:
+        loc.localize(bgr[:100], cam, prior)
+    assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT"

@@ -63,7 +63,7 @@ class _LocalizerConfig(C.Structure):
                 ("coarse_scale", C.c_double), ("fine_scale", C.c_double), ("coarse_matcher", C.c_int32),
                 ("fine_matcher", C.c_int32), ("max_keypoints", C.c_uint32), ("pnp_threshold_px", C.c_double),
                 ("min_inliers", C.c_uint32), ("min_inlier_ratio", C.c_double), ("max_center_jump_m", C.c_double),
-                ("threads", C.c_uint32), ("rng_seed", C.c_uint64)]
+                ("threads", C.c_uint32), ("rng_seed", C.c_uint64), ("max_image_pixels", C.c_uint64)]
 
 
 class _Result(C.Structure):
