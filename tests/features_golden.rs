@@ -1,13 +1,20 @@
 //! Our tract XFeat pipeline against the original PyTorch XFeat (golden outputs in
 //! ../shared/models/reference, see its README): the same keypoints (≥ 98 % within 0.5 px),
 //! descriptors to 1e-3, MNN and LighterGlue match counts within 2 %.
+//!
+//! The golden run decoded its JPEGs with libjpeg-turbo (PIL). Our `load_rgb` (the `image` crate's
+//! zune-jpeg) gives pixels up to 4/255 off on ~23 % of the fountain pixels, which alone moves ~5 %
+//! of the keypoints; so the asserted comparison feeds the pipeline the reference decoder's pixels
+//! (OpenCV's `imread`, the same libjpeg-turbo output, checked equal to PIL's), and the figures with
+//! our own decoder are printed beside them. For the PNGs both decoders must agree exactly.
 #![cfg(feature = "learned")]
 
 mod common;
 
 use renderloc::features::image::load_rgb;
 use renderloc::features::{
-    Extractor, Features, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions,
+    Extractor, Features, ImageView, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, PixelFormat, XFeat,
+    XFeatOptions,
 };
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -36,6 +43,18 @@ fn load_npz(path: &Path, dir: &Path) -> HashMap<String, Vec<f32>> {
     }
     m
 }
+
+/// Decodes each image with OpenCV (libjpeg-turbo, as the golden run's PIL) to raw RGB8
+/// `<dir>/<i>.rgb`, printing `w h` lines.
+const DECODE: &str = r#"
+import sys, cv2
+out = sys.argv[1]
+for i, p in enumerate(sys.argv[2:]):
+    im = cv2.imread(p, cv2.IMREAD_COLOR)
+    assert im is not None, p
+    open(f"{out}/{i}.rgb", "wb").write(im[:, :, ::-1].tobytes())
+    print(im.shape[1], im.shape[0])
+"#;
 
 fn models() -> PathBuf {
     common::shared().join("models")
@@ -74,10 +93,27 @@ fn compare(ours: &Features, g: &Golden) -> (f64, f32, Vec<Option<usize>>) {
     (within as f64 / g.kp.len() as f64, maxd, map)
 }
 
+/// Share of the golden index pairs that our matches reproduce (through the keypoint maps).
+fn same_pairs(golden: &[f32], ours: &[(u32, u32)], map0: &[Option<usize>], map1: &[Option<usize>]) -> f64 {
+    let set: std::collections::HashSet<(u32, u32)> = ours.iter().copied().collect();
+    let pairs: Vec<(usize, usize)> = golden.chunks_exact(2).map(|c| (c[0] as usize, c[1] as usize)).collect();
+    let hit = pairs
+        .iter()
+        .filter(|(a, b)| match (map0[*a], map1[*b]) {
+            (Some(x), Some(y)) => set.contains(&(x as u32, y as u32)),
+            _ => false,
+        })
+        .count();
+    hit as f64 / pairs.len().max(1) as f64
+}
+
 #[test]
-#[ignore = "known gap: 94.5 % of the golden keypoints within 0.5 px (goal 98 %), descriptors 7.4e-3 (goal 1e-3); see the README"]
 fn features_golden_xfeat_matches_pytorch() {
     let refdir = models().join("reference");
+    if !refdir.is_dir() {
+        println!("SKIPPED: {} absent (the shared models and golden outputs are not checked out)", refdir.display());
+        return;
+    }
     let scratch = common::scratch("features_golden");
     let data = common::shared().join("data");
     let images: [(&str, PathBuf); 6] = [
@@ -88,29 +124,54 @@ fn features_golden_xfeat_matches_pytorch() {
         ("graf1", data.join("opencv_graf/graf1.png")),
         ("graf3", data.join("opencv_graf/graf3.png")),
     ];
+    let mut args = vec![scratch.to_str().unwrap()];
+    args.extend(images.iter().map(|(_, p)| p.to_str().unwrap()));
+    let sizes: Vec<(u32, u32)> = common::run_python(DECODE, &args)
+        .lines()
+        .map(|l| {
+            let v: Vec<u32> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            (v[0], v[1])
+        })
+        .collect();
+    assert_eq!(sizes.len(), images.len());
     let mut xf = XFeat::new(&models().join("xfeat_backbone_dyn.onnx"), XFeatOptions::default()).unwrap();
     let mut lg = LighterGlue::new(&models().join("xfeat_lighterglue_dyn.onnx"), LighterGlueOptions::default()).unwrap();
-    let mut feats: HashMap<&str, Features> = HashMap::new();
-    for (tag, path) in &images {
+    // per image: (features from the reference pixels, from our decoder, golden → ours index maps)
+    let mut feats: HashMap<&str, [Features; 2]> = HashMap::new();
+    let mut maps: HashMap<&str, [Vec<Option<usize>>; 2]> = HashMap::new();
+    for (i, (tag, path)) in images.iter().enumerate() {
         let g = load_npz(&refdir.join(format!("{tag}.npz")), &scratch.join(tag));
         let golden = Golden {
             // OpenCV convention in the file: +0.5 for COLMAP
             kp: g["keypoints"].chunks_exact(2).map(|c| [c[0] + 0.5, c[1] + 0.5]).collect(),
             desc: g["descriptors"].clone(),
         };
-        let img = load_rgb(path).unwrap();
-        let f = xf.extract(&img.view().unwrap()).unwrap();
-        let (share, maxd, _) = compare(&f, &golden);
+        let reference = std::fs::read(scratch.join(format!("{i}.rgb"))).unwrap();
+        let (w, h) = sizes[i];
+        let ours = load_rgb(path).unwrap();
+        assert_eq!((ours.width, ours.height), (w, h), "{tag}: image size");
+        let differ = ours.data.iter().zip(&reference).filter(|(a, b)| a != b).count();
+        if path.extension().is_some_and(|e| e == "png") {
+            assert_eq!(differ, 0, "{tag}: PNG decoded differently from OpenCV");
+        }
+        let fr = xf.extract(&ImageView::packed(&reference, w, h, PixelFormat::Rgb8).unwrap()).unwrap();
+        let fo = xf.extract(&ours.view().unwrap()).unwrap();
+        let (share, maxd, map_r) = compare(&fr, &golden);
+        let (share_o, maxd_o, map_o) = compare(&fo, &golden);
         println!(
-            "{tag}: ours {} golden {} within 0.5 px {:.4} max |Δdesc| {maxd:.2e}",
-            f.len(),
+            "{tag}: ours {} golden {}: within 0.5 px {:.4}, max |Δdesc| {maxd:.2e} | with our decoder \
+             ({:.1} % of the bytes differ): {:.4}, {maxd_o:.2e}",
+            fr.len(),
             golden.kp.len(),
-            share
+            share,
+            100.0 * differ as f64 / reference.len() as f64,
+            share_o
         );
         assert!(share >= 0.98, "{tag}: only {share} of the golden keypoints reproduced");
         assert!(maxd <= 1e-3, "{tag}: descriptors differ by {maxd}");
-        assert!((f.len() as f64 - golden.kp.len() as f64).abs() <= 0.02 * golden.kp.len() as f64);
-        feats.insert(*tag, f);
+        assert!((fr.len() as f64 - golden.kp.len() as f64).abs() <= 0.02 * golden.kp.len() as f64);
+        feats.insert(*tag, [fr, fo]);
+        maps.insert(*tag, [map_r, map_o]);
     }
     let counts = [
         ("fountain_q0000", "fountain_m0000", 464usize, 317usize),
@@ -121,12 +182,33 @@ fn features_golden_xfeat_matches_pytorch() {
         let g = load_npz(&refdir.join(format!("{a}__{b}.npz")), &scratch.join(format!("{a}__{b}")));
         assert_eq!(g["mnn"].len() / 2, mnn_ref, "README counts");
         assert_eq!(g["lighterglue"].len() / 2, lg_ref, "README counts");
-        let mnn = MutualNearest::default().match_pair(&feats[a], &feats[b]).unwrap();
-        let lgm = lg.match_pair(&feats[a], &feats[b]).unwrap();
-        println!("{a}/{b}: MNN {} (golden {mnn_ref}), LighterGlue {} (golden {lg_ref})", mnn.len(), lgm.len());
-        for (got, want) in [(mnn.len(), mnn_ref), (lgm.len(), lg_ref)] {
-            assert!((got as f64 - want as f64).abs() <= 0.02 * want as f64, "{a}/{b}: {got} matches, golden {want}");
+        let mut line = vec![];
+        for k in 0..2 {
+            let (fa, fb) = (&feats[a][k], &feats[b][k]);
+            let (ma, mb) = (&maps[a][k], &maps[b][k]);
+            let mnn = MutualNearest::default().match_pair(fa, fb).unwrap();
+            let lgm = lg.match_pair(fa, fb).unwrap();
+            let pairs = |m: &[renderloc::features::Match]| m.iter().map(|m| (m.i0, m.i1)).collect::<Vec<_>>();
+            line.push(format!(
+                "MNN {} ({:.1} % of golden pairs), LighterGlue {} ({:.1} %)",
+                mnn.len(),
+                100.0 * same_pairs(&g["mnn"], &pairs(&mnn), ma, mb),
+                lgm.len(),
+                100.0 * same_pairs(&g["lighterglue"], &pairs(&lgm), ma, mb)
+            ));
+            if k == 0 {
+                for (got, want) in [(mnn.len(), mnn_ref), (lgm.len(), lg_ref)] {
+                    assert!(
+                        (got as f64 - want as f64).abs() <= 0.02 * want as f64,
+                        "{a}/{b}: {got} matches, golden {want}"
+                    );
+                }
+                assert!(lgm.iter().all(|m| m.score > 0.1 && m.score <= 1.0));
+            }
         }
-        assert!(lgm.iter().all(|m| m.score > 0.1 && m.score <= 1.0));
+        println!(
+            "{a}/{b} (golden MNN {mnn_ref}, LighterGlue {lg_ref}): {} | with our decoder: {}",
+            line[0], line[1]
+        );
     }
 }

@@ -9,9 +9,18 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// `../shared` beside the checkout (CI lays it there). Override with `RENDERLOC_SHARED`.
+/// `../shared` beside the checkout (CI lays it there); for a git worktree nested deeper, the first
+/// `shared` beside an ancestor directory. Override with `RENDERLOC_SHARED`.
 pub fn shared() -> PathBuf {
-    std::env::var_os("RENDERLOC_SHARED").map(PathBuf::from).unwrap_or_else(|| root().join("../shared"))
+    if let Some(p) = std::env::var_os("RENDERLOC_SHARED") {
+        return PathBuf::from(p);
+    }
+    let root = root();
+    root.ancestors()
+        .skip(1)
+        .map(|a| a.join("shared"))
+        .find(|p| p.is_dir())
+        .unwrap_or_else(|| root.join("../shared"))
 }
 
 /// The reference Python (numpy, opencv-python-headless, poselib, pyproj, onnx, onnxruntime, and
