@@ -5,7 +5,9 @@
 //!   true correspondence): matches, share consistent with the ground truth, time.
 //! - Speed at 640×480: the XFeat backbone and LighterGlue at 512 keypoints in tract and in
 //!   onnxruntime (a child venv Python, the same ONNX files and inputs, the same thread count),
-//!   with ratios; tract is timed before and after onnxruntime and all its samples pooled.
+//!   with ratios of the medians and of the fastest runs (less sensitive to other load on a shared
+//!   machine); tract is timed before and after onnxruntime and all its samples pooled. Output
+//!   parity: heatmap, LighterGlue log-scores, probabilities and the matches both give.
 //! - Peak memory of the matching stage (load both models, extract two 640×480 images, match)
 //!   as VmHWM of a child process that does only that.
 
@@ -110,17 +112,26 @@ def timed(s, feed):
     t = []
     for _ in range(reps):
         t0 = time.perf_counter(); out = s.run(None, feed); t.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(t)), out
+    return (float(np.median(t)), float(np.min(t))), out
 s = sess(bb)
 ms, out = timed(s, {"image": f("image", (1, 1, h, w))})
 names = [o.name for o in s.get_outputs()]
 heat = out[names.index("heatmap")]
-print("ort_backbone_ms", ms)
+print("ort_backbone_ms", *ms)
 print("backbone_heatmap_maxdiff", float(np.abs(heat - f("tract_heatmap", heat.shape)).max()))
 s = sess(lg)
 ms, out = timed(s, {"kpts0": f("kpts0", (1, m, 2)), "kpts1": f("kpts1", (1, n, 2)), "desc0": f("desc0", (1, m, 64)), "desc1": f("desc1", (1, n, 64))})
-print("ort_lighterglue_ms", ms)
-print("lighterglue_scores_maxdiff", float(np.abs(out[0] - f("tract_scores", out[0].shape)).max()))
+print("ort_lighterglue_ms", *ms)
+ts = f("tract_scores", out[0].shape)
+print("lighterglue_scores_maxdiff", float(np.abs(out[0] - ts).max()))
+# log-scores of hopeless pairs (≈ −20) carry large absolute rounding; probabilities and matches are what count
+print("lighterglue_prob_maxdiff", float(np.abs(np.exp(out[0]) - np.exp(ts)).max()))
+def matches(s):
+    s = s[0, :-1, :-1]; i = s.argmax(1); j = s.argmax(0); r = np.arange(len(i))
+    ok = (j[i] == r) & (np.exp(s[r, i]) > 0.1)
+    return set(zip(r[ok].tolist(), i[ok].tolist()))
+a, b = matches(out[0]), matches(ts)
+print("lighterglue_matches", len(a), len(b), len(a & b))
 "#;
 
 #[cfg(feature = "learned")]
@@ -422,18 +433,21 @@ mod learned {
             match r {
                 Ok(o) if o.status.success() => {
                     let text = String::from_utf8_lossy(&o.stdout).to_string();
-                    let get = |k: &str| -> f64 {
+                    let nth = |k: &str, i: usize| -> f64 {
                         text.lines()
                             .find(|l| l.starts_with(k))
-                            .and_then(|l| l.split_whitespace().nth(1))
+                            .and_then(|l| l.split_whitespace().nth(i))
                             .and_then(|v| v.parse().ok())
                             .unwrap_or(f64::NAN)
                     };
+                    let get = |k: &str| nth(k, 1);
                     Some((
-                        get("ort_backbone_ms"),
-                        get("ort_lighterglue_ms"),
+                        [get("ort_backbone_ms"), nth("ort_backbone_ms", 2)],
+                        [get("ort_lighterglue_ms"), nth("ort_lighterglue_ms", 2)],
                         get("backbone_heatmap_maxdiff"),
                         get("lighterglue_scores_maxdiff"),
+                        get("lighterglue_prob_maxdiff"),
+                        [nth("lighterglue_matches", 1), nth("lighterglue_matches", 2), nth("lighterglue_matches", 3)],
                     ))
                 }
                 Ok(o) => {
@@ -451,20 +465,33 @@ mod learned {
         };
         // tract again after onnxruntime, samples pooled (load drifts on a shared machine)
         timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
+        let fastest = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        let (bmin, lmin) = (fastest(&tb), fastest(&tl));
         let (mb, ml, mp) = (median(&mut tb), median(&mut tl), median(&mut post));
         println!(
-            "  tract backbone {mb:.1} ms, sparse post-processing {mp:.1} ms; LighterGlue {}×{} keypoints {ml:.1} ms",
+            "  tract backbone {mb:.1} ms (fastest {bmin:.1}), sparse post-processing {mp:.1} ms; LighterGlue {}×{} \
+             keypoints {ml:.1} ms (fastest {lmin:.1})",
             f0.len(),
             f1.len()
         );
-        if let Some((ob, ol, db, dl)) = ort {
-            println!("  onnxruntime backbone {ob:.1} ms; LighterGlue {ol:.1} ms");
+        if let Some((ob, ol, db, dl, dp, nm)) = ort {
             println!(
-                "  ratio tract/onnxruntime: backbone {:.2}× (goal ≤ 1.5×), LighterGlue@512 {:.2}× (goal ≤ 1.5×)",
-                mb / ob,
-                ml / ol
+                "  onnxruntime backbone {:.1} ms (fastest {:.1}); LighterGlue {:.1} ms (fastest {:.1})",
+                ob[0], ob[1], ol[0], ol[1]
             );
-            println!("  tract vs onnxruntime outputs: heatmap max |Δ| {db:.2e}, LighterGlue scores max |Δ| {dl:.2e}");
+            println!(
+                "  ratio tract/onnxruntime (median; fastest, the less load-sensitive one): backbone {:.2}×; {:.2}× \
+                 (goal ≤ 1.5×), LighterGlue@512 {:.2}×; {:.2}× (goal ≤ 1.5×)",
+                mb / ob[0],
+                bmin / ob[1],
+                ml / ol[0],
+                lmin / ol[1]
+            );
+            println!(
+                "  tract vs onnxruntime outputs: heatmap max |Δ| {db:.2e}; LighterGlue log-scores max |Δ| {dl:.2e}, \
+                 probabilities max |Δ| {dp:.2e}, matches {} (onnxruntime) / {} (tract), {} shared",
+                nm[0], nm[1], nm[2]
+            );
         }
         Ok(())
     }
