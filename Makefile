@@ -20,7 +20,7 @@ export RENDERLOC_PYTHON := $(PY)
 export RENDERLOC_MODELS := $(MODELS)
 export RENDERLOC_LIB := $(TARGET)/release/librenderloc.so
 
-.PHONY: setup apt venv models build demo test test-rust test-python test-c header install examples clean
+.PHONY: setup apt venv models build demo test test-rust test-python test-c test-fuzz fuzz header install examples clean
 
 setup: apt venv models
 
@@ -59,7 +59,7 @@ demo: setup build
 	$(BIN) eval --results $(BUILD)/demo_results.txt --gt $(DEMO)/gt_poses.txt
 	echo "overlay pictures: $(BUILD)/demo_viz"
 
-test: setup build test-rust test-python test-c
+test: setup build test-rust test-python test-c test-fuzz
 	echo "all tests passed"
 
 test-rust:
@@ -102,6 +102,10 @@ examples:
 	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/localize.c -o $(EX)/localize $(PCLIBS)
 	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/bad_input.c -o $(EX)/bad_input $(PCLIBS) -lm
 	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/bad_input.c -o $(EX)/bad_input_asan $(PCLIBS) -lm
+	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/geometry.c -o $(EX)/geometry $(PCLIBS) -lm
+	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/geometry.c -o $(EX)/geometry_asan $(PCLIBS) -lm
+	gcc -std=c11 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/threads.c -o $(EX)/threads $(PCLIBS) -lpthread
+	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/localize.c -o $(EX)/localize_asan $(PCLIBS)
 	g++ -std=c++17 -Wall -Wextra -Werror -O1 $(PCFLAGS) examples_c/pnp.cpp -o $(EX)/pnp_cpp $(PCLIBS)
 	g++ -std=c++17 -Wall -Wextra -O1 $(PCFLAGS) $$(pkg-config --cflags opencv4) examples_c/localize_opencv.cpp -o $(EX)/localize_opencv $(PCLIBS) $$(pkg-config --libs opencv4)
 	gcc -std=c11 $(SAN) -g $(PCFLAGS) examples_c/pnp.c -o $(EX)/pnp_asan $(PCLIBS) -lm
@@ -130,7 +134,43 @@ test-c: examples
 	$(VG) $(EX)/pnp
 	$(VG) $(EX)/pnp_cpp
 	$(VG) $(EX)/render $(FOUNTAIN)/mesh.ply "PINHOLE 80 60 65.6 65.6 40 30" "$(POSE0)" $(EX)/vg
+	$(EX)/geometry $(EX)
+	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/geometry_asan $(EX)
+	$(VG) $(EX)/geometry $(EX)
+	# One map, N threads with their own localizers: bit-identical to the single-threaded run.
+	for n in 2 4 8; do $(EX)/threads $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" $$n; done
+	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(EX)/localize_asan $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" object
+	# valgrind on the whole localization (light configuration: valgrind runs ~50x slower); the
+	# suppressions name reports inside tract's model optimisation (see the file).
+	$(VG) --suppressions=examples_c/valgrind-tract.supp $(EX)/localize $(FOUNTAIN)/mesh.ply $(FOUNTAIN)/queries/q0000.jpg "PINHOLE 640 480 525 525 320 240" "$(PRIOR0)" object light
 	echo "C/C++ examples passed (plain, ASan+UBSan, valgrind)"
 
+# libFuzzer targets (cargo-fuzz) over every parser and the C entry points taking buffers, each for
+# FUZZ_SECONDS from a copy of the committed seed corpus (fuzz/corpus), two at a time on 2 cores.
+# A crash fails the run and leaves its input in fuzz/artifacts/<target>/ (make it a regression:
+# fuzz/regressions/README.md). The fuzz build is renderloc without tract, on the stable toolchain
+# (RUSTC_BOOTSTRAP=1 for libFuzzer's -Z flags).
+FUZZ_SECONDS ?= 45
+FUZZ_TARGETS := obj ply metadata_xml poses intrinsics cameramodel manifest_config c_api
+FUZZ_ENV := RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=$(ROOT)/fuzz/target
+test-fuzz fuzz:
+	command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --version 0.13.2
+	$(FUZZ_ENV) cargo fuzz build -O --debug-assertions
+	rm -rf $(BUILD)/fuzz && mkdir -p $(BUILD)/fuzz
+	run() { t=$$1; mkdir -p $(BUILD)/fuzz/$$t fuzz/artifacts/$$t
+	  $(FUZZ_ENV) cargo fuzz run -O --debug-assertions $$t $(BUILD)/fuzz/$$t fuzz/corpus/$$t -- \
+	    -max_total_time=$(FUZZ_SECONDS) -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 \
+	    -artifact_prefix=fuzz/artifacts/$$t/ > $(BUILD)/fuzz/$$t.log 2>&1 \
+	    && echo "fuzz $$t: $$(grep -o 'stat::number_of_executed_units: *[0-9]*' $(BUILD)/fuzz/$$t.log | grep -o '[0-9]*$$') runs, no crash" \
+	    || { echo "fuzz $$t: CRASH"; tail -40 $(BUILD)/fuzz/$$t.log; return 1; }; }
+	set -- $(FUZZ_TARGETS); fail=0
+	while [ $$# -gt 0 ]; do
+	  run $$1 & a=$$!; b=
+	  if [ $$# -gt 1 ]; then run $$2 & b=$$!; fi
+	  wait $$a || fail=1; if [ -n "$$b" ]; then wait $$b || fail=1; fi
+	  shift; [ $$# -gt 0 ] && shift
+	done
+	[ $$fail = 0 ] && echo "fuzzing: $(words $(FUZZ_TARGETS)) targets × $(FUZZ_SECONDS) s, no crash"
+
 clean:
-	rm -rf $(BUILD) target
+	rm -rf $(BUILD) target fuzz/target

@@ -34,6 +34,17 @@ fn rss_bytes() -> Result<u64> {
         .ok_or_else(|| Error::invalid("VmRSS not found in /proc/self/status"))
 }
 
+/// CPU time of the whole process (all threads), milliseconds: unlike wall time it does not
+/// grow when other processes load the machine, so drift in it means drift in our work.
+fn cpu_ms() -> f64 {
+    // SAFETY: getrusage writes one rusage struct.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: valid pointer.
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 * 1e3 + t.tv_usec as f64 / 1e3;
+    tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
 fn open_fds() -> Result<usize> {
     Ok(std::fs::read_dir("/proc/self/fd").map_err(|e| Error::io("/proc/self/fd", e))?.count())
 }
@@ -118,6 +129,7 @@ pub fn run(a: Args) -> Result<()> {
 
     let (mut rss_warm, mut fds_warm) = (0u64, 0usize);
     let mut times = Vec::with_capacity(a.iterations);
+    let mut cpu = Vec::with_capacity(a.iterations);
     let (mut localized, mut rejected) = (0usize, 0usize);
     let t_all = Instant::now();
     let outcome: Result<()> = (|| {
@@ -153,9 +165,11 @@ pub fn run(a: Args) -> Result<()> {
                 unsafe { rl_localizer_free(extra) };
             }
             let t = Instant::now();
+            let c0 = cpu_ms();
             // SAFETY: all pointers valid for the call.
             check("localize", unsafe { rl_localize(loc, map, &img, cam, prior, &mut res) })?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
+            cpu.push(cpu_ms() - c0);
             localized += (res.outcome == RL_LOCALIZED) as usize;
             if (i + 1) % 100 == 0 {
                 eprintln!("  {} localizations, RSS {:.1} MB", i + 1, rss_bytes()? as f64 / 1e6);
@@ -179,11 +193,14 @@ pub fn run(a: Args) -> Result<()> {
     let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len().max(1) as f64;
     let early = mean(&times[a.warmup.min(n)..(a.warmup + tenth).min(n)]);
     let late = mean(&times[n.saturating_sub(tenth)..]);
+    let cpu_early = mean(&cpu[a.warmup.min(n)..(a.warmup + tenth).min(n)]);
+    let cpu_late = mean(&cpu[n.saturating_sub(tenth)..]);
     let growth_mb = (rss_end as f64 - rss_warm as f64) / 1e6;
     println!("soak: {n} localizations ({localized} localized) + {rejected} bad inputs rejected, {:.0} s", t_all.elapsed().as_secs_f64());
     println!("RSS after {} warm-up: {:.1} MB; at the end: {:.1} MB; growth {:+.2} MB (goal ≤ 5 MB: {})", a.warmup, rss_warm as f64 / 1e6, rss_end as f64 / 1e6, growth_mb, if growth_mb <= 5.0 { "met" } else { "NOT met" });
     println!("open fds: start {fds_start}, after warm-up {fds_warm}, end {fds_end}, after freeing the map {fds_freed} (leaked: {})", fds_freed as i64 - fds_start as i64);
-    println!("latency: {early:.0} ms after warm-up, {late:.0} ms in the last tenth (ratio {:.2})", late / early);
+    println!("wall time per localization: {early:.0} ms after warm-up, {late:.0} ms in the last tenth (ratio {:.2}; depends on machine load)", late / early);
+    println!("CPU time per localization: {cpu_early:.0} ms after warm-up, {cpu_late:.0} ms in the last tenth (ratio {:.2})", cpu_late / cpu_early);
     println!("map unchanged after the run: {}", if after? == before { "yes (bit-identical render)" } else { "NO" });
     Ok(())
 }
