@@ -160,7 +160,7 @@ test-fuzz fuzz:
 	run() { t=$$1; mkdir -p $(BUILD)/fuzz/$$t fuzz/artifacts/$$t
 	  $(FUZZ_ENV) cargo fuzz run -O --debug-assertions $$t $(BUILD)/fuzz/$$t fuzz/corpus/$$t -- \
 	    -max_total_time=$(FUZZ_SECONDS) -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 \
-	    -artifact_prefix=fuzz/artifacts/$$t/ > $(BUILD)/fuzz/$$t.log 2>&1 \
+	    > $(BUILD)/fuzz/$$t.log 2>&1 \
 	    && echo "fuzz $$t: $$(grep -o 'stat::number_of_executed_units: *[0-9]*' $(BUILD)/fuzz/$$t.log | grep -o '[0-9]*$$') runs, no crash" \
 	    || { echo "fuzz $$t: CRASH"; tail -40 $(BUILD)/fuzz/$$t.log; return 1; }; }
 	set -- $(FUZZ_TARGETS); fail=0

@@ -447,6 +447,9 @@ impl Scene {
 
     /// Closest hit of one ray (origin and direction relative to the mesh origin, f32).
     pub fn intersect1(&self, org: [f32; 3], dir: [f32; 3], tnear: f32, tfar: f32) -> Option<RayHit> {
+        if !ray_ok(&org, &dir, tnear, tfar) {
+            return None;
+        }
         let mut rh = ffi::RTCRayHit::default();
         rh.ray = ffi::RTCRay {
             org_x: org[0],
@@ -499,6 +502,16 @@ impl Scene {
             ffi::rtcIntersect16(p.valid.0.as_ptr(), self.raw, &mut ctx, &mut p.rh as *mut _ as *mut c_void)
         };
     }
+}
+
+/// Embree's own ray validity (`RayK::valid`): origin and direction components within ±FLT_LARGE
+/// (1.844e18), `tnear` and `tfar` not NaN. Debian's Embree is built with assertions and aborts
+/// the process on any other ray (found by fuzzing `rl_map_render` with a far-away pose), so such
+/// rays are never handed to it: they are misses.
+#[inline(always)]
+fn ray_ok(org: &[f32; 3], dir: &[f32; 3], tnear: f32, tfar: f32) -> bool {
+    const FLT_LARGE: f32 = 1.844e18;
+    org.iter().chain(dir.iter()).all(|v| v.abs() <= FLT_LARGE) && !tnear.is_nan() && !tfar.is_nan()
 }
 
 fn context(coherent: bool) -> ffi::RTCIntersectContext {
@@ -603,6 +616,10 @@ macro_rules! packet {
             /// Sets lane `i` to a valid ray.
             #[inline(always)]
             pub fn set_ray(&mut self, i: usize, org: [f32; 3], dir: [f32; 3], tnear: f32, tfar: f32) {
+                if !ray_ok(&org, &dir, tnear, tfar) {
+                    self.set_invalid(i);
+                    return;
+                }
                 self.valid.0[i] = -1;
                 self.rh.org_x[i] = org[0];
                 self.rh.org_y[i] = org[1];
@@ -777,6 +794,28 @@ mod tests {
             assert!((p8.rh.tfar[i] - 2.0).abs() < 1e-6);
             assert_eq!(p8.rh.prim_id[i], 0);
         }
+    }
+
+    #[test]
+    fn rays_embree_would_reject_are_misses_not_aborts() {
+        let dev = Device::new().unwrap();
+        let scene = Scene::new(&dev, quad(), &SceneOptions::default()).unwrap();
+        for (org, dir) in [
+            ([1e30f32, 0.5, 0.0], [0.0f32, 0.0, 1.0]),
+            ([f32::INFINITY, 0.5, 0.0], [0.0, 0.0, 1.0]),
+            ([0.5, 0.5, 0.0], [f32::NAN, 0.0, 1.0]),
+            ([0.5, 0.5, 0.0], [0.0, 0.0, 1e19]),
+        ] {
+            assert!(scene.intersect1(org, dir, 0.0, f32::INFINITY).is_none());
+            let mut p = Packet16::default();
+            for i in 0..16 {
+                p.set_ray(i, [0.5, 0.5, -1.0], [0.0, 0.0, 1.0], 0.0, f32::INFINITY);
+            }
+            p.set_ray(3, org, dir, 0.0, f32::INFINITY);
+            scene.intersect16(&mut p, true);
+            assert!(!p.hit(3) && p.hit(2), "{org:?} {dir:?}");
+        }
+        assert!(scene.intersect1([0.5, 0.5, -1.0], [0.0, 0.0, 1.0], f32::NAN, f32::INFINITY).is_none());
     }
 
     #[test]

@@ -154,6 +154,14 @@ fn as_f32(what: &str, v: &TValue) -> Result<Vec<f32>> {
 }
 
 impl Extractor for OnnxExtractor {
+    fn set_max_keypoints(&mut self, k: usize) -> Result<()> {
+        if k == 0 {
+            return Err(Error::invalid("max_keypoints must be > 0"));
+        }
+        self.max_keypoints = k;
+        Ok(())
+    }
+
     fn extract(&mut self, image: &ImageView) -> Result<Features> {
         let prep = match self.fixed {
             Some((h, w)) => prepare_exact(image, self.planes, w, h)?,

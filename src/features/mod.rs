@@ -193,6 +193,13 @@ pub struct Match {
 pub trait Extractor: Send {
     /// Features of `image`. A blank image gives empty [`Features`], not an error.
     fn extract(&mut self, image: &ImageView) -> Result<Features>;
+
+    /// Changes how many keypoints (best first) later extractions keep. Extractors that cannot
+    /// change it say so with `Error::Unsupported`.
+    fn set_max_keypoints(&mut self, k: usize) -> Result<()> {
+        let _ = k;
+        Err(Error::Unsupported("this extractor has a fixed keypoint count".into()))
+    }
 }
 
 /// Matches the features of two images.

@@ -388,6 +388,10 @@ pub(crate) fn sparse_from_backbone(
 }
 
 impl Extractor for XFeat {
+    fn set_max_keypoints(&mut self, k: usize) -> Result<()> {
+        XFeat::set_max_keypoints(self, k)
+    }
+
     fn extract(&mut self, image: &ImageView) -> Result<Features> {
         let t = Instant::now();
         let prep = prepare(image, Planes::Gray, self.opts.max_image_side, 32)?;

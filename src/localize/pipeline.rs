@@ -54,6 +54,14 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// Applies the config's keypoint count to the extractor (one with a fixed count keeps its own).
+fn keep_keypoints(e: &mut dyn Extractor, k: usize) -> Result<()> {
+    match e.set_max_keypoints(k) {
+        Ok(()) | Err(Error::Unsupported(_)) => Ok(()),
+        Err(err) => Err(err),
+    }
+}
+
 impl Localizer {
     /// A localizer from an extractor and, optionally, a learned matcher (needed when a stage's
     /// matcher is [`MatcherKind::LighterGlue`]).
@@ -63,6 +71,8 @@ impl Localizer {
         if needs_learned && learned.is_none() {
             return Err(Error::invalid("the configuration uses LighterGlue but no learned matcher was given"));
         }
+        let mut extractor = extractor;
+        keep_keypoints(extractor.as_mut(), config.max_keypoints)?;
         Ok(Localizer { config, extractor, mnn: MutualNearest::default(), learned })
     }
 
@@ -97,6 +107,9 @@ impl Localizer {
         let needs_learned = config.fine_matcher == MatcherKind::LighterGlue || config.coarse_matcher == MatcherKind::LighterGlue;
         if needs_learned && self.learned.is_none() {
             return Err(Error::invalid("the configuration uses LighterGlue but this localizer has no learned matcher"));
+        }
+        if config.max_keypoints != self.config.max_keypoints {
+            keep_keypoints(self.extractor.as_mut(), config.max_keypoints)?;
         }
         self.config = config;
         Ok(())

@@ -204,6 +204,7 @@ impl Map {
         req.validate()?;
         let table = self.ray_table(camera, req.scale)?;
         check_pose(pose)?;
+        self.check_centre(pose)?;
         raster::render(self, &table, pose, req)
     }
 
@@ -213,7 +214,23 @@ impl Map {
     pub fn trace_primary_rays(&self, camera: &Camera, pose: &Pose, scale: f64, threads: usize) -> Result<u64> {
         let table = self.ray_table(camera, scale)?;
         check_pose(pose)?;
+        self.check_centre(pose)?;
         Ok(raster::trace_only(self, &table, pose, threads))
+    }
+
+    /// A camera centre the f32 ray origins can hold: within 10⁹ m of the map origin (the Earth's
+    /// radius is 6.4·10⁶ m; a farther centre is a unit or CRS mistake).
+    fn check_centre(&self, pose: &Pose) -> Result<()> {
+        let c = pose.center() - self.mesh().origin;
+        if c.amax() > 1e9 {
+            return Err(Error::invalid(format!(
+                "camera centre ({:.3e}, {:.3e}, {:.3e}) is more than 1e9 m from the map origin (wrong CRS or units?)",
+                c.x + self.mesh().origin.x,
+                c.y + self.mesh().origin.y,
+                c.z + self.mesh().origin.z
+            )));
+        }
+        Ok(())
     }
 
     /// The cached ray table of `camera` scaled by `scale`.
