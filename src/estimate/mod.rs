@@ -5,7 +5,7 @@
 //! [`sampler`] (uniform, PROSAC, the seeded RNG), [`p3p_lambda_twist`], [`dlt`] (non-minimal PnP),
 //! [`up2p`] (upright 2-point pose), [`refine`] (robust LM with covariance),
 //! [`fundamental_7pt`], [`fundamental_8pt`], [`essential_5pt`], [`sampson`], and the entry points
-//! in [`absolute_pose`] and [`two_view`].
+//! in [`absolute_pose`], [`upright_pose`] (gravity known) and [`two_view`].
 
 pub mod absolute_pose;
 pub mod dlt;
@@ -19,6 +19,7 @@ pub mod sampler;
 pub mod sampson;
 pub mod two_view;
 pub mod up2p;
+pub mod upright_pose;
 
 pub use absolute_pose::{
     estimate_absolute_pose, estimate_absolute_pose_scored, AbsolutePoseOptions, AbsolutePoseResult,
@@ -26,6 +27,7 @@ pub use absolute_pose::{
 pub use ransac::{RansacOptions, RansacStats};
 pub use refine::{refine_pose, LossKind, RefineOptions, RefineResult};
 pub use two_view::{estimate_essential, estimate_fundamental, TwoViewResult};
+pub use upright_pose::{estimate_upright_pose, UprightPoseOptions};
 
 use crate::error::Result;
 use crate::pose::Pose;

@@ -240,6 +240,49 @@ pub(crate) fn refine_core(
     grad_tol: f64,
     step_tol: f64,
 ) -> RefineCore {
+    refine_core_axis(init, xs, xw, loss, max_iterations, grad_tol, step_tol, None)
+}
+
+/// Maps the 6-DoF normal equations `(H, g)` onto `(δθ, δt)` when the rotation may only turn
+/// about the camera-frame axis `u` (ω = δθ·u): `P = [[u, 0], [0, I₃]]`, `H₄ = PᵀHP`, `g₄ = Pᵀg`.
+/// Returned as 6×6 / 6-vectors with the rotation block collapsed into entry 0 (entries 1, 2
+/// unused) so the LM loop stays shared.
+fn reduce_to_axis(
+    h: &Matrix6<f64>,
+    g: &Vector6<f64>,
+    u: &Vector3<f64>,
+) -> (Matrix6<f64>, Vector6<f64>) {
+    let mut p = nalgebra::Matrix6::<f64>::zeros();
+    p[(0, 0)] = u.x;
+    p[(1, 0)] = u.y;
+    p[(2, 0)] = u.z;
+    for k in 3..6 {
+        p[(k, k)] = 1.0;
+    }
+    let mut h4 = p.transpose() * h * p;
+    let g4 = p.transpose() * g;
+    // Entries 1 and 2 are free directions of the reduced problem: pin them with a unit diagonal
+    // (their gradient is zero, so their step is zero).
+    h4[(1, 1)] = 1.0;
+    h4[(2, 2)] = 1.0;
+    (h4, g4)
+}
+
+/// [`refine_core`] with an optional rotation axis `yaw_axis` (unit, camera frame): when given,
+/// only the rotation about that axis and the translation are refined (4 DoF), which keeps a
+/// known gravity direction (the axis is world up in camera coordinates, `R·e_z`, which turning
+/// about it leaves fixed).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn refine_core_axis(
+    init: &PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    loss: &Loss,
+    max_iterations: usize,
+    grad_tol: f64,
+    step_tol: f64,
+    yaw_axis: Option<&Vector3<f64>>,
+) -> RefineCore {
     let mut pose = PoseRt {
         r: orthonormalise(&init.r),
         t: init.t,
@@ -251,6 +294,10 @@ pub(crate) fn refine_core(
     while it < max_iterations {
         it += 1;
         let (h, g, _, used) = normal_equations(&pose, xs, xw, loss);
+        let (h, g) = match yaw_axis {
+            Some(u) => reduce_to_axis(&h, &g, u),
+            None => (h, g),
+        };
         if used < 3 || g.amax() < grad_tol {
             break;
         }
@@ -266,7 +313,10 @@ pub(crate) fn refine_core(
                 continue;
             };
             let d = ch.solve(&(-g));
-            let w = Vector3::new(d[0], d[1], d[2]);
+            let w = match yaw_axis {
+                Some(u) => u * d[0],
+                None => Vector3::new(d[0], d[1], d[2]),
+            };
             let cand = PoseRt {
                 r: Rotation3::from_scaled_axis(w).into_inner() * pose.r,
                 t: pose.t + Vector3::new(d[3], d[4], d[5]),
