@@ -232,8 +232,8 @@ fn two_view_agrees_with_opencv() {
         let (e_ours, e_cv) = (ang(&r_ours, &r_true), ang(&r_cv, &r_true));
         eprintln!("E {count}: rot err ours {e_ours:.3}° cv {e_cv:.3}° (ours vs cv {:.3}°), t err ours {t_ang:.3}° cv {t_ang_cv:.3}°, inliers ours∩cv {:.3}", ang(&r_ours, &r_cv), agreement(&er.inliers, &me));
         // Close to the truth and to OpenCV's RANSAC + recoverPose. Known gap: on the 60 %-outlier
-        // set our LO stays in a wrong basin (8° translation direction vs OpenCV's 1.2°), hence
-        // the loose bounds on the last problem.
+        // set our LO stays in a wrong basin (5.8° translation direction vs OpenCV's 1.2°, 8°
+        // before the LO on the essential manifold), hence the loose bounds on the last problem.
         let (rb, tb) = if count < 2 { (0.5, 3.0) } else { (1.0, 10.0) };
         assert!(e_ours < rb && e_ours <= e_cv + rb, "E {count}: rotation");
         assert!(t_ang < tb, "E {count}: translation direction");

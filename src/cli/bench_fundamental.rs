@@ -39,6 +39,9 @@ pub struct Args {
     /// Skip the OpenCV reference.
     #[arg(long)]
     no_opencv: bool,
+    /// Also print one line per problem (recovered share, iterations, time).
+    #[arg(long)]
+    per_problem: bool,
 }
 
 struct Problem {
@@ -183,15 +186,24 @@ pub fn run(a: Args) -> Result<()> {
             .map(|_| make_problem(&mut rng, a.n, ratio, a.noise_px))
             .collect();
         let (mut rec, mut fal, mut times) = (Vec::new(), Vec::new(), Vec::new());
-        for p in &problems {
+        for (pi, p) in problems.iter().enumerate() {
             let t0 = Instant::now();
             let r = estimate_fundamental(&p.x0, &p.x1, &opts);
             times.push(t0.elapsed().as_secs_f64() * 1e3);
-            let mask = match r {
-                Ok(r) => r.inliers,
-                Err(_) => vec![false; p.x0.len()],
+            let (mask, st) = match r {
+                Ok(r) => (r.inliers, Some(r.stats)),
+                Err(_) => (vec![false; p.x0.len()], None),
             };
             let (s, f) = shares(&mask, &p.inlier);
+            if a.per_problem {
+                println!(
+                    "  ours   #{pi:2} recovered {:6.2}% false {:5.2}% {:8.3} ms {:?}",
+                    100.0 * s,
+                    100.0 * f,
+                    times[times.len() - 1],
+                    st
+                );
+            }
             rec.push(s);
             fal.push(f);
         }
@@ -258,6 +270,15 @@ pub fn run(a: Args) -> Result<()> {
                 return Err(Error::parse("<opencv output>", 0, "mask length"));
             }
             let (s, f) = shares(&mask, &p.inlier);
+            if a.per_problem {
+                println!(
+                    "  opencv #{:2} recovered {:6.2}% false {:5.2}% {:8.3} ms",
+                    rec.len(),
+                    100.0 * s,
+                    100.0 * f,
+                    times[times.len() - 1]
+                );
+            }
             rec.push(s);
             fal.push(f);
         }

@@ -149,9 +149,10 @@ pub(crate) fn null_space_rows(a: &mut [[f64; 9]], out: &mut [[f64; 9]]) -> bool 
             continue;
         }
         a.swap(row, best);
-        let p = a[row][col];
+        // One reciprocal instead of nine divisions: this runs once per RANSAC sample.
+        let ip = 1.0 / a[row][col];
         for c in 0..9 {
-            a[row][c] /= p;
+            a[row][c] *= ip;
         }
         for r in 0..rows {
             if r != row {

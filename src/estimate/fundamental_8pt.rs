@@ -11,7 +11,7 @@
 //! both cameras, which makes F ambiguous).
 
 use crate::error::{Error, Result};
-use nalgebra::{Matrix3, SMatrix, SymmetricEigen, Vector2};
+use nalgebra::{Matrix3, SMatrix, SVector, SymmetricEigen, Vector2};
 
 /// A similarity `x ↦ s·(x − c)` as a 3×3 matrix on homogeneous coordinates.
 pub fn hartley_normalisation(pts: &[Vector2<f64>]) -> Matrix3<f64> {
@@ -60,16 +60,13 @@ pub fn enforce_rank2(f: &Matrix3<f64>) -> Matrix3<f64> {
     u * Matrix3::from_diagonal(&s) * vt
 }
 
-/// Least-squares F on already-normalised coordinates (weights optional); rank not enforced.
-pub(crate) fn eight_point_raw(
+/// `Σ wᵢ aᵢaᵢᵀ` (9×9) over the correspondences `idx` (weights optional, aligned with `idx`).
+fn design_normal(
     x0: &[Vector2<f64>],
     x1: &[Vector2<f64>],
     idx: &[usize],
     w: Option<&[f64]>,
-) -> Option<Matrix3<f64>> {
-    if idx.len() < 8 {
-        return None;
-    }
+) -> SMatrix<f64, 9, 9> {
     let mut ata = SMatrix::<f64, 9, 9>::zeros();
     for (k, &i) in idx.iter().enumerate() {
         let a = epipolar_row(&x0[i], &x1[i]);
@@ -86,15 +83,80 @@ pub(crate) fn eight_point_raw(
             ata[(r, c)] = ata[(c, r)];
         }
     }
+    ata
+}
+
+fn to_f(v: &[f64]) -> Option<Matrix3<f64>> {
+    let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
+    f.iter().all(|x| x.is_finite()).then_some(f)
+}
+
+/// Least-squares F on already-normalised coordinates (weights optional); rank not enforced.
+pub(crate) fn eight_point_raw(
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    idx: &[usize],
+    w: Option<&[f64]>,
+) -> Option<Matrix3<f64>> {
+    if idx.len() < 8 {
+        return None;
+    }
+    let eig = SymmetricEigen::new(design_normal(x0, x1, idx, w));
+    let k = eig.eigenvalues.imin();
+    to_f(eig.eigenvectors.column(k).as_slice())
+}
+
+/// As [`eight_point_raw`], warm-started from `start` (normalised, e.g. the previous fit of an
+/// iteratively reweighted loop): inverse iteration on `Σ wᵢaᵢaᵢᵀ + μI` (Cholesky, a few solves)
+/// instead of a full 9×9 eigen-decomposition, which is what the local optimisation of RANSAC
+/// spends most of its time on. Each solve shrinks the error by `(λ₁ + μ)/(λ₂ + μ)`; from a near
+/// start three or four suffice. Falls back to the eigen-decomposition when the factorisation
+/// fails or the iteration has not settled.
+pub(crate) fn eight_point_warm(
+    x0: &[Vector2<f64>],
+    x1: &[Vector2<f64>],
+    idx: &[usize],
+    w: Option<&[f64]>,
+    start: &Matrix3<f64>,
+) -> Option<Matrix3<f64>> {
+    if idx.len() < 8 {
+        return None;
+    }
+    let ata = design_normal(x0, x1, idx, w);
+    let tr = ata.trace();
+    if !(tr > 0.0 && tr.is_finite()) {
+        return None;
+    }
+    let mut shifted = ata;
+    for k in 0..9 {
+        shifted[(k, k)] += 1e-12 * tr;
+    }
+    if let Some(ch) = shifted.cholesky() {
+        let mut v = SVector::<f64, 9>::from_iterator(start.transpose().iter().copied());
+        let n0 = v.norm();
+        if n0 > 0.0 {
+            v /= n0;
+            for _ in 0..6 {
+                let mut u = ch.solve(&v);
+                let n = u.norm();
+                if !(n > 0.0 && n.is_finite()) {
+                    break;
+                }
+                u /= n;
+                if u.dot(&v) < 0.0 {
+                    u = -u;
+                }
+                let moved = (u - v).norm();
+                v = u;
+                if moved < 1e-9 {
+                    return to_f(v.as_slice());
+                }
+            }
+        }
+    }
     let eig = SymmetricEigen::new(ata);
     let k = eig.eigenvalues.imin();
-    let v = eig.eigenvectors.column(k);
-    let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
-    if f.iter().all(|x| x.is_finite()) {
-        Some(f)
-    } else {
-        None
-    }
+    to_f(eig.eigenvectors.column(k).as_slice())
 }
 
 /// Normalised 8-point fundamental matrix (`x1ᵀ F x0 = 0`, pixels), scaled to unit Frobenius
@@ -149,4 +211,42 @@ pub fn fundamental_8pt(x0: &[Vector2<f64>], x1: &[Vector2<f64>]) -> Result<Matri
         return Err(Error::Numerical("8-point: F is zero or not finite".into()));
     }
     Ok(f / n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::sampler::SplitMix64;
+
+    #[test]
+    fn warm_start_matches_the_eigen_solution() {
+        let mut rng = SplitMix64::new(3);
+        let f_true = Matrix3::new(0.1, -0.4, 0.3, 0.5, 0.05, -0.2, -0.3, 0.25, 0.1);
+        let f_true = enforce_rank2(&f_true);
+        let (mut x0, mut x1) = (Vec::new(), Vec::new());
+        while x0.len() < 60 {
+            // A point on its epipolar line in image 1, plus noise.
+            let a = Vector2::new(rng.normal(), rng.normal());
+            let l = f_true * nalgebra::Vector3::new(a.x, a.y, 1.0);
+            if l.y.abs() < 1e-3 {
+                continue;
+            }
+            let u = rng.normal();
+            let b = Vector2::new(u, -(l.x * u + l.z) / l.y);
+            x0.push(a + Vector2::new(rng.normal(), rng.normal()) * 1e-3);
+            x1.push(b + Vector2::new(rng.normal(), rng.normal()) * 1e-3);
+        }
+        let idx: Vec<usize> = (0..60).collect();
+        let w: Vec<f64> = (0..60).map(|i| 0.5 + (i % 3) as f64).collect();
+        let exact = eight_point_raw(&x0, &x1, &idx, Some(&w)).unwrap();
+        let exact = exact / exact.norm();
+        // From a start 10 % off.
+        let start = f_true + Matrix3::from_fn(|r, c| 0.03 * ((r * 3 + c) as f64).sin());
+        let warm = eight_point_warm(&x0, &x1, &idx, Some(&w), &start).unwrap();
+        let warm = warm / warm.norm();
+        let d = (warm - exact).norm().min((warm + exact).norm());
+        assert!(d < 1e-8, "{d}");
+        // Too few correspondences.
+        assert!(eight_point_warm(&x0, &x1, &idx[..7], None, &start).is_none());
+    }
 }

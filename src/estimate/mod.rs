@@ -15,6 +15,7 @@ pub mod fundamental_8pt;
 pub mod p3p_lambda_twist;
 pub mod ransac;
 pub mod refine;
+pub(crate) mod refine_relative;
 pub mod sampler;
 pub mod sampson;
 pub mod two_view;

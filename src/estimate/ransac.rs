@@ -128,6 +128,13 @@ pub trait Estimator {
     /// Squared residual of correspondence `i` under `model` (`f64::INFINITY` when it cannot be
     /// evaluated, e.g. a point behind the camera).
     fn residual_sq(&self, model: &Self::Model, i: usize) -> f64;
+    /// [`Estimator::residual_sq`] where it is below `th_sq`; elsewhere any value `≥ th_sq`. The
+    /// scoring loop calls this, so an estimator may skip work for outliers (e.g. the division of
+    /// the Sampson distance). Default: the residual itself.
+    #[inline(always)]
+    fn residual_sq_capped(&self, model: &Self::Model, i: usize, _th_sq: f64) -> f64 {
+        self.residual_sq(model, i)
+    }
     /// Local optimisation from `model` on the data (e.g. least squares on the inliers of
     /// `model`); `None` when it fails. `final_pass` asks for the more thorough final polish.
     fn refine(&mut self, model: &Self::Model, final_pass: bool) -> Option<Self::Model>;
@@ -320,7 +327,7 @@ pub fn ransac<E: Estimator>(
             let mut rejected = false;
             let mut tested = 0usize;
             for &i in eval_order.iter() {
-                let r = est.residual_sq(m, i as usize);
+                let r = est.residual_sq_capped(m, i as usize, th);
                 tested += 1;
                 if r < th {
                     score += r;

@@ -8,8 +8,13 @@
 
 use super::essential_5pt::{essential_5pt, pose_from_essential};
 use super::fundamental_7pt::fundamental_7pt;
-use super::fundamental_8pt::{apply, eight_point_raw, enforce_rank2, hartley_normalisation};
+use super::fundamental_8pt::{
+    apply, eight_point_raw, eight_point_warm, enforce_rank2, hartley_normalisation,
+};
 use super::ransac::{ransac, Estimator, RansacOptions, RansacStats};
+use super::refine::{Loss, LossKind};
+use super::refine_relative::{essential_from_pose, refine_relative_pose};
+use super::sampler::SplitMix64;
 use super::sampson::sampson_sq;
 use crate::camera::Camera;
 use crate::error::{Error, Result};
@@ -55,6 +60,18 @@ fn check_pairs(x0: &[Vector2<f64>], x1: &[Vector2<f64>], min: usize) -> Result<(
     Ok(())
 }
 
+// Local optimisation of F (see `TwoViewEstimator::inner_lo`), tuned on `bench fundamental`
+// (85 % outliers: recall of true inliers against time): at most this many LO repeats while the
+// score improves,
+const LO_REPEATS: usize = 5;
+// inner samples per repeat, of this many inliers (10 ≥ 8 for the linear fit: fewer points make
+// an all-inlier draw likelier when the pool is still contaminated),
+const LO_INNER_SAMPLES: usize = 10;
+const LO_SAMPLE_SIZE: usize = 10;
+// and iteratively reweighted rounds with the threshold shrinking from this multiple.
+const LO_ROUNDS: usize = 6;
+const LO_THRESHOLD_MULT: f64 = 2.0;
+
 /// Whether the model is an essential matrix (LO projects onto the essential manifold).
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Kind {
@@ -77,10 +94,20 @@ struct TwoViewEstimator<'a> {
     idx: Vec<usize>,
     w: Vec<f64>,
     cands: Vec<Matrix3<f64>>,
+    // Inner-RANSAC samples of the local optimisation (seeded: the run stays deterministic).
+    rng: SplitMix64,
+    pool: Vec<usize>,
+    sample: Vec<usize>,
 }
 
 impl<'a> TwoViewEstimator<'a> {
-    fn new(kind: Kind, x0: &'a [Vector2<f64>], x1: &'a [Vector2<f64>], threshold: f64) -> Self {
+    fn new(
+        kind: Kind,
+        x0: &'a [Vector2<f64>],
+        x1: &'a [Vector2<f64>],
+        threshold: f64,
+        seed: u64,
+    ) -> Self {
         let t0 = hartley_normalisation(x0);
         let t1 = hartley_normalisation(x1);
         let n0 = x0.iter().map(|p| apply(&t0, p)).collect();
@@ -98,6 +125,9 @@ impl<'a> TwoViewEstimator<'a> {
             idx: Vec::with_capacity(n),
             w: Vec::with_capacity(n),
             cands: Vec::with_capacity(10),
+            rng: SplitMix64::new(seed ^ 0x5DEE_CE66_D1CE_4E5B),
+            pool: Vec::with_capacity(n),
+            sample: Vec::with_capacity(16),
         }
     }
 
@@ -119,6 +149,41 @@ impl<'a> TwoViewEstimator<'a> {
             Kind::Essential => project_essential(f_in),
         }
     }
+}
+
+/// The parts of the Sampson distance (see [`sampson_sq`]): the epipolar residual `x̃₁ᵀFx̃₀` and
+/// the squared norms of the first two entries of `Fx̃₀` and of `Fᵀx̃₁`.
+#[inline(always)]
+fn sampson_parts(f: &Matrix3<f64>, x0: &Vector2<f64>, x1: &Vector2<f64>) -> (f64, f64, f64) {
+    let a0 = f[(0, 0)] * x0.x + f[(0, 1)] * x0.y + f[(0, 2)];
+    let a1 = f[(1, 0)] * x0.x + f[(1, 1)] * x0.y + f[(1, 2)];
+    let a2 = f[(2, 0)] * x0.x + f[(2, 1)] * x0.y + f[(2, 2)];
+    let b0 = f[(0, 0)] * x1.x + f[(1, 0)] * x1.y + f[(2, 0)];
+    let b1 = f[(0, 1)] * x1.x + f[(1, 1)] * x1.y + f[(2, 1)];
+    let e = x1.x * a0 + x1.y * a1 + a2;
+    (e, a0 * a0 + a1 * a1, b0 * b0 + b1 * b1)
+}
+
+/// The squared Sampson distance when below `th_sq`, else `f64::INFINITY`, deciding with
+/// `e² < th²·den` so that outliers (most points in the hot loop) cost no division.
+#[inline(always)]
+fn sampson_capped(f: &Matrix3<f64>, x0: &Vector2<f64>, x1: &Vector2<f64>, th_sq: f64) -> f64 {
+    let (e, g0, g1) = sampson_parts(f, x0, x1);
+    let den = g0 + g1;
+    let e2 = e * e;
+    if den > 0.0 && e2 < th_sq * den {
+        inlier_ratio(e2, den)
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// `a / b` out of line: inlined, the compiler turns the branch above into a select and pays
+/// the division for every point.
+#[cold]
+#[inline(never)]
+fn inlier_ratio(a: f64, b: f64) -> f64 {
+    a / b
 }
 
 /// Nearest essential matrix (singular values (1, 1, 0)).
@@ -167,22 +232,191 @@ impl Estimator for TwoViewEstimator<'_> {
     fn residual_sq(&self, f: &Matrix3<f64>, i: usize) -> f64 {
         sampson_sq(f, &self.x0[i], &self.x1[i])
     }
+    #[inline(always)]
+    fn residual_sq_capped(&self, f: &Matrix3<f64>, i: usize, th_sq: f64) -> f64 {
+        sampson_capped(f, &self.x0[i], &self.x1[i], th_sq)
+    }
     fn refine(&mut self, model: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
+        match self.kind {
+            Kind::Fundamental => self.refine_fundamental(model, final_pass),
+            Kind::Essential => self.refine_essential(model, final_pass),
+        }
+    }
+}
+
+impl TwoViewEstimator<'_> {
+    /// LO for E: the linear IRLS fit can move the translation direction when it projects back
+    /// onto the manifold, so both the minimal model and its linear refinement seed an LM on the
+    /// essential manifold (truncated Sampson loss at the threshold, the MSAC score's shape), each
+    /// from the decomposition with the most inliers in front of both cameras; the lower cost wins.
+    fn refine_essential(&mut self, model: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
+        let loss = Loss {
+            kind: LossKind::Truncated,
+            scale: self.th_sq.sqrt(),
+        };
+        let iters = if final_pass { 30 } else { 10 };
+        let linear = self.refine_linear(model, final_pass);
+        let mut best: Option<(f64, Matrix3<f64>)> = None;
+        for start in std::iter::once(*model).chain(linear) {
+            self.idx.clear();
+            for i in 0..self.x0.len() {
+                if sampson_sq(&start, &self.x0[i], &self.x1[i]) < self.th_sq {
+                    self.idx.push(i);
+                }
+            }
+            if self.idx.len() < 5 {
+                continue;
+            }
+            let Some((r, t, _)) = pose_from_essential(&start, self.x0, self.x1, &self.idx) else {
+                continue;
+            };
+            let out = refine_relative_pose(&r, &t, self.x0, self.x1, &loss, iters);
+            if out.num_used < 5 {
+                continue;
+            }
+            if best.as_ref().is_none_or(|b| out.cost < b.0) {
+                best = Some((out.cost, essential_from_pose(&out.r, &out.t)));
+            }
+        }
+        best.map(|b| b.1)
+            .filter(|e| e.iter().all(|v| v.is_finite()))
+    }
+
+    /// MSAC score of `f` on every correspondence.
+    fn score(&self, f: &Matrix3<f64>) -> f64 {
+        let mut s = 0.0;
+        for i in 0..self.x0.len() {
+            s += sampson_capped(f, &self.x0[i], &self.x1[i], self.th_sq).min(self.th_sq);
+        }
+        s
+    }
+
+    /// LO for F (after Lebeda, Matas & Chum, "Fixing the Locally Optimized RANSAC", BMVC 2012),
+    /// repeated while it improves the MSAC score: see [`Self::inner_lo`]. The final pass is the
+    /// plain iteratively reweighted 8-point on the inliers.
+    fn refine_fundamental(
+        &mut self,
+        model: &Matrix3<f64>,
+        final_pass: bool,
+    ) -> Option<Matrix3<f64>> {
+        if final_pass {
+            return self.refine_schedule(model, 10, 1.0);
+        }
+        let mut best = *model;
+        let mut best_sc = self.score(model);
+        let mut any = false;
+        for _ in 0..LO_REPEATS {
+            let Some((c, sc)) = self.inner_lo(&best, best_sc) else {
+                break;
+            };
+            // A repeat only pays when the last one moved the model.
+            if sc < best_sc * (1.0 - 1e-9) {
+                best = c;
+                best_sc = sc;
+                any = true;
+            } else {
+                break;
+            }
+        }
+        if any {
+            Some(best)
+        } else {
+            self.refine_schedule(model, 4, 1.0)
+        }
+    }
+
+    /// One LO step for F: iteratively reweighted 8-point from `model` with the inlier threshold
+    /// shrinking from `m·τ` to `τ` (a wide first step lets a partly right model collect the
+    /// inliers it is near), then an inner RANSAC of non-minimal samples drawn from the inliers
+    /// of the better of the two, each fitted by the linear 8-point. A model from a sample with a few
+    /// outliers explains only part of the true inliers; inner samples from that part land
+    /// closer to the truth and the repeats of [`Self::refine_fundamental`] climb the rest of the
+    /// way. Returns the best model and its MSAC score when one beats `score`.
+    fn inner_lo(&mut self, model: &Matrix3<f64>, score: f64) -> Option<(Matrix3<f64>, f64)> {
+        let (mult, rounds, ss) = (LO_THRESHOLD_MULT, LO_ROUNDS, LO_SAMPLE_SIZE);
+        let mut best: Option<(Matrix3<f64>, f64)> = None;
+        if let Some(c) = self.refine_schedule(model, rounds, mult) {
+            let sc = self.score(&c);
+            if sc < score {
+                best = Some((c, sc));
+            }
+        }
+        let base = best.as_ref().map_or(*model, |b| b.0);
+        let mut pool = std::mem::take(&mut self.pool);
+        pool.clear();
+        pool.extend(
+            (0..self.x0.len())
+                .filter(|&i| sampson_sq(&base, &self.x0[i], &self.x1[i]) < self.th_sq),
+        );
+        if pool.len() >= 2 * ss {
+            let mut sample = std::mem::take(&mut self.sample);
+            sample.clear();
+            sample.resize(ss, 0);
+            for _ in 0..LO_INNER_SAMPLES {
+                // Partial Fisher–Yates on the pool: `ss` distinct inliers.
+                for k in 0..ss {
+                    let j = k + self.rng.below(pool.len() - k);
+                    pool.swap(k, j);
+                    sample[k] = pool[k];
+                }
+                let Some(fh) = eight_point_raw(&self.n0, &self.n1, &sample, None) else {
+                    continue;
+                };
+                // Scored as fitted: polishing every inner sample cost more time than it won
+                // recall on `bench fundamental`; the best one seeds the next repeat instead.
+                let c = self.denormalise(&enforce_rank2(&fh));
+                {
+                    let sc = self.score(&c);
+                    if sc < best.as_ref().map_or(score, |b| b.1) {
+                        best = Some((c, sc));
+                    }
+                }
+            }
+            self.sample = sample;
+        }
+        self.pool = pool;
+        best
+    }
+
+    /// LO by iteratively reweighted 8-point least squares on the inliers (Sampson weights).
+    fn refine_linear(&mut self, model: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
+        self.refine_schedule(model, if final_pass { 10 } else { 4 }, 1.0)
+    }
+
+    /// Iteratively reweighted 8-point: `rounds` fits on the inliers of the current model, the
+    /// threshold multiplier falling linearly from `mult` to 1 over the first half of the rounds.
+    /// Stops early once the inlier set repeats at the final threshold.
+    fn refine_schedule(
+        &mut self,
+        model: &Matrix3<f64>,
+        rounds: usize,
+        mult: f64,
+    ) -> Option<Matrix3<f64>> {
         let mut f_in = *model;
-        let rounds = if final_pass { 10 } else { 4 };
         let mut prev_inl = 0;
-        for _ in 0..rounds {
+        let shrink = (rounds / 2).max(1);
+        for round in 0..rounds {
+            let m = if round >= shrink {
+                1.0
+            } else {
+                mult + (1.0 - mult) * round as f64 / shrink as f64
+            };
+            let th_sq = self.th_sq * m * m;
             let fnorm = self.to_normalised(&f_in)?;
             self.idx.clear();
             self.w.clear();
+            // Sampson weight in the normalised frame, 1 / |∇(x̃₁ᵀF̂x̃₀)|²: the gradient halves
+            // are those in pixels divided by the other image's normalisation scale.
+            let (is0, is1) = (
+                1.0 / (self.t0[(0, 0)] * self.t0[(0, 0)]),
+                1.0 / (self.t1[(0, 0)] * self.t1[(0, 0)]),
+            );
             for i in 0..self.x0.len() {
-                if sampson_sq(&f_in, &self.x0[i], &self.x1[i]) < self.th_sq {
+                let (e, g0, g1) = sampson_parts(&f_in, &self.x0[i], &self.x1[i]);
+                let den = g0 + g1;
+                if den > 0.0 && e * e < th_sq * den {
                     self.idx.push(i);
-                    // Sampson weight in the normalised frame: 1 / |∇(x̃₁ᵀF̂x̃₀)|².
-                    let (a, b) = (self.n0[i], self.n1[i]);
-                    let fa = fnorm * nalgebra::Vector3::new(a.x, a.y, 1.0);
-                    let fb = fnorm.transpose() * nalgebra::Vector3::new(b.x, b.y, 1.0);
-                    let g = fa.x * fa.x + fa.y * fa.y + fb.x * fb.x + fb.y * fb.y;
+                    let g = g0 * is1 + g1 * is0;
                     self.w.push(if g > 1e-300 { 1.0 / g } else { 0.0 });
                 }
             }
@@ -197,7 +431,7 @@ impl Estimator for TwoViewEstimator<'_> {
             for w in self.w.iter_mut() {
                 *w /= wsum;
             }
-            let fh = eight_point_raw(&self.n0, &self.n1, &self.idx, Some(&self.w))?;
+            let fh = eight_point_warm(&self.n0, &self.n1, &self.idx, Some(&self.w), &fnorm)?;
             let f_new = self.denormalise(&fh);
             f_in = match self.kind {
                 Kind::Fundamental => self.denormalise(&enforce_rank2(&fh)),
@@ -206,10 +440,10 @@ impl Estimator for TwoViewEstimator<'_> {
                     e / e.norm()
                 }
             };
-            if self.idx.len() == prev_inl && !final_pass {
+            if m == 1.0 && self.idx.len() == prev_inl && rounds < 10 {
                 break;
             }
-            prev_inl = self.idx.len();
+            prev_inl = if m == 1.0 { self.idx.len() } else { 0 };
         }
         let out = self.project(&f_in);
         let n = out.norm();
@@ -231,7 +465,13 @@ pub fn estimate_fundamental(
 ) -> Result<TwoViewResult> {
     opts.validate()?;
     check_pairs(x0_px, x1_px, 8)?;
-    let mut est = TwoViewEstimator::new(Kind::Fundamental, x0_px, x1_px, opts.threshold_px);
+    let mut est = TwoViewEstimator::new(
+        Kind::Fundamental,
+        x0_px,
+        x1_px,
+        opts.threshold_px,
+        opts.seed,
+    );
     let out = ransac(&mut est, opts, None)?;
     let f = out
         .model
@@ -261,7 +501,13 @@ pub fn estimate_essential(
     let n0 = super::refine::normalise_points(x0_px, cam0)?;
     let n1 = super::refine::normalise_points(x1_px, cam1)?;
     let f_mean = 0.5 * (cam0.mean_focal() + cam1.mean_focal());
-    let mut est = TwoViewEstimator::new(Kind::Essential, &n0, &n1, opts.threshold_px / f_mean);
+    let mut est = TwoViewEstimator::new(
+        Kind::Essential,
+        &n0,
+        &n1,
+        opts.threshold_px / f_mean,
+        opts.seed,
+    );
     let out = {
         // The 5-point solver uses five of the seven-point sample slots; a dedicated estimator
         // type with SAMPLE_SIZE = 5 keeps the stopping rule exact.
@@ -323,6 +569,10 @@ impl Estimator for Essential5<'_, '_> {
     #[inline(always)]
     fn residual_sq(&self, m: &Matrix3<f64>, i: usize) -> f64 {
         self.0.residual_sq(m, i)
+    }
+    #[inline(always)]
+    fn residual_sq_capped(&self, m: &Matrix3<f64>, i: usize, th_sq: f64) -> f64 {
+        self.0.residual_sq_capped(m, i, th_sq)
     }
     fn refine(&mut self, m: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
         self.0.refine(m, final_pass)
@@ -422,6 +672,107 @@ mod tests {
         assert!(p.t.normalize().dot(&t) > 0.999);
         let rec = er.inliers[360..].iter().filter(|&&b| b).count();
         assert!(rec > 230, "recovered {rec} of 240");
+    }
+
+    /// True inliers of `f` among indices `from..` (the problem's inliers) at `th` px.
+    fn recovered(
+        f: &Matrix3<f64>,
+        x0: &[Vector2<f64>],
+        x1: &[Vector2<f64>],
+        from: usize,
+        th: f64,
+    ) -> f64 {
+        let k = (from..x0.len())
+            .filter(|&i| sampson_sq(f, &x0[i], &x1[i]) < th * th)
+            .count();
+        k as f64 / (x0.len() - from) as f64
+    }
+
+    #[test]
+    fn lo_climbs_from_models_of_contaminated_samples() {
+        // At 85 % outliers all-inlier 7-samples are too rare for a 10 000-sample budget; models
+        // from samples with two outliers that still explain 25–70 of the 150 true inliers are
+        // what the search finds. The repeated inner-RANSAC LO must take most of them all the way.
+        let (_, _, _, x0, x1) = problem(1000, 0.85, 1.0, 11);
+        let mut est = TwoViewEstimator::new(Kind::Fundamental, &x0, &x1, 3.0, 1);
+        let mut rng = SplitMix64::new(12);
+        let mut starts = Vec::new();
+        let mut models = Vec::new();
+        while starts.len() < 12 {
+            let mut s = [0usize; 7];
+            for (k, v) in s.iter_mut().enumerate() {
+                *v = if k < 5 {
+                    850 + rng.below(150)
+                } else {
+                    rng.below(850)
+                };
+            }
+            if (0..7).any(|a| (0..a).any(|b| s[a] == s[b])) {
+                continue;
+            }
+            models.clear();
+            est.minimal_solve(&s, &mut models);
+            for m in &models {
+                let r = recovered(m, &x0, &x1, 850, 3.0);
+                if (25.0 / 150.0..=70.0 / 150.0).contains(&r) && starts.len() < 12 {
+                    starts.push(*m);
+                }
+            }
+        }
+        let (mut ok_lo, mut ok_plain) = (0, 0);
+        for m in &starts {
+            if est
+                .refine(m, false)
+                .is_some_and(|f| recovered(&f, &x0, &x1, 850, 3.0) > 0.9)
+            {
+                ok_lo += 1;
+            }
+            if est
+                .refine_schedule(m, 4, 1.0)
+                .is_some_and(|f| recovered(&f, &x0, &x1, 850, 3.0) > 0.9)
+            {
+                ok_plain += 1;
+            }
+        }
+        assert!(ok_lo >= 9, "LO reached the truth from {ok_lo} of 12 starts");
+        assert!(ok_plain < ok_lo, "plain IRLS {ok_plain} vs LO {ok_lo}");
+    }
+
+    #[test]
+    fn fundamental_at_85_percent_outliers_within_10000_samples() {
+        let o = RansacOptions {
+            threshold_px: 3.0,
+            confidence: 0.999,
+            max_iterations: 10_000,
+            ..Default::default()
+        };
+        let mut sum = 0.0;
+        for seed in 20..26 {
+            let (_, _, _, x0, x1) = problem(1000, 0.85, 1.0, seed);
+            let r = estimate_fundamental(&x0, &x1, &o).unwrap();
+            sum += recovered(&r.f, &x0, &x1, 850, 3.0);
+        }
+        assert!(sum / 6.0 > 0.75, "mean recovered {}", sum / 6.0);
+    }
+
+    #[test]
+    fn capped_sampson_agrees_below_the_threshold() {
+        let (_, _, _, x0, x1) = problem(300, 0.5, 1.0, 13);
+        let f = super::super::fundamental_8pt::fundamental_8pt(&x0[150..], &x1[150..]).unwrap();
+        let th_sq = 4.0;
+        let (mut below, mut above) = (0, 0);
+        for (a, b) in x0.iter().zip(&x1) {
+            let r = sampson_sq(&f, a, b);
+            let c = sampson_capped(&f, a, b, th_sq);
+            if r < th_sq {
+                assert!((c - r).abs() <= 1e-12 * r.max(1e-300), "{c} vs {r}");
+                below += 1;
+            } else {
+                assert!(c >= th_sq);
+                above += 1;
+            }
+        }
+        assert!(below > 100 && above > 100, "{below} {above}");
     }
 
     #[test]
