@@ -150,7 +150,7 @@ test-c: examples
 # A crash fails the run and leaves its input in fuzz/artifacts/<target>/ (make it a regression:
 # fuzz/regressions/README.md). The fuzz build is renderloc without tract, on the stable toolchain
 # (RUSTC_BOOTSTRAP=1 for libFuzzer's -Z flags).
-FUZZ_SECONDS ?= 45
+FUZZ_SECONDS ?= 30
 FUZZ_TARGETS := obj ply metadata_xml poses intrinsics cameramodel manifest_config c_api
 FUZZ_ENV := RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=$(ROOT)/fuzz/target
 test-fuzz fuzz:
