@@ -2,8 +2,10 @@
 //! errors, describing a model's inputs/outputs, thread pools, and running without panics.
 
 use crate::{Error, Result};
+use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
+use std::sync::{Mutex, OnceLock};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_hir::infer::Factoid;
 
@@ -89,13 +91,20 @@ pub(crate) fn list(specs: &[IoSpec]) -> String {
     specs.iter().map(|s| format!("{} ({})", s.name, s.text)).collect::<Vec<_>>().join(", ")
 }
 
-/// A tract executor for `threads` (a thread pool owned by the model that asks for it, so that
-/// no state is shared between localizers: the C ABI promises no global mutable state).
+/// One shared tract executor per thread count (rayon pools are not free to create).
 pub(crate) fn executor(threads: usize) -> Result<multithread::Executor> {
     if threads <= 1 {
         return Ok(multithread::Executor::SingleThread);
     }
-    no_panic("thread pool", || Ok(multithread::Executor::multithread(threads)))
+    static POOLS: OnceLock<Mutex<HashMap<usize, multithread::Executor>>> = OnceLock::new();
+    let pools = POOLS.get_or_init(|| Mutex::new(HashMap::new()));
+    let mut g = pools.lock().map_err(|_| Error::Model("thread pool registry poisoned".into()))?;
+    if let Some(e) = g.get(&threads) {
+        return Ok(e.clone());
+    }
+    let e = no_panic("thread pool", || Ok(multithread::Executor::multithread(threads)))?;
+    g.insert(threads, e.clone());
+    Ok(e)
 }
 
 /// Optimises a typed model and makes it runnable.
