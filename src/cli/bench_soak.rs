@@ -17,8 +17,9 @@ pub struct Args {
     town: PathBuf,
     #[arg(long, default_value_t = 1000)]
     iterations: usize,
-    /// Localizations before the reference memory reading.
-    #[arg(long, default_value_t = 50)]
+    /// Localizations before the reference memory reading: one full cycle of the interleaved
+    /// pattern (the extra localizer at i % 100 == 50 sets the allocator's high-water mark).
+    #[arg(long, default_value_t = 100)]
     warmup: usize,
     #[arg(long)]
     models: Option<PathBuf>,

@@ -91,7 +91,10 @@ pub(crate) fn list(specs: &[IoSpec]) -> String {
     specs.iter().map(|s| format!("{} ({})", s.name, s.text)).collect::<Vec<_>>().join(", ")
 }
 
-/// One shared tract executor per thread count (rayon pools are not free to create).
+/// One shared tract executor per thread count: rayon pools are not free to create, and a pool per
+/// model made every new localizer spawn threads whose malloc arenas outlive them (+18 MB resident
+/// in `bench soak` against +3.6 MB with shared pools). The pools hold no state that affects
+/// results.
 pub(crate) fn executor(threads: usize) -> Result<multithread::Executor> {
     if threads <= 1 {
         return Ok(multithread::Executor::SingleThread);

@@ -10,7 +10,10 @@
 //!
 //! Thread safety: `rl_map` is immutable after load and may be shared by any number of threads;
 //! an `rl_localizer` must be used by one thread at a time (one per thread); free functions are
-//! thread-safe. No global mutable state but the thread-local error message.
+//! thread-safe. No global mutable state but the thread-local error message and one cache: the
+//! tract thread pools, one per thread count, created on first use and shared by all localizers
+//! (pools never change results; per-localizer pools made every `rl_localizer_new` spawn threads
+//! and raised resident memory by ~18 MB in the soak benchmark).
 #![allow(non_camel_case_types)]
 #![allow(clippy::missing_safety_doc)]
 
