@@ -20,6 +20,15 @@ static int failures = 0;
 static unsigned long long rng = 0x9E3779B97F4A7C15ULL;
 static double urand(void) { rng ^= rng << 13; rng ^= rng >> 7; rng ^= rng << 17; return (rng >> 11) * (1.0 / 9007199254740992.0); }
 
+/* Rotation matrix (row-major) of a pose's quaternion and its camera centre C = −Rᵀt. */
+static void pose_r_c(const rl_pose *p, double R[9], double C[3]) {
+    double w = p->q[0], x = p->q[1], y = p->q[2], z = p->q[3];
+    double r[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), 2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
+                   2 * (y * z - x * w), 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)};
+    memcpy(R, r, sizeof r);
+    for (int k = 0; k < 3; k++) C[k] = -(R[k] * p->t[0] + R[3 + k] * p->t[1] + R[6 + k] * p->t[2]);
+}
+
 static void two_view(void) {
     /* Camera 0 at the origin, camera 1 rotated 10° about y and moved 1 m right; K = 500, (320, 240). */
     const size_t n = 400;
@@ -108,12 +117,8 @@ static void prior(const char *dir) {
     st = rl_prior_from_sensors(map, &s, &p);
     CHECK(st == RL_OK, "phone prior: %s", rl_status_name(st));
     if (st == RL_OK) {
-        /* R from q; centre C = −Rᵀt. */
-        double w = p.q[0], x = p.q[1], y = p.q[2], z = p.q[3];
-        double R[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), 2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                       2 * (y * z - x * w), 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)};
-        double C[3];
-        for (int k = 0; k < 3; k++) C[k] = -(R[k] * p.t[0] + R[3 + k] * p.t[1] + R[6 + k] * p.t[2]);
+        double R[9], C[3];
+        pose_r_c(&p, R, C);
         printf("phone prior: centre (%.3f, %.3f, %.3f), optical axis (%.3f, %.3f, %.3f)\n", C[0], C[1], C[2], R[6], R[7], R[8]);
         CHECK(fabs(C[0]) < 0.05 && fabs(C[1] - 10.0) < 0.05, "centre x-y (%.3f, %.3f)", C[0], C[1]);
         CHECK(fabs(C[2] - 11.5) < 1e-6, "centre z %.6f != surface 10 + 1.5", C[2]);
@@ -128,12 +133,10 @@ static void prior(const char *dir) {
     st = rl_prior_from_sensors(map, &s, &p);
     CHECK(st == RL_OK, "uav prior: %s", rl_status_name(st));
     if (st == RL_OK) {
-        double w = p.q[0], x = p.q[1], y = p.q[2], z = p.q[3];
-        double R[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), 2 * (x * y + z * w), 1 - 2 * (x * x + z * z),
-                       2 * (y * z - x * w), 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)};
-        double Cz = -(R[2] * p.t[0] + R[5] * p.t[1] + R[8] * p.t[2]);
-        printf("uav prior: centre z %.3f\n", Cz);
-        CHECK(fabs(Cz - 100.0) < 0.05, "uav height %.3f", Cz);
+        double R[9], C[3];
+        pose_r_c(&p, R, C);
+        printf("uav prior: centre z %.3f\n", C[2]);
+        CHECK(fabs(C[2] - 100.0) < 0.05, "uav height %.3f", C[2]);
     }
     /* Error paths: output untouched. */
     rl_pose untouched = {{9, 9, 9, 9}, {9, 9, 9}}, q = untouched;

@@ -2,32 +2,17 @@
 //! to the sum of the stages timed alone (each stage replayed on its own with the same inputs).
 
 use renderloc::eval::dataset::load_rgb8;
-use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
+use renderloc::eval::{evaluate, format_table, DEFAULT_THRESHOLDS};
 use renderloc::features::{ImageView, PixelFormat};
-use renderloc::localize::{LocalizerConfig, MatcherKind};
+use renderloc::localize::MatcherKind;
 use renderloc::render::{Map, MapOptions, RenderRequest};
-use renderloc::{Error, Result};
-use std::path::PathBuf;
+use renderloc::Result;
 use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    #[arg(long)]
-    map: PathBuf,
-    #[arg(long)]
-    queries: PathBuf,
-    #[arg(long)]
-    intrinsics: PathBuf,
-    #[arg(long)]
-    priors: PathBuf,
-    #[arg(long)]
-    gt: Option<PathBuf>,
-    #[arg(long, default_value = "auto")]
-    profile: String,
-    #[arg(long)]
-    config: Option<PathBuf>,
-    #[arg(long)]
-    models: Option<PathBuf>,
+    #[command(flatten)]
+    run: super::localize::RunArgs,
     /// Queries to time.
     #[arg(long, default_value_t = 10)]
     limit: usize,
@@ -47,27 +32,18 @@ fn ms(t: Instant) -> f64 {
 
 #[cfg(not(feature = "learned"))]
 pub fn run(_a: Args) -> Result<()> {
-    Err(Error::Unsupported("built without learned matching".into()))
+    Err(renderloc::Error::Unsupported("built without learned matching".into()))
 }
 
 #[cfg(feature = "learned")]
 pub fn run(a: Args) -> Result<()> {
     use renderloc::features::{Extractor, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions};
     use renderloc::localize::Localizer;
-    let dir = super::localize::models_dir(&a.models);
-    let cfg_text = match &a.config {
-        Some(p) => Some(std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?),
-        None => None,
-    };
-    let make_cfg = |name: &str| -> Result<LocalizerConfig> {
-        let mut c = super::localize::profile_for(&a.profile, name)?;
-        if let (Some(t), Some(p)) = (&cfg_text, &a.config) {
-            c.apply_text(t, &p.display().to_string())?;
-        }
-        Ok(c)
-    };
-    let ds = Dataset::load(&a.queries, &a.intrinsics, &a.priors, a.gt.as_deref())?;
-    let map = Map::load(&a.map, &MapOptions::default())?;
+    let dir = super::localize::models_dir(&a.run.models);
+    let configs = a.run.configs()?;
+    let make_cfg = |name: &str| configs.for_query(name);
+    let ds = a.run.dataset()?;
+    let map = Map::load(&a.run.map, &MapOptions::default())?;
     let mut loc = Localizer::from_models_dir(make_cfg("")?, &dir)?;
     // Stand-alone stage replays use their own model instances (same files, same options).
     let mut xfeat = XFeat::new(&dir.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: loc.config().max_keypoints, ..XFeatOptions::default() })?;

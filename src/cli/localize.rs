@@ -11,39 +11,81 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// The inputs `localize` and `bench localize` share: map, queries, priors, profile, models.
 #[derive(clap::Args)]
-pub struct Args {
+pub struct RunArgs {
     /// Map: a mesh file (.obj, .ply) or a tile folder (with optional metadata.xml).
     #[arg(long)]
-    map: PathBuf,
+    pub map: PathBuf,
     /// Folder with the query images (names relative to it, as in the intrinsics list).
     #[arg(long)]
-    queries: PathBuf,
+    pub queries: PathBuf,
     /// Intrinsics list, hloc format `name MODEL W H params…`.
     #[arg(long)]
-    intrinsics: PathBuf,
+    pub intrinsics: PathBuf,
     /// Priors, `name qw qx qy qz tx ty tz` (world-to-camera, map CRS).
     #[arg(long)]
-    priors: PathBuf,
-    /// Results file (same pose format; only localized queries are written).
+    pub priors: PathBuf,
+    /// Ground-truth poses: print the recall table at the end.
     #[arg(long)]
-    out: PathBuf,
+    pub gt: Option<PathBuf>,
     /// `phone`, `uav`, or `auto` (names starting with `uav`/`drone` use uav, others phone).
     #[arg(long, default_value = "auto")]
-    profile: String,
+    pub profile: String,
     /// Config file of `key = value` lines applied over the profile.
     #[arg(long)]
-    config: Option<PathBuf>,
-    /// Write per-query pictures (query | render | blend) into this folder.
-    #[arg(long)]
-    viz: Option<PathBuf>,
+    pub config: Option<PathBuf>,
     /// Folder with xfeat_backbone.onnx and xfeat_lighterglue.onnx (default: $RENDERLOC_MODELS,
     /// else ./build/models).
     #[arg(long)]
-    models: Option<PathBuf>,
-    /// Ground-truth poses: print the recall table at the end.
+    pub models: Option<PathBuf>,
+}
+
+/// Per-query configurations: the profile rule plus the config file, read once.
+pub struct Configs {
+    profile: String,
+    file: Option<(String, String)>,
+}
+
+impl Configs {
+    /// The configuration of query `name` (validated).
+    pub fn for_query(&self, name: &str) -> Result<LocalizerConfig> {
+        let mut c = profile_for(&self.profile, name)?;
+        if let Some((text, origin)) = &self.file {
+            c.apply_text(text, origin)?;
+        }
+        Ok(c)
+    }
+}
+
+impl RunArgs {
+    /// Reads the config file once; the profile and file are checked here, before slow steps.
+    pub fn configs(&self) -> Result<Configs> {
+        let file = match &self.config {
+            Some(p) => Some((std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?, p.display().to_string())),
+            None => None,
+        };
+        let c = Configs { profile: self.profile.clone(), file };
+        c.for_query("")?;
+        Ok(c)
+    }
+
+    /// The dataset (queries, intrinsics, priors, optional GT).
+    pub fn dataset(&self) -> Result<Dataset> {
+        Dataset::load(&self.queries, &self.intrinsics, &self.priors, self.gt.as_deref())
+    }
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Results file (same pose format; only localized queries are written).
     #[arg(long)]
-    gt: Option<PathBuf>,
+    out: PathBuf,
+    /// Write per-query pictures (query | render | blend) into this folder.
+    #[arg(long)]
+    viz: Option<PathBuf>,
     /// Localize at most this many queries.
     #[arg(long)]
     limit: Option<usize>,
@@ -71,14 +113,6 @@ pub fn profile_for(profile: &str, name: &str) -> Result<LocalizerConfig> {
     } else {
         Ok(LocalizerConfig::phone())
     }
-}
-
-fn config_for(a: &Args, name: &str, text: &Option<String>) -> Result<LocalizerConfig> {
-    let mut c = profile_for(&a.profile, name)?;
-    if let (Some(t), Some(p)) = (text, &a.config) {
-        c.apply_text(t, &p.display().to_string())?;
-    }
-    Ok(c)
 }
 
 struct Progress {
@@ -117,18 +151,14 @@ pub fn run(_a: Args) -> Result<()> {
 #[cfg(feature = "learned")]
 pub fn run(a: Args) -> Result<()> {
     use renderloc::localize::Localizer;
-    let cfg_text = match &a.config {
-        Some(p) => Some(std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?),
-        None => None,
-    };
     // Validate the profile and config before the slow steps.
-    let first_cfg = config_for(&a, "", &cfg_text)?;
-    let ds = Dataset::load(&a.queries, &a.intrinsics, &a.priors, a.gt.as_deref())?;
+    let configs = a.run.configs()?;
+    let ds = a.run.dataset()?;
     let t = Instant::now();
-    let map = Map::load(&a.map, &MapOptions::default())?;
+    let map = Map::load(&a.run.map, &MapOptions::default())?;
     eprintln!("map: {} triangles, loaded in {:.2} s", map.mesh().num_triangles(), t.elapsed().as_secs_f64());
     let t = Instant::now();
-    let mut loc = Localizer::from_models_dir(first_cfg, &models_dir(&a.models))?;
+    let mut loc = Localizer::from_models_dir(configs.for_query("")?, &models_dir(&a.run.models))?;
     eprintln!("models loaded in {:.2} s", t.elapsed().as_secs_f64());
     if let Some(v) = &a.viz {
         std::fs::create_dir_all(v).map_err(|e| Error::io(v, e))?;
@@ -142,7 +172,7 @@ pub fn run(a: Args) -> Result<()> {
     let mut stage = renderloc::localize::StageTimes::default();
     for (i, q) in queries.iter().enumerate() {
         let outcome = (|| -> Result<renderloc::localize::LocalizeResult> {
-            loc.set_config(config_for(&a, &q.name, &cfg_text)?)?;
+            loc.set_config(configs.for_query(&q.name)?)?;
             let (w, h, rgb) = load_rgb8(&q.image_path)?;
             let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8)?;
             let r = loc.localize(&map, &view, &q.camera, &q.prior)?;

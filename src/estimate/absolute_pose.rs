@@ -8,7 +8,8 @@
 use super::p3p_lambda_twist::p3p_lambda_twist;
 use super::ransac::{ransac, Estimator, RansacOptions, RansacStats};
 use super::refine::{
-    check_correspondences, normalise_points, refine_core, Loss, LossKind, RefineOptions,
+    check_correspondences, normalise_points, polish_on_inliers, refine_core, reprojection_sq, Loss, LossKind,
+    RefineOptions,
 };
 use super::PoseRt;
 use crate::camera::Camera;
@@ -129,17 +130,7 @@ impl Estimator for AbsolutePoseEstimator<'_> {
     }
     #[inline(always)]
     fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
-        let x = &self.xw[i];
-        let pz = m.r[(2, 0)] * x.x + m.r[(2, 1)] * x.y + m.r[(2, 2)] * x.z + m.t.z;
-        if !(pz > 0.0) {
-            return f64::INFINITY;
-        }
-        let px = m.r[(0, 0)] * x.x + m.r[(0, 1)] * x.y + m.r[(0, 2)] * x.z + m.t.x;
-        let py = m.r[(1, 0)] * x.x + m.r[(1, 1)] * x.y + m.r[(1, 2)] * x.z + m.t.y;
-        let iz = 1.0 / pz;
-        let du = px * iz - self.xs[i].x;
-        let dv = py * iz - self.xs[i].y;
-        du * du + dv * dv
+        reprojection_sq(m, &self.xw[i], &self.xs[i])
     }
     fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
         let loss = Loss {
@@ -220,38 +211,7 @@ fn estimate_impl(
     let mut stats = out.stats;
     let mut inliers = out.inliers;
     if opts.final_refine && stats.num_inliers >= 4 {
-        // Final robust polish on the inliers with the user's loss.
-        let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) = inliers
-            .iter()
-            .enumerate()
-            .filter(|(_, &b)| b)
-            .map(|(i, _)| (xs[i], points3d[i]))
-            .unzip();
-        let loss = Loss {
-            kind: opts.refine.loss,
-            scale: opts.refine.loss_scale_px / f,
-        };
-        let c = refine_core(
-            &model,
-            &ix,
-            &iw,
-            &loss,
-            opts.refine.max_iterations,
-            opts.refine.gradient_tol,
-            opts.refine.step_tol,
-        );
-        if c.num_used >= 4 {
-            model = c.pose;
-            let th_sq = th * th;
-            let mut cnt = 0;
-            for (i, flag) in inliers.iter_mut().enumerate() {
-                *flag = est.residual_sq(&model, i) < th_sq;
-                cnt += *flag as usize;
-            }
-            stats.num_inliers = cnt;
-            stats.inlier_ratio = cnt as f64 / xs.len() as f64;
-        }
-        stats.refinements += 1;
+        polish_on_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, th * th, 4, None);
     }
     let pose = model.to_pose()?;
     if !pose.is_finite() {

@@ -268,6 +268,56 @@ fn reduce_to_axis(
     (h4, g4)
 }
 
+/// Squared reprojection error of world point `x` against normalised image point `xs` under `m`;
+/// infinite behind the camera. Shared by the RANSAC estimators' scoring loops.
+#[inline(always)]
+pub(crate) fn reprojection_sq(m: &PoseRt, x: &Vector3<f64>, xs: &Vector2<f64>) -> f64 {
+    let pz = m.r[(2, 0)] * x.x + m.r[(2, 1)] * x.y + m.r[(2, 2)] * x.z + m.t.z;
+    if !(pz > 0.0) {
+        return f64::INFINITY;
+    }
+    let px = m.r[(0, 0)] * x.x + m.r[(0, 1)] * x.y + m.r[(0, 2)] * x.z + m.t.x;
+    let py = m.r[(1, 0)] * x.x + m.r[(1, 1)] * x.y + m.r[(1, 2)] * x.z + m.t.y;
+    let iz = 1.0 / pz;
+    let du = px * iz - xs.x;
+    let dv = py * iz - xs.y;
+    du * du + dv * dv
+}
+
+/// The final robust polish after RANSAC: refines `model` on the inliers with the user's loss
+/// (`opts`, scale in pixels over `focal`), optionally about `yaw_axis` only, and re-selects the
+/// inliers at `th_sq` (normalised units). The model is kept when fewer than `min_used`
+/// correspondences survive the loss.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn polish_on_inliers(
+    model: &mut PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    inliers: &mut [bool],
+    stats: &mut super::ransac::RansacStats,
+    opts: &RefineOptions,
+    focal: f64,
+    th_sq: f64,
+    min_used: usize,
+    yaw_axis: Option<&Vector3<f64>>,
+) {
+    let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) =
+        inliers.iter().enumerate().filter(|(_, &b)| b).map(|(i, _)| (xs[i], xw[i])).unzip();
+    let loss = Loss { kind: opts.loss, scale: opts.loss_scale_px / focal };
+    let c = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis);
+    if c.num_used >= min_used {
+        *model = c.pose;
+        let mut cnt = 0;
+        for (i, flag) in inliers.iter_mut().enumerate() {
+            *flag = reprojection_sq(model, &xw[i], &xs[i]) < th_sq;
+            cnt += *flag as usize;
+        }
+        stats.num_inliers = cnt;
+        stats.inlier_ratio = cnt as f64 / xs.len() as f64;
+    }
+    stats.refinements += 1;
+}
+
 /// [`refine_core`] with an optional rotation axis `yaw_axis` (unit, camera frame): when given,
 /// only the rotation about that axis and the translation are refined (4 DoF), which keeps a
 /// known gravity direction (the axis is world up in camera coordinates, `R·e_z`, which turning

@@ -11,7 +11,8 @@
 use super::absolute_pose::AbsolutePoseResult;
 use super::ransac::{ransac, Estimator, RansacOptions};
 use super::refine::{
-    check_correspondences, normalise_points, refine_core_axis, Loss, LossKind, RefineOptions,
+    check_correspondences, normalise_points, polish_on_inliers, refine_core_axis, reprojection_sq, Loss,
+    LossKind, RefineOptions,
 };
 use super::up2p::up2p;
 use super::PoseRt;
@@ -115,17 +116,7 @@ impl Estimator for UprightEstimator<'_> {
     }
     #[inline(always)]
     fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
-        let x = &self.xw[i];
-        let pz = m.r[(2, 0)] * x.x + m.r[(2, 1)] * x.y + m.r[(2, 2)] * x.z + m.t.z;
-        if !(pz > 0.0) {
-            return f64::INFINITY;
-        }
-        let px = m.r[(0, 0)] * x.x + m.r[(0, 1)] * x.y + m.r[(0, 2)] * x.z + m.t.x;
-        let py = m.r[(1, 0)] * x.x + m.r[(1, 1)] * x.y + m.r[(1, 2)] * x.z + m.t.y;
-        let iz = 1.0 / pz;
-        let du = px * iz - self.xs[i].x;
-        let dv = py * iz - self.xs[i].y;
-        du * du + dv * dv
+        reprojection_sq(m, &self.xw[i], &self.xs[i])
     }
     fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
         let loss = Loss {
@@ -201,37 +192,7 @@ pub fn estimate_upright_pose(
     let mut stats = out.stats;
     let mut inliers = out.inliers;
     if opts.final_refine && stats.num_inliers >= 3 {
-        let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) = inliers
-            .iter()
-            .enumerate()
-            .filter(|(_, &b)| b)
-            .map(|(i, _)| (xs[i], points3d[i]))
-            .unzip();
-        let loss = Loss {
-            kind: opts.refine.loss,
-            scale: opts.refine.loss_scale_px / f,
-        };
-        let c = refine_core_axis(
-            &model,
-            &ix,
-            &iw,
-            &loss,
-            opts.refine.max_iterations,
-            opts.refine.gradient_tol,
-            opts.refine.step_tol,
-            Some(&up),
-        );
-        if c.num_used >= 3 {
-            model = c.pose;
-            let mut cnt = 0;
-            for (i, flag) in inliers.iter_mut().enumerate() {
-                *flag = est.residual_sq(&model, i) < est.th_sq;
-                cnt += *flag as usize;
-            }
-            stats.num_inliers = cnt;
-            stats.inlier_ratio = cnt as f64 / xs.len() as f64;
-        }
-        stats.refinements += 1;
+        polish_on_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, est.th_sq, 3, Some(&up));
     }
     let pose = model.to_pose()?;
     if !pose.is_finite() {

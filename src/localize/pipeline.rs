@@ -65,13 +65,12 @@ fn keep_keypoints(e: &mut dyn Extractor, k: usize) -> Result<()> {
 impl Localizer {
     /// A localizer from an extractor and, optionally, a learned matcher (needed when a stage's
     /// matcher is [`MatcherKind::LighterGlue`]).
-    pub fn new(config: LocalizerConfig, extractor: Box<dyn Extractor>, learned: Option<Box<dyn Matcher>>) -> Result<Self> {
+    pub fn new(config: LocalizerConfig, mut extractor: Box<dyn Extractor>, learned: Option<Box<dyn Matcher>>) -> Result<Self> {
         config.validate()?;
         let needs_learned = config.fine_matcher == MatcherKind::LighterGlue || config.coarse_matcher == MatcherKind::LighterGlue;
         if needs_learned && learned.is_none() {
             return Err(Error::invalid("the configuration uses LighterGlue but no learned matcher was given"));
         }
-        let mut extractor = extractor;
         keep_keypoints(extractor.as_mut(), config.max_keypoints)?;
         Ok(Localizer { config, extractor, mnn: MutualNearest::default(), learned })
     }
