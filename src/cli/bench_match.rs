@@ -393,9 +393,27 @@ mod learned {
         }
         println!("speed at 640×480, {} threads, median of {} runs:", a.threads, a.reps);
         if a.profile {
-            for (node, op, t) in xf.profile_backbone(&prep, a.reps)?.iter().take(25) {
+            let nodes = xf.profile_backbone(&prep, a.reps)?;
+            for (node, op, t) in nodes.iter().take(25) {
                 println!("  profile {t:7.2} ms  {op:<28} {node}");
             }
+            // Totals per operator kind: where a graph rewrite would pay.
+            let mut by_op: Vec<(String, f64, usize)> = vec![];
+            for (_, op, t) in &nodes {
+                match by_op.iter_mut().find(|e| &e.0 == op) {
+                    Some(e) => {
+                        e.1 += t;
+                        e.2 += 1
+                    }
+                    None => by_op.push((op.clone(), *t, 1)),
+                }
+            }
+            by_op.sort_by(|a, b| b.1.total_cmp(&a.1));
+            let total: f64 = by_op.iter().map(|e| e.1).sum();
+            for (op, t, n) in by_op.iter().take(12) {
+                println!("  profile by op {t:7.2} ms  {op:<28} ({n} nodes)");
+            }
+            println!("  profile total {total:7.2} ms over {} nodes", nodes.len());
         }
         println!(
             "  tract: backbone model load {load_bb:.0} ms, first run (incl. optimisation) {first:.0} ms; LighterGlue load+optimise {load_lg:.0} ms"

@@ -35,18 +35,91 @@ impl Matcher for MutualNearest {
         if m == 0 || n == 0 {
             return Ok(vec![]);
         }
-        // m × n similarity in blocks of rows; 1024² floats = 4 MB, fine for the sizes used here
         let mut sim = vec![0f32; m * n];
-        for i in 0..m {
-            let a = &f0.descriptors[i * d..(i + 1) * d];
-            let row = &mut sim[i * n..(i + 1) * n];
-            for (j, r) in row.iter_mut().enumerate() {
-                let b = &f1.descriptors[j * d..(j + 1) * d];
-                *r = a.iter().zip(b).map(|(x, y)| x * y).sum();
-            }
-        }
+        similarity(&f0.descriptors, &f1.descriptors, d, &mut sim);
         let t = self.min_cosine;
         Ok(mutual_argmax(&sim, m, n, n, |v| v > t).into_iter().map(|(i0, i1, score)| Match { i0, i1, score }).collect())
+    }
+}
+
+/// `out[i·n + j] = a_i · b_j` for row-major descriptor sets `a` (m × d) and `b` (n × d).
+///
+/// `b` is transposed once so that a 4 × 16 block of outputs accumulates in vector registers
+/// along `j` (no horizontal sums); a plain iterator sum per pair is a serial dependency chain
+/// and ran ~10× slower. On x86-64 with AVX2 (checked at run time) the same code is compiled for
+/// 256-bit registers; without fused multiply-add both paths give bit-identical results.
+pub(crate) fn similarity(a: &[f32], b: &[f32], d: usize, out: &mut [f32]) {
+    if d == 0 {
+        out.iter_mut().for_each(|v| *v = 0.0);
+        return;
+    }
+    let n = b.len() / d;
+    let mut bt = vec![0f32; n * d];
+    for j in 0..n {
+        for k in 0..d {
+            bt[k * n + j] = b[j * d + k];
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the feature the function is compiled for was just detected.
+            unsafe { similarity_avx2(a, &bt, n, d, out) };
+            return;
+        }
+    }
+    similarity_portable(a, &bt, n, d, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn similarity_avx2(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32]) {
+    similarity_portable(a, bt, n, d, out)
+}
+
+/// The kernel over `bt` (d × n, `b` transposed).
+#[inline(always)]
+fn similarity_portable(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32]) {
+    const R: usize = 4;
+    const W: usize = 16;
+    let m = a.len() / d;
+    let mut i0 = 0;
+    while i0 < m {
+        let rows = R.min(m - i0);
+        let mut j0 = 0;
+        while j0 < n {
+            let w = W.min(n - j0);
+            let mut acc = [[0f32; W]; R];
+            if rows == R && w == W {
+                for k in 0..d {
+                    let bv: &[f32; W] = match bt[k * n + j0..k * n + j0 + W].try_into() {
+                        Ok(v) => v,
+                        Err(_) => return,
+                    };
+                    for (r, accr) in acc.iter_mut().enumerate() {
+                        let av = a[(i0 + r) * d + k];
+                        for l in 0..W {
+                            accr[l] += av * bv[l];
+                        }
+                    }
+                }
+            } else {
+                for k in 0..d {
+                    let bv = &bt[k * n + j0..k * n + j0 + w];
+                    for (r, accr) in acc.iter_mut().enumerate().take(rows) {
+                        let av = a[(i0 + r) * d + k];
+                        for l in 0..w {
+                            accr[l] += av * bv[l];
+                        }
+                    }
+                }
+            }
+            for (r, accr) in acc.iter().enumerate().take(rows) {
+                out[(i0 + r) * n + j0..(i0 + r) * n + j0 + w].copy_from_slice(&accr[..w]);
+            }
+            j0 += w;
+        }
+        i0 += rows;
     }
 }
 
@@ -69,6 +142,42 @@ mod tests {
             dim: 2,
             image_width: 10,
             image_height: 10,
+        }
+    }
+
+    #[test]
+    #[ignore]
+    fn features_similarity_speed() {
+        let (m, n, d) = (1024, 1024, 64);
+        let a: Vec<f32> = (0..m * d).map(|k| ((k * 37 % 101) as f32 - 50.0) / 50.0).collect();
+        let b: Vec<f32> = (0..n * d).map(|k| ((k * 53 % 97) as f32 - 48.0) / 48.0).collect();
+        let mut out = vec![0f32; m * n];
+        let t = std::time::Instant::now();
+        for _ in 0..10 {
+            similarity(&a, &b, d, &mut out);
+        }
+        eprintln!("similarity 1024x1024x64: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        let t = std::time::Instant::now();
+        for _ in 0..10 {
+            std::hint::black_box(crate::features::mutual_argmax(&out, m, n, n, |v| v > 0.8));
+        }
+        eprintln!("mutual_argmax: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+    }
+
+    #[test]
+    fn features_similarity_matches_naive_dot_products() {
+        // Sizes that exercise the 4-row blocks, the leftover rows and a dimension tail.
+        for (m, n, d) in [(9usize, 5usize, 64usize), (3, 7, 13), (4, 4, 8), (1, 1, 1)] {
+            let a: Vec<f32> = (0..m * d).map(|k| ((k * 37 % 101) as f32 - 50.0) / 50.0).collect();
+            let b: Vec<f32> = (0..n * d).map(|k| ((k * 53 % 97) as f32 - 48.0) / 48.0).collect();
+            let mut out = vec![f32::NAN; m * n];
+            similarity(&a, &b, d, &mut out);
+            for i in 0..m {
+                for j in 0..n {
+                    let naive: f64 = (0..d).map(|k| a[i * d + k] as f64 * b[j * d + k] as f64).sum();
+                    assert!((out[i * n + j] as f64 - naive).abs() < 1e-4, "{m}x{n}x{d} ({i},{j}): {} vs {naive}", out[i * n + j]);
+                }
+            }
         }
     }
 
