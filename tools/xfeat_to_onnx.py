@@ -318,17 +318,42 @@ def build_backbone(sd) -> onnx.ModelProto:
     x4 = seq(x3, "block4")
     x5 = seq(x4, "block5")
 
-    # F.interpolate(.., size=x3's, mode='bilinear', align_corners=False): Resize to sizes taken from the shapes
-    s0, s2, s4 = g.const("c.0", [0], np.int64), g.const("c.2", [2], np.int64), g.const("c.4", [4], np.int64)
-    hw3 = g.op("Slice", g.op("Shape", x3), s2, s4, s0)
+    # F.interpolate(.., size=x3's, mode='bilinear', align_corners=False). x4 and x5 are exactly 1/2 and 1/4 of
+    # x3 (inputs are multiples of 32), so the resize is a fixed two-tap filter per output phase: written out
+    # with shifted copies (edge-clamped, as torch clamps the source index) it runs ~5x faster in tract than
+    # its generic Resize.
+    s0, s1, s2 = g.const("c.0", [0], np.int64), g.const("c.1", [1], np.int64), g.const("c.2", [2], np.int64)
+    s3, sm1 = g.const("c.3", [3], np.int64), g.const("c.m1", [-1], np.int64)
+    s_end = g.const("c.end", [2**62], np.int64)
 
-    def up(t):
-        nc = g.op("Slice", g.op("Shape", t), s0, s2, s0)
-        sizes = g.op("Concat", nc, hw3, axis=0)
-        return g.op("Resize", t, "", "", sizes, mode="linear", coordinate_transformation_mode="half_pixel",
-                    cubic_coeff_a=-0.75, nearest_mode="floor")
+    def up_axis(t, axis, factor, tag):
+        ax = s2 if axis == 2 else s3
+        first = g.op("Slice", t, s0, s1, ax)
+        last = g.op("Slice", t, sm1, s_end, ax)
+        prev = g.op("Concat", first, g.op("Slice", t, s0, sm1, ax), axis=axis)  # t[k-1], clamped
+        nxt = g.op("Concat", g.op("Slice", t, s1, s_end, ax), last, axis=axis)  # t[k+1], clamped
+        phases = []
+        for j in range(factor):
+            o = (j + 0.5) / factor - 0.5  # source offset of output phase j, in input samples
+            other, w = (prev, -o) if o < 0 else (nxt, o)
+            a = g.const(f"up.{tag}.{j}.w_self", np.float32(1.0 - w))
+            b = g.const(f"up.{tag}.{j}.w_other", np.float32(w))
+            ph = g.op("Add", g.op("Mul", t, a), g.op("Mul", other, b))
+            phases.append(g.op("Unsqueeze", ph, g.const(f"up.{tag}.{j}.ax", [axis + 1], np.int64)))
+        inter = g.op("Concat", *phases, axis=axis + 1)
+        # merge (.., n, factor, ..) into (.., n * factor, ..)
+        if axis == 3:
+            return g.op("Reshape", inter, g.const(f"up.{tag}.shape", [0, 0, 0, -1], np.int64))
+        shp = g.op("Shape", inter)
+        target = g.op("Concat", g.op("Slice", shp, s0, s2, s0), sm1, g.op("Slice", shp, g.const(f"up.{tag}.4", [4], np.int64),
+                                                                             g.const(f"up.{tag}.5", [5], np.int64), s0),
+                      axis=0)
+        return g.op("Reshape", inter, target)
 
-    fused = g.op("Add", g.op("Add", x3, up(x4)), up(x5))
+    def up(t, factor, tag):
+        return up_axis(up_axis(t, 3, factor, f"{tag}w"), 2, factor, f"{tag}h")
+
+    fused = g.op("Add", g.op("Add", x3, up(x4, 2, "x4")), up(x5, 4, "x5"))
     feats_raw = plain_conv(seq(fused, "block_fusion"), "block_fusion.2", 64, 64)
 
     g.op("Sigmoid", plain_conv(seq(feats_raw, "heatmap_head"), "heatmap_head.2", 64, 1), out="reliability")
@@ -343,14 +368,18 @@ def build_backbone(sd) -> onnx.ModelProto:
     norm = g.op("Clip", g.op("ReduceL2", feats_raw, axes=[1], keepdims=1), g.const("c.eps12", 1e-12))
     g.op("Div", feats_raw, norm, out="feats")
 
-    # softmax over the 65 cell channels on the LAST axis (tract's Softmax on axis 1 is its slow path),
-    # drop the dustbin, then depth-to-space by explicit reshape / transpose (== xfeat.get_kpts_heatmap)
-    sm = g.op("Softmax", g.op("Transpose", logits, perm=[0, 2, 3, 1]), axis=-1)
-    sm = g.op("Slice", sm, s0, g.const("c.64", [64], np.int64), g.const("c.3", [3], np.int64),
-              g.const("c.1", [1], np.int64))
-    cells5 = g.op("Reshape", sm, g.const("c.shape_cells", [0, 0, 0, 8, 8], np.int64))
-    # (B,h8,8,w8,8) -> (B,1,H,W): the grey image's own shape is the target
-    heat = g.op("Reshape", g.op("Transpose", cells5, perm=[0, 1, 3, 2, 4]), g.op("Shape", grey),
+    # softmax over the 65 cell channels written out on axis 1 (max, exp, sum: each a pass over contiguous
+    # h8 x w8 planes; tract's Softmax on a short last axis was ~3x slower), drop the dustbin, then
+    # depth-to-space by explicit reshape / transpose (== xfeat.get_kpts_heatmap: channel c = 8 dy + dx)
+    e = g.op("Exp", g.op("Sub", logits, g.op("ReduceMax", logits, axes=[1], keepdims=1)))
+    sm = g.op("Div", e, g.op("ReduceSum", e, s1, keepdims=1))
+    sm = g.op("Slice", sm, s0, g.const("c.64", [64], np.int64), s1)
+    shp = g.op("Shape", sm)
+    c88 = g.const("c.8x8", [8, 8], np.int64)
+    cells5 = g.op("Reshape", sm, g.op("Concat", g.op("Slice", shp, s0, s1, s0), c88,
+                                      g.op("Slice", shp, s2, g.const("c.4", [4], np.int64), s0), axis=0))
+    # (B,8,8,h8,w8) -> (B,h8,8,w8,8) -> (B,1,H,W): the grey image's own shape is the target
+    heat = g.op("Reshape", g.op("Transpose", cells5, perm=[0, 3, 1, 4, 2]), g.op("Shape", grey),
                 out="heatmap")
     local_max = g.op("MaxPool", heat, kernel_shape=[5, 5], strides=[1, 1], pads=[2, 2, 2, 2], ceil_mode=0,
                      dilations=[1, 1])

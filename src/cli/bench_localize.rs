@@ -16,6 +16,10 @@ pub struct Args {
     /// Queries to time.
     #[arg(long, default_value_t = 10)]
     limit: usize,
+    /// Subdivide the map's triangles 1-to-4 until it has at least this many (the same surface;
+    /// measures memory and speed at a photogrammetry export's triangle count).
+    #[arg(long)]
+    densify_to: Option<usize>,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -37,13 +41,24 @@ pub fn run(_a: Args) -> Result<()> {
 
 #[cfg(feature = "learned")]
 pub fn run(a: Args) -> Result<()> {
-    use renderloc::features::{Extractor, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions};
+    use renderloc::features::{
+        guided_mutual_nearest, Extractor, GuidedOptions, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions,
+    };
     use renderloc::localize::Localizer;
     let dir = super::localize::models_dir(&a.run.models);
     let configs = a.run.configs()?;
     let make_cfg = |name: &str| configs.for_query(name);
     let ds = a.run.dataset()?;
-    let map = Map::load(&a.run.map, &MapOptions::default())?;
+    let mopts = MapOptions::default();
+    let mut mesh = renderloc::mesh::load(&a.run.map, &mopts.load)?;
+    if let Some(n) = a.densify_to {
+        while mesh.num_triangles() < n {
+            mesh = mesh.subdivided();
+        }
+    }
+    let t = Instant::now();
+    let map = Map::from_mesh(mesh, &mopts)?;
+    println!("map: {} triangles, BVH and mips built in {:.1} s", map.mesh().num_triangles(), t.elapsed().as_secs_f64());
     let mut loc = Localizer::from_models_dir(make_cfg("")?, &dir)?;
     // Stand-alone stage replays use their own model instances (same files, same options).
     let mut xfeat = XFeat::new(&dir.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: loc.config().max_keypoints, ..XFeatOptions::default() })?;
@@ -80,13 +95,18 @@ pub fn run(a: Args) -> Result<()> {
         let cam_c = q.camera.scaled(cfg.coarse_scale)?;
         let cam_f = q.camera.scaled(cfg.fine_scale)?;
         let req = RenderRequest { color: true, depth: true, normals: true, threads: cfg.threads, ..RenderRequest::default() };
+        // (matcher of the stage, render); the iterations name the matcher they used
         let mut renders = Vec::new();
+        let coarse_name = match cfg.coarse_matcher {
+            MatcherKind::Mnn => "mnn",
+            MatcherKind::LighterGlue => "lighterglue",
+        };
         let t = Instant::now();
         for s in &r.seeds {
-            renders.push((false, map.render(&cam_c, &s.pose, &req)?));
+            renders.push((false, coarse_name, map.render(&cam_c, &s.pose, &req)?));
         }
         for it in &r.iterations {
-            renders.push((true, map.render(&cam_f, &it.pose, &req)?));
+            renders.push((true, it.matcher, map.render(&cam_f, &it.pose, &req)?));
         }
         let render_alone = ms(t);
         let qc = renderloc::localize::imageops::Rgb8::from_view(&view)?;
@@ -96,19 +116,27 @@ pub fn run(a: Args) -> Result<()> {
         let fqc = xfeat.extract(&qc_img.view()?)?;
         let fqf = if cam_f.width == cam_c.width { fqc.clone() } else { xfeat.extract(&qf_img.view()?)? };
         let mut feats = Vec::new();
-        for (fine, rr) in &renders {
-            feats.push((*fine, xfeat.extract(&ImageView::new(&rr.color, rr.width, rr.height, rr.width as usize * 3, PixelFormat::Rgb8)?)?));
+        for (fine, matcher, rr) in &renders {
+            feats.push((*fine, *matcher, xfeat.extract(&ImageView::new(&rr.color, rr.width, rr.height, rr.width as usize * 3, PixelFormat::Rgb8)?)?));
         }
         let extract_alone = ms(t);
         let t = Instant::now();
-        for (fine, f) in &feats {
-            let (fq, kind) = if *fine { (&fqf, cfg.fine_matcher) } else { (&fqc, cfg.coarse_matcher) };
+        let guided = GuidedOptions {
+            radius_px: (cfg.guided_radius_frac * cam_f.width.max(cam_f.height) as f64) as f32,
+            min_cosine: cfg.guided_min_cosine as f32,
+        };
+        for (fine, matcher, f) in &feats {
+            let fq = if *fine { &fqf } else { &fqc };
             if f.keypoints.is_empty() || fq.keypoints.is_empty() {
                 continue;
             }
-            let _ = match kind {
-                MatcherKind::Mnn => mnn.match_pair(fq, f)?,
-                MatcherKind::LighterGlue => lg.match_pair(fq, f)?,
+            let _ = match *matcher {
+                "guided" => guided_mutual_nearest(fq, f, &guided)?,
+                "lighterglue" => {
+                    let cap = cfg.learned_max_keypoints;
+                    lg.match_pair(&fq.strongest(cap).0, &f.strongest(cap).0)?
+                }
+                _ => mnn.match_pair(fq, f)?,
             };
         }
         let match_alone = ms(t);

@@ -192,13 +192,31 @@ pub fn run(a: Args) -> Result<()> {
                 stage.estimate_ms += r.times.estimate_ms;
                 stage.total_ms += r.times.total_ms;
                 if a.verbose {
+                    let split = |t: &renderloc::localize::StageTimes| {
+                        format!("(render {:.0}, extract {:.0}, match {:.0}, estimate {:.0})", t.render_ms, t.extract_ms, t.match_ms, t.estimate_ms)
+                    };
                     for (k, s) in r.seeds.iter().enumerate() {
-                        eprintln!("  seed {k:2}: kp {:4} matches {:4} inliers {:4} {:6.1} ms", s.keypoints, s.matches, s.inliers, s.time_ms);
+                        eprintln!(
+                            "  seed {k:2}: kp {:4} matches {:4} inliers {:4} {:6.1} ms {}",
+                            s.keypoints,
+                            s.matches,
+                            s.inliers,
+                            s.time_ms,
+                            split(&s.times)
+                        );
                     }
                     for it in &r.iterations {
                         eprintln!(
-                            "  iter from seed {:2}: matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms",
-                            it.from_seed, it.matches, it.lifted, it.inliers, it.delta_m, it.delta_deg, it.time_ms
+                            "  iter from seed {:2} ({:<11}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {}",
+                            it.from_seed,
+                            it.matcher,
+                            it.matches,
+                            it.lifted,
+                            it.inliers,
+                            it.delta_m,
+                            it.delta_deg,
+                            it.time_ms,
+                            split(&it.times)
                         );
                     }
                 }

@@ -11,6 +11,7 @@
 
 use crate::{Error, Result};
 
+pub mod guided;
 pub mod image;
 pub mod manifest;
 pub mod mnn;
@@ -25,6 +26,7 @@ mod runtime;
 #[cfg(feature = "learned")]
 pub mod xfeat;
 
+pub use guided::{guided_mutual_nearest, GuidedOptions};
 pub use mnn::MutualNearest;
 
 #[cfg(feature = "learned")]
@@ -139,6 +141,26 @@ impl Features {
     /// True when there are no keypoints.
     pub fn is_empty(&self) -> bool {
         self.keypoints.is_empty()
+    }
+
+    /// The `k` highest-scoring keypoints (ties: the lower index first), with the index each had
+    /// here, so matches on the subset map back. Cheaper inputs for a quadratic matcher.
+    pub fn strongest(&self, k: usize) -> (Features, Vec<u32>) {
+        let n = self.len();
+        let mut idx: Vec<u32> = (0..n as u32).collect();
+        if k < n {
+            idx.sort_by(|&a, &b| self.scores[b as usize].total_cmp(&self.scores[a as usize]).then(a.cmp(&b)));
+            idx.truncate(k);
+        }
+        let d = self.dim;
+        let mut f = Features::empty(d, self.image_width, self.image_height);
+        for &i in &idx {
+            let i = i as usize;
+            f.keypoints.push(self.keypoints[i]);
+            f.scores.push(self.scores[i]);
+            f.descriptors.extend_from_slice(&self.descriptors[i * d..(i + 1) * d]);
+        }
+        (f, idx)
     }
 
     /// Descriptor of keypoint `i`.
@@ -307,6 +329,25 @@ pub(crate) fn mutual_argmax(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn features_strongest_keeps_top_scores_with_their_indices() {
+        let f = Features {
+            keypoints: vec![[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]],
+            scores: vec![0.2, 0.9, 0.2, 0.5],
+            descriptors: vec![0.0, 1.0, 1.0, 0.0, 0.6, 0.8, 0.8, 0.6],
+            dim: 2,
+            image_width: 4,
+            image_height: 1,
+        };
+        let (s, idx) = f.strongest(3);
+        assert_eq!(idx, vec![1, 3, 0]);
+        assert_eq!(s.keypoints, vec![[1.0, 0.0], [3.0, 0.0], [0.0, 0.0]]);
+        assert_eq!(s.descriptors, vec![1.0, 0.0, 0.8, 0.6, 0.0, 1.0]);
+        s.validate().unwrap();
+        let (all, idx) = f.strongest(10);
+        assert_eq!((all, idx), (f.clone(), vec![0, 1, 2, 3]));
+    }
 
     #[test]
     fn features_image_view_checks_sizes() {

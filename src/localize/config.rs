@@ -35,6 +35,17 @@ pub enum MatcherKind {
     LighterGlue,
 }
 
+/// Which matcher the refinement iterations after the first use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RefineMatcher {
+    /// `fine_matcher` on every iteration (the paper's schedule).
+    Fine,
+    /// Guided mutual nearest neighbours within a pixel radius: after the first iteration the
+    /// render at the current estimate overlays the query to a few pixels, and the radius gate
+    /// makes the cheap matcher robust (see `features::guided`).
+    Guided,
+}
+
 /// Seed pattern around the prior.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SeedConfig {
@@ -62,12 +73,28 @@ pub struct LocalizerConfig {
     /// Render scale for the refinement iterations.
     pub fine_scale: f64,
     pub coarse_matcher: MatcherKind,
+    /// The matcher of the first refinement iteration (from the selected seed).
     pub fine_matcher: MatcherKind,
+    /// The matcher of the refinement iterations after the first.
+    pub refine_matcher: RefineMatcher,
+    /// Guided matching radius as a fraction of the larger image side at the fine scale
+    /// (0.02: 12.8 px at 640 × 480).
+    pub guided_radius_frac: f64,
+    /// Minimum cosine similarity of a guided match.
+    pub guided_min_cosine: f64,
     pub seed_scoring: SeedScoring,
     /// Seeds carried from coarse scoring to a full-resolution check (best first).
     pub fine_seeds: usize,
+    /// A query whose mean level (0–1) is below this is brightened by a gamma before matching
+    /// (night photos against day textures); 0 disables.
+    pub brighten_below_mean: f64,
+    /// The mean level a dark query is brightened to.
+    pub brighten_to_mean: f64,
     /// Keypoints per image.
     pub max_keypoints: usize,
+    /// Keypoints per image given to the learned matcher (the strongest): its cost grows with
+    /// the square of the count, while guided refinement uses all `max_keypoints`.
+    pub learned_max_keypoints: usize,
     /// RANSAC threshold for two-view pruning, pixels at the matching scale.
     pub two_view_threshold_px: f64,
     /// RANSAC threshold for the absolute pose, pixels at full query resolution.
@@ -116,9 +143,15 @@ impl LocalizerConfig {
             fine_scale: 1.0,
             coarse_matcher: MatcherKind::Mnn,
             fine_matcher: MatcherKind::LighterGlue,
+            refine_matcher: RefineMatcher::Guided,
+            guided_radius_frac: 0.02,
+            guided_min_cosine: 0.5,
             seed_scoring: SeedScoring::Pnp,
             fine_seeds: 1,
+            brighten_below_mean: 0.25,
+            brighten_to_mean: 0.5,
             max_keypoints: 1024,
+            learned_max_keypoints: 512,
             two_view_threshold_px: 2.0,
             pnp_threshold_px: 4.0,
             ransac_max_iterations: 2000,
@@ -183,11 +216,29 @@ impl LocalizerConfig {
         if !(8..=MAX_KEYPOINTS_CAP).contains(&self.max_keypoints) {
             return Err(Error::invalid(format!("max_keypoints must be in [8, {MAX_KEYPOINTS_CAP}], got {}", self.max_keypoints)));
         }
+        if !(0.0..1.0).contains(&self.brighten_below_mean) || !(self.brighten_to_mean > 0.0 && self.brighten_to_mean < 1.0) {
+            return Err(Error::invalid(format!(
+                "brighten_below_mean must be in [0, 1) and brighten_to_mean in (0, 1), got {} and {}",
+                self.brighten_below_mean, self.brighten_to_mean
+            )));
+        }
+        if !(8..=MAX_KEYPOINTS_CAP).contains(&self.learned_max_keypoints) {
+            return Err(Error::invalid(format!(
+                "learned_max_keypoints must be in [8, {MAX_KEYPOINTS_CAP}], got {}",
+                self.learned_max_keypoints
+            )));
+        }
         if self.max_image_pixels == 0 {
             return Err(Error::invalid("max_image_pixels must be ≥ 1"));
         }
         if self.threads > 1024 {
             return Err(Error::invalid(format!("threads must be ≤ 1024, got {}", self.threads)));
+        }
+        if !(self.guided_radius_frac > 0.0 && self.guided_radius_frac <= 0.5) {
+            return Err(Error::invalid(format!("guided_radius_frac must be in (0, 0.5], got {}", self.guided_radius_frac)));
+        }
+        if !(-1.0..=1.0).contains(&self.guided_min_cosine) {
+            return Err(Error::invalid(format!("guided_min_cosine must be in [-1, 1], got {}", self.guided_min_cosine)));
         }
         pos("two_view_threshold_px", self.two_view_threshold_px)?;
         pos("pnp_threshold_px", self.pnp_threshold_px)?;
@@ -212,7 +263,7 @@ impl LocalizerConfig {
 
     /// Applies `key = value` lines (a config file; `#` starts a comment). Keys are the field
     /// names, with `seeds.` for the seed pattern; `height = surface:1.5` or `height = prior`;
-    /// matchers `mnn` / `lighterglue`; scoring `fundamental` / `essential` / `pnp`.
+    /// matchers `mnn` / `lighterglue`; `refine_matcher` `guided` / `fine`; scoring `fundamental` / `essential` / `pnp`.
     pub fn apply_text(&mut self, text: &str, origin: &str) -> Result<()> {
         for (i, raw) in text.lines().enumerate() {
             let line = raw.split('#').next().unwrap_or("").trim();
@@ -256,6 +307,15 @@ impl LocalizerConfig {
             "fine_scale" => self.fine_scale = f()?,
             "coarse_matcher" => self.coarse_matcher = matcher()?,
             "fine_matcher" => self.fine_matcher = matcher()?,
+            "refine_matcher" => {
+                self.refine_matcher = match v {
+                    "guided" => RefineMatcher::Guided,
+                    "fine" => RefineMatcher::Fine,
+                    _ => return Err(Error::invalid(format!("refine_matcher: {v:?} (guided, fine)"))),
+                }
+            }
+            "guided_radius_frac" => self.guided_radius_frac = f()?,
+            "guided_min_cosine" => self.guided_min_cosine = f()?,
             "seed_scoring" => {
                 self.seed_scoring = match v {
                     "fundamental" => SeedScoring::Fundamental,
@@ -266,6 +326,9 @@ impl LocalizerConfig {
             }
             "fine_seeds" => self.fine_seeds = u()?,
             "max_keypoints" => self.max_keypoints = u()?,
+            "learned_max_keypoints" => self.learned_max_keypoints = u()?,
+            "brighten_below_mean" => self.brighten_below_mean = f()?,
+            "brighten_to_mean" => self.brighten_to_mean = f()?,
             "two_view_threshold_px" => self.two_view_threshold_px = f()?,
             "pnp_threshold_px" => self.pnp_threshold_px = f()?,
             "ransac_max_iterations" => self.ransac_max_iterations = u()?,
@@ -306,6 +369,8 @@ mod tests {
         assert_eq!(c.height, HeightMode::KeepPrior);
         assert_eq!(c.seeds.radius_m, 0.3);
         assert_eq!(c.fine_matcher, MatcherKind::Mnn);
+        c.apply_text("refine_matcher = fine\nguided_radius_frac = 0.05\n", "cfg").unwrap();
+        assert_eq!((c.refine_matcher, c.guided_radius_frac), (RefineMatcher::Fine, 0.05));
     }
 
     #[test]
@@ -315,6 +380,8 @@ mod tests {
         assert!(e.contains("f.cfg:2"), "{e}");
         assert!(c.apply_text("bogus = 1", "f").is_err());
         assert!(c.apply_text("pnp_threshold_px = nan", "f").is_err());
+        assert!(c.apply_text("refine_matcher = lighterglue", "f").is_err());
+        assert!(c.apply_text("guided_radius_frac = 0", "f").is_err());
         assert!(LocalizerConfig::profile("boat").is_err());
     }
 }

@@ -40,6 +40,29 @@ impl Rgb8 {
         Ok(Rgb8 { width: v.width, height: v.height, data })
     }
 
+    /// Mean of all channel values, in [0, 1].
+    pub fn mean_level(&self) -> f64 {
+        if self.data.is_empty() {
+            return 0.0;
+        }
+        self.data.iter().map(|&v| v as u64).sum::<u64>() as f64 / (self.data.len() as f64 * 255.0)
+    }
+
+    /// A dark image (mean level below `below`) lifted by the gamma that maps its mean level to
+    /// `to` (a 256-entry table per channel value); returns the gamma applied, or `None` when the
+    /// image is bright enough or blank. Night photos against day textures: the dark walls hold
+    /// the structure the matcher needs, compressed into a few grey levels beside lit windows.
+    pub fn brighten_dark(&mut self, below: f64, to: f64) -> Option<f64> {
+        let m = self.mean_level();
+        if !(m > 0.0 && m < below && to > m && to < 1.0) {
+            return None;
+        }
+        let gamma = to.ln() / m.ln();
+        let lut: Vec<u8> = (0..256).map(|v| ((v as f64 / 255.0).powf(gamma) * 255.0 + 0.5).min(255.0) as u8).collect();
+        self.data.iter_mut().for_each(|v| *v = lut[*v as usize]);
+        Some(gamma)
+    }
+
     /// Rescaled to `width × height`: box filter when shrinking, bilinear when enlarging
     /// (pixel centres aligned in the COLMAP convention).
     pub fn resized(&self, width: u32, height: u32) -> Rgb8 {
@@ -97,6 +120,29 @@ impl Rgb8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn localize_brighten_dark_lifts_the_mean_and_leaves_bright_images() {
+        let dark: Vec<u8> = (0..300).map(|i| (i % 60) as u8).collect();
+        let mut img = Rgb8 { width: 10, height: 10, data: dark.clone() };
+        let m0 = img.mean_level();
+        let g = img.brighten_dark(0.25, 0.4).unwrap();
+        assert!(g < 1.0 && g > 0.0, "{g}");
+        assert!(img.mean_level() > m0 + 0.1, "{} vs {m0}", img.mean_level());
+        // monotone: the order of grey levels is kept
+        for (a, b) in dark.iter().zip(&img.data) {
+            for (c, d) in dark.iter().zip(&img.data) {
+                if a < c {
+                    assert!(b <= d);
+                }
+            }
+        }
+        let mut bright = Rgb8 { width: 10, height: 10, data: vec![120; 300] };
+        assert_eq!(bright.brighten_dark(0.25, 0.4), None);
+        assert_eq!(bright.data, vec![120; 300]);
+        let mut black = Rgb8 { width: 10, height: 10, data: vec![0; 300] };
+        assert_eq!(black.brighten_dark(0.25, 0.4), None);
+    }
 
     #[test]
     fn halving_averages_blocks_and_constant_stays_constant() {

@@ -8,6 +8,6 @@ pub mod pipeline;
 pub mod result;
 pub mod seeds;
 
-pub use config::{HeightMode, LocalizerConfig, MatcherKind, SeedConfig, SeedScoring};
+pub use config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedConfig, SeedScoring};
 pub use pipeline::Localizer;
 pub use result::{IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};

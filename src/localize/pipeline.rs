@@ -8,7 +8,7 @@
 //!    update is small).
 //! 4. A pose only when the evidence suffices; otherwise "not localized" with the reason.
 
-use super::config::{HeightMode, LocalizerConfig, MatcherKind, SeedScoring};
+use super::config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedScoring};
 use super::imageops::Rgb8;
 use super::lift::{lift_point, LiftStats};
 use super::result::{confidence, IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};
@@ -16,7 +16,7 @@ use super::seeds::{heading_diff_deg, seed_poses};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::estimate::{self, AbsolutePoseOptions, RansacOptions};
-use crate::features::{Extractor, Features, ImageView, Match, Matcher, MutualNearest};
+use crate::features::{guided_mutual_nearest, Extractor, Features, GuidedOptions, ImageView, Match, Matcher, MutualNearest};
 use crate::pose::Pose;
 use crate::render::{Map, RenderRequest, Rendered};
 use nalgebra::{Vector2, Vector3};
@@ -149,10 +149,23 @@ impl Localizer {
         }
         match kind {
             MatcherKind::Mnn => self.mnn.match_pair(f0, f1),
-            MatcherKind::LighterGlue => match self.learned.as_mut() {
-                Some(m) => m.match_pair(f0, f1),
-                None => Err(Error::invalid("LighterGlue requested but not loaded")),
-            },
+            MatcherKind::LighterGlue => {
+                let Some(m) = self.learned.as_mut() else {
+                    return Err(Error::invalid("LighterGlue requested but not loaded"));
+                };
+                // The learned matcher is quadratic in the keypoints: it gets the strongest ones.
+                let cap = self.config.learned_max_keypoints;
+                if f0.len() <= cap && f1.len() <= cap {
+                    return m.match_pair(f0, f1);
+                }
+                let ((s0, i0), (s1, i1)) = (f0.strongest(cap), f1.strongest(cap));
+                let mut out = m.match_pair(&s0, &s1)?;
+                for x in &mut out {
+                    x.i0 = i0.get(x.i0 as usize).copied().ok_or_else(|| Error::Model("matcher returned an index out of range".into()))?;
+                    x.i1 = i1.get(x.i1 as usize).copied().ok_or_else(|| Error::Model("matcher returned an index out of range".into()))?;
+                }
+                Ok(out)
+            }
         }
     }
 
@@ -213,7 +226,8 @@ impl Localizer {
         let threads = cfg.threads;
 
         // Query features at the coarse and fine scales (the same when the scales are equal).
-        let query = Rgb8::from_view(image)?;
+        let mut query = Rgb8::from_view(image)?;
+        let query_gamma = if cfg.brighten_below_mean > 0.0 { query.brighten_dark(cfg.brighten_below_mean, cfg.brighten_to_mean) } else { None };
         let cam_c = camera.scaled(cfg.coarse_scale)?;
         let cam_f = camera.scaled(cfg.fine_scale)?;
         let t = Instant::now();
@@ -238,6 +252,7 @@ impl Localizer {
             inlier_points_px: Vec::new(),
             seeds: Vec::new(),
             iterations: Vec::new(),
+            query_gamma,
             times,
         };
         if fq_c.keypoints.is_empty() || fq_f.keypoints.len() < 4 {
@@ -251,15 +266,16 @@ impl Localizer {
         let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
         for (i, seed) in seeds.iter().enumerate() {
             let t_seed = Instant::now();
+            let mut st = StageTimes::default();
             let t = Instant::now();
             let r = Self::render(map, &cam_c, seed, threads)?;
-            result.times.render_ms += ms(t);
+            st.render_ms = ms(t);
             let t = Instant::now();
             let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
-            result.times.extract_ms += ms(t);
+            st.extract_ms = ms(t);
             let t = Instant::now();
             let matches = self.run_matcher(cfg.coarse_matcher, &fq_c, &fr)?;
-            result.times.match_ms += ms(t);
+            st.match_ms = ms(t);
             let t = Instant::now();
             let mut start = *seed;
             let inliers = match cfg.seed_scoring {
@@ -299,8 +315,10 @@ impl Localizer {
                     res.map(|r| r.num_inliers).unwrap_or(0)
                 }
             };
-            result.times.estimate_ms += ms(t);
-            result.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: ms(t_seed) });
+            st.estimate_ms = ms(t);
+            st.total_ms = ms(t_seed);
+            result.times.add_stages(&st);
+            result.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: st.total_ms, times: st });
             if inliers > 0 {
                 starts.push((inliers, i, start));
             }
@@ -321,21 +339,48 @@ impl Localizer {
             let mut best: Option<Track> = None;
             for it in 0..cfg.iterations.max(1) {
                 let t_it = Instant::now();
+                let mut st = StageTimes::default();
                 let t = Instant::now();
                 let r = Self::render(map, &cam_f, &pose, threads)?;
-                result.times.render_ms += ms(t);
+                st.render_ms = ms(t);
                 let t = Instant::now();
                 let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
-                result.times.extract_ms += ms(t);
+                st.extract_ms = ms(t);
                 let t = Instant::now();
-                let matches = self.run_matcher(cfg.fine_matcher, &fq_f, &fr)?;
-                result.times.match_ms += ms(t);
+                // The first iteration starts from a seed that may be metres off: the fine matcher.
+                // Later ones render at an estimate that overlays the query: guided matching.
+                let guided = it > 0 && cfg.refine_matcher == RefineMatcher::Guided;
+                let (matches, matcher) = if guided {
+                    let o = GuidedOptions {
+                        radius_px: (cfg.guided_radius_frac * cam_f.width.max(cam_f.height) as f64) as f32,
+                        min_cosine: cfg.guided_min_cosine as f32,
+                    };
+                    (guided_mutual_nearest(&fq_f, &fr, &o)?, "guided")
+                } else {
+                    let name = match cfg.fine_matcher {
+                        MatcherKind::Mnn => "mnn",
+                        MatcherKind::LighterGlue => "lighterglue",
+                    };
+                    (self.run_matcher(cfg.fine_matcher, &fq_f, &fr)?, name)
+                };
+                st.match_ms = ms(t);
                 let t = Instant::now();
                 let l = self.lift(&fq_f, &fr, &matches, &r, &pose);
                 let est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_f, &self.pnp_options(fine_thr, cfg.rng_seed.wrapping_add(1000 + it as u64)));
-                result.times.estimate_ms += ms(t);
+                st.estimate_ms = ms(t);
+                st.total_ms = ms(t_it);
+                result.times.add_stages(&st);
                 let Ok(est) = est else {
-                    result.iterations.push(IterDiag { from_seed: seed_idx, pose, matches: matches.len(), lifted: l.x2d.len(), time_ms: ms(t_it), ..IterDiag::default() });
+                    result.iterations.push(IterDiag {
+                        from_seed: seed_idx,
+                        pose,
+                        matches: matches.len(),
+                        lifted: l.x2d.len(),
+                        time_ms: st.total_ms,
+                        times: st,
+                        matcher,
+                        ..IterDiag::default()
+                    });
                     break;
                 };
                 let delta_m = est.pose.center_dist_to(&pose);
@@ -348,7 +393,9 @@ impl Localizer {
                     inliers: est.num_inliers,
                     delta_m,
                     delta_deg,
-                    time_ms: ms(t_it),
+                    time_ms: st.total_ms,
+                    times: st,
+                    matcher,
                 });
                 let ratio = est.num_inliers as f64 / l.x2d.len().max(1) as f64;
                 let (x2d, x3d): (Vec<_>, Vec<_>) =

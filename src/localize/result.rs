@@ -42,6 +42,8 @@ pub struct SeedDiag {
     pub matches: usize,
     pub inliers: usize,
     pub time_ms: f64,
+    /// This seed's time per stage (`total_ms` = `time_ms`).
+    pub times: StageTimes,
 }
 
 /// Per-iteration diagnostics (fine refinement).
@@ -56,6 +58,10 @@ pub struct IterDiag {
     pub delta_m: f64,
     pub delta_deg: f64,
     pub time_ms: f64,
+    /// This iteration's time per stage (`total_ms` = `time_ms`).
+    pub times: StageTimes,
+    /// The matcher this iteration used: `mnn`, `lighterglue` or `guided`.
+    pub matcher: &'static str,
 }
 
 /// Wall time per stage, milliseconds.
@@ -67,6 +73,16 @@ pub struct StageTimes {
     pub match_ms: f64,
     pub estimate_ms: f64,
     pub total_ms: f64,
+}
+
+impl StageTimes {
+    /// Adds another span's stage times (not `prior_ms` / `total_ms`, which are query-wide).
+    pub fn add_stages(&mut self, o: &StageTimes) {
+        self.render_ms += o.render_ms;
+        self.extract_ms += o.extract_ms;
+        self.match_ms += o.match_ms;
+        self.estimate_ms += o.estimate_ms;
+    }
 }
 
 /// The outcome of one localization.
@@ -88,6 +104,8 @@ pub struct LocalizeResult {
     pub inlier_points_px: Vec<[f64; 2]>,
     pub seeds: Vec<SeedDiag>,
     pub iterations: Vec<IterDiag>,
+    /// The gamma a dark query was brightened with before matching (`None`: used as is).
+    pub query_gamma: Option<f64>,
     pub times: StageTimes,
 }
 

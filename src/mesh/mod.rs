@@ -11,6 +11,7 @@ pub mod metadata;
 mod mtl;
 mod obj;
 mod ply;
+mod subdivide;
 mod tiles;
 pub mod write;
 

@@ -101,8 +101,12 @@ def test_contract_and_op_set_match_the_shared_exports(converted, name, ref):
     assert [o.name for o in new.graph.output] == [o.name for o in old.graph.output]
     # same input shapes, symbolic dims by the same names (H, W resp. M, N)
     assert [_dims(i) for i in new.graph.input] == [_dims(i) for i in old.graph.input]
-    # only ops the tract-checked exports already use; the slow / unsupported patterns stay out
-    assert {n.op_type for n in new.graph.node} <= {n.op_type for n in old.graph.node}
+    # only ops the tract-checked shared exports already use (either of the two; the backbone writes
+    # its softmax and bilinear upsampling out in elementary ops); the slow / unsupported patterns stay out
+    known = set()
+    for r in ("xfeat_backbone_dyn.onnx", "xfeat_lighterglue_dyn.onnx"):
+        known |= {n.op_type for n in onnx.load(str(MODELS / r)).graph.node}
+    assert {n.op_type for n in new.graph.node} <= known
     for n in new.graph.node:
         assert n.op_type != "If"
         if n.op_type in ("Softmax", "LogSoftmax"):
