@@ -40,6 +40,15 @@ struct Lifted {
     stats: LiftStats,
 }
 
+/// What the coarse stage hands on: the fine query features, the scored seeds (inliers, seed
+/// index, start pose) and their diagnostics.
+struct Coarse {
+    fq_f: Features,
+    starts: Vec<(usize, usize, Pose)>,
+    seeds: Vec<SeedDiag>,
+    times: StageTimes,
+}
+
 /// What one seed's fine refinement reached.
 struct Track {
     seed: usize,
@@ -144,6 +153,12 @@ impl Localizer {
     }
 
     fn run_matcher(&mut self, kind: MatcherKind, f0: &Features, f1: &Features) -> Result<Vec<Match>> {
+        let cap = self.config.learned_max_keypoints;
+        self.run_matcher_capped(kind, f0, f1, cap)
+    }
+
+    /// `run_matcher` with the learned matcher limited to the `cap` strongest keypoints.
+    fn run_matcher_capped(&mut self, kind: MatcherKind, f0: &Features, f1: &Features, cap: usize) -> Result<Vec<Match>> {
         if f0.keypoints.is_empty() || f1.keypoints.is_empty() {
             return Ok(Vec::new());
         }
@@ -154,7 +169,6 @@ impl Localizer {
                     return Err(Error::invalid("LighterGlue requested but not loaded"));
                 };
                 // The learned matcher is quadratic in the keypoints: it gets the strongest ones.
-                let cap = self.config.learned_max_keypoints;
                 if f0.len() <= cap && f1.len() <= cap {
                     return m.match_pair(f0, f1);
                 }
@@ -199,77 +213,39 @@ impl Localizer {
         o
     }
 
-    /// Localizes one query image with its camera and prior (world-to-camera, map CRS).
-    ///
-    /// Errors for bad input (image size different from the camera's, NaN prior, prior outside
-    /// the map); an `Ok` result whose `outcome` says "not localized" when evidence is lacking.
-    pub fn localize(&mut self, map: &Map, image: &ImageView, camera: &Camera, prior: &Pose) -> Result<LocalizeResult> {
-        let t_all = Instant::now();
-        let mut times = StageTimes::default();
-        let pixels = image.width as usize * image.height as usize;
-        if pixels > self.config.max_image_pixels {
-            return Err(Error::ResourceLimit(format!(
-                "query image {}x{} has more than max_image_pixels = {} pixels",
-                image.width, image.height, self.config.max_image_pixels
-            )));
-        }
-        if image.width != camera.width || image.height != camera.height {
-            return Err(Error::invalid(format!(
-                "image size {}x{} differs from its intrinsics {}x{}",
-                image.width, image.height, camera.width, camera.height
-            )));
-        }
-        let t = Instant::now();
-        let prior = self.prepare_prior(map, prior)?;
-        times.prior_ms = ms(t);
+    /// Query features, then every seed's render (received from the render thread in seed
+    /// order) matched and scored.
+    fn coarse_stage(
+        &mut self,
+        query: &Rgb8,
+        cam_c: &Camera,
+        cam_f: &Camera,
+        seeds: &[Pose],
+        renders: &std::sync::mpsc::Receiver<(Result<Rendered>, f64)>,
+    ) -> Result<Coarse> {
         let cfg = self.config.clone();
-        let threads = cfg.threads;
-
+        let mut out = Coarse { fq_f: Features::default(), starts: Vec::new(), seeds: Vec::new(), times: StageTimes::default() };
         // Query features at the coarse and fine scales (the same when the scales are equal).
-        let mut query = Rgb8::from_view(image)?;
-        let query_gamma = if cfg.brighten_below_mean > 0.0 { query.brighten_dark(cfg.brighten_below_mean, cfg.brighten_to_mean) } else { None };
-        let cam_c = camera.scaled(cfg.coarse_scale)?;
-        let cam_f = camera.scaled(cfg.fine_scale)?;
         let t = Instant::now();
         let q_c = query.resized(cam_c.width, cam_c.height);
         let fq_c = self.extractor.extract(&q_c.view()?)?;
-        let fq_f = if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
+        out.fq_f = if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
             fq_c.clone()
         } else {
             let q_f = query.resized(cam_f.width, cam_f.height);
             self.extractor.extract(&q_f.view()?)?
         };
-        times.extract_ms += ms(t);
-
-        let mut result = LocalizeResult {
-            outcome: Err(NotLocalized::NoMatches),
-            prior,
-            best_guess: None,
-            inliers: 0,
-            inlier_ratio: 0.0,
-            confidence: 0.0,
-            covariance: None,
-            inlier_points_px: Vec::new(),
-            seeds: Vec::new(),
-            iterations: Vec::new(),
-            query_gamma,
-            times,
-        };
-        if fq_c.keypoints.is_empty() || fq_f.keypoints.len() < 4 {
-            result.times.total_ms = ms(t_all);
-            return Ok(result);
+        out.times.extract_ms += ms(t);
+        if fq_c.keypoints.is_empty() || out.fq_f.keypoints.len() < 4 {
+            return Ok(out);
         }
-
-        // Coarse scoring of every seed.
-        let seeds = seed_poses(&prior, &cfg.seeds);
-        let mut starts: Vec<(usize, usize, Pose)> = Vec::new(); // (inliers, seed, start pose)
         let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
         for (i, seed) in seeds.iter().enumerate() {
+            let (r, render_ms) = renders.recv().map_err(|_| Error::invalid("seed renderer stopped"))?;
+            let r = r?;
             let t_seed = Instant::now();
             let mut st = StageTimes::default();
-            let t = Instant::now();
-            let r = Self::render(map, &cam_c, seed, threads)?;
-            st.render_ms = ms(t);
+            st.render_ms = render_ms;
             let t = Instant::now();
             let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
             st.extract_ms = ms(t);
@@ -281,7 +257,7 @@ impl Localizer {
             let inliers = match cfg.seed_scoring {
                 SeedScoring::Pnp => {
                     let l = self.lift(&fq_c, &fr, &matches, &r, seed);
-                    match estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_c, &self.pnp_options(coarse_thr, cfg.rng_seed.wrapping_add(i as u64))) {
+                    match estimate::estimate_absolute_pose(&l.x2d, &l.x3d, cam_c, &self.pnp_options(coarse_thr, cfg.rng_seed.wrapping_add(i as u64))) {
                         Ok(res) => {
                             if res.num_inliers >= cfg.min_inliers.min(12) {
                                 start = res.pose;
@@ -308,7 +284,7 @@ impl Localizer {
                         ..RansacOptions::default()
                     };
                     let res = if cfg.seed_scoring == SeedScoring::Essential {
-                        estimate::estimate_essential(&xq, &xr, &cam_c, &r.camera, &ro)
+                        estimate::estimate_essential(&xq, &xr, cam_c, &r.camera, &ro)
                     } else {
                         estimate::estimate_fundamental(&xq, &xr, &ro)
                     };
@@ -316,13 +292,86 @@ impl Localizer {
                 }
             };
             st.estimate_ms = ms(t);
-            st.total_ms = ms(t_seed);
-            result.times.add_stages(&st);
-            result.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: st.total_ms, times: st });
+            // the render overlapped the previous seed's work: its own time, not the wait
+            st.total_ms = ms(t_seed) + render_ms;
+            out.times.add_stages(&st);
+            out.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: st.total_ms, times: st });
             if inliers > 0 {
-                starts.push((inliers, i, start));
+                out.starts.push((inliers, i, start));
             }
         }
+        Ok(out)
+    }
+
+    /// Localizes one query image with its camera and prior (world-to-camera, map CRS).
+    ///
+    /// Errors for bad input (image size different from the camera's, NaN prior, prior outside
+    /// the map); an `Ok` result whose `outcome` says "not localized" when evidence is lacking.
+    pub fn localize(&mut self, map: &Map, image: &ImageView, camera: &Camera, prior: &Pose) -> Result<LocalizeResult> {
+        let t_all = Instant::now();
+        let mut times = StageTimes::default();
+        let pixels = image.width as usize * image.height as usize;
+        if pixels > self.config.max_image_pixels {
+            return Err(Error::ResourceLimit(format!(
+                "query image {}x{} has more than max_image_pixels = {} pixels",
+                image.width, image.height, self.config.max_image_pixels
+            )));
+        }
+        if image.width != camera.width || image.height != camera.height {
+            return Err(Error::invalid(format!(
+                "image size {}x{} differs from its intrinsics {}x{}",
+                image.width, image.height, camera.width, camera.height
+            )));
+        }
+        let t = Instant::now();
+        let prior = self.prepare_prior(map, prior)?;
+        times.prior_ms = ms(t);
+        let cfg = self.config.clone();
+        let threads = cfg.threads;
+
+        let mut query = Rgb8::from_view(image)?;
+        let query_gamma = if cfg.brighten_below_mean > 0.0 { query.brighten_dark(cfg.brighten_below_mean, cfg.brighten_to_mean) } else { None };
+        let cam_c = camera.scaled(cfg.coarse_scale)?;
+        let cam_f = camera.scaled(cfg.fine_scale)?;
+        let seeds = seed_poses(&prior, &cfg.seeds);
+
+        // The seed renders do not depend on the matching: a second thread renders them ahead
+        // (two in flight) while this one extracts and matches, so both cores stay busy through
+        // the single-threaded parts of extraction, matching and RANSAC.
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(Result<Rendered>, f64)>(2);
+        let coarse = std::thread::scope(|sc| {
+            let rx = rx;
+            let (seeds_r, cam_r) = (&seeds, &cam_c);
+            sc.spawn(move || {
+                for s in seeds_r {
+                    let t = Instant::now();
+                    let r = Self::render(map, cam_r, s, threads);
+                    if tx.send((r, ms(t))).is_err() {
+                        break; // the consumer stopped early (error or nothing to match)
+                    }
+                }
+            });
+            let out = self.coarse_stage(&query, &cam_c, &cam_f, &seeds, &rx);
+            drop(rx); // unblocks the renderer if it is still sending
+            out
+        })?;
+        times.add_stages(&coarse.times);
+        let fq_f = coarse.fq_f;
+        let mut starts = coarse.starts;
+        let mut result = LocalizeResult {
+            outcome: Err(NotLocalized::NoMatches),
+            prior,
+            best_guess: None,
+            inliers: 0,
+            inlier_ratio: 0.0,
+            confidence: 0.0,
+            covariance: None,
+            inlier_points_px: Vec::new(),
+            seeds: coarse.seeds,
+            iterations: Vec::new(),
+            query_gamma,
+            times,
+        };
         // Best first; ties by seed index, so the order is deterministic.
         starts.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
         starts.truncate(cfg.fine_seeds);
@@ -337,6 +386,7 @@ impl Localizer {
         for &(_, seed_idx, start) in &starts {
             let mut pose = start;
             let mut best: Option<Track> = None;
+            let mut prev_inliers = 0usize;
             for it in 0..cfg.iterations.max(1) {
                 let t_it = Instant::now();
                 let mut st = StageTimes::default();
@@ -348,9 +398,10 @@ impl Localizer {
                 st.extract_ms = ms(t);
                 let t = Instant::now();
                 // The first iteration starts from a seed that may be metres off: the fine matcher.
-                // Later ones render at an estimate that overlays the query: guided matching.
-                let guided = it > 0 && cfg.refine_matcher == RefineMatcher::Guided;
-                let (matches, matcher) = if guided {
+                // Later ones render at an estimate that overlays the query (guided matching), once
+                // that estimate has the support of a localized pose; before, the fine matcher again.
+                let guided = it > 0 && cfg.refine_matcher == RefineMatcher::Guided && prev_inliers >= cfg.min_inliers;
+                let (mut matches, matcher) = if guided {
                     let o = GuidedOptions {
                         radius_px: (cfg.guided_radius_frac * cam_f.width.max(cam_f.height) as f64) as f32,
                         min_cosine: cfg.guided_min_cosine as f32,
@@ -365,9 +416,31 @@ impl Localizer {
                 };
                 st.match_ms = ms(t);
                 let t = Instant::now();
-                let l = self.lift(&fq_f, &fr, &matches, &r, &pose);
-                let est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_f, &self.pnp_options(fine_thr, cfg.rng_seed.wrapping_add(1000 + it as u64)));
+                let pnp = self.pnp_options(fine_thr, cfg.rng_seed.wrapping_add(1000 + it as u64));
+                let mut l = self.lift(&fq_f, &fr, &matches, &r, &pose);
+                let mut est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_f, &pnp);
                 st.estimate_ms = ms(t);
+                // A weak result from the learned matcher on its capped keypoints: the same pair
+                // again with all keypoints (hard queries pay for it, easy ones do not).
+                let weak = est.as_ref().map_or(true, |e| e.num_inliers < cfg.min_inliers);
+                let capped = fq_f.len().max(fr.len()) > cfg.learned_max_keypoints;
+                if weak && capped && !guided && cfg.fine_matcher == MatcherKind::LighterGlue {
+                    let t = Instant::now();
+                    let all = self.run_matcher_capped(cfg.fine_matcher, &fq_f, &fr, usize::MAX)?;
+                    st.match_ms += ms(t);
+                    let t = Instant::now();
+                    let l2 = self.lift(&fq_f, &fr, &all, &r, &pose);
+                    let est2 = estimate::estimate_absolute_pose(&l2.x2d, &l2.x3d, &cam_f, &pnp);
+                    st.estimate_ms += ms(t);
+                    let better = match (&est, &est2) {
+                        (_, Err(_)) => false,
+                        (Err(_), Ok(_)) => true,
+                        (Ok(a), Ok(b)) => b.num_inliers > a.num_inliers,
+                    };
+                    if better {
+                        (matches, l, est) = (all, l2, est2);
+                    }
+                }
                 st.total_ms = ms(t_it);
                 result.times.add_stages(&st);
                 let Ok(est) = est else {
@@ -406,6 +479,7 @@ impl Localizer {
                     best = Some(Track { seed: seed_idx, pose: est.pose, inliers: est.num_inliers, ratio, x2d, x3d });
                 }
                 pose = est.pose;
+                prev_inliers = est.num_inliers;
                 if delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
                     break;
                 }
