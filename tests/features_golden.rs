@@ -212,3 +212,29 @@ fn features_golden_xfeat_matches_pytorch() {
         );
     }
 }
+
+/// A LighterGlue plan optimised for one keypoint count pair gives the symbolic plan's output
+/// (the localizer uses it for its usual size; results must not depend on which plan ran).
+#[test]
+fn features_lighterglue_shaped_plan_equals_symbolic() {
+    let mut xf = XFeat::new(&models().join("xfeat_backbone_dyn.onnx"), XFeatOptions { max_keypoints: 256, ..XFeatOptions::default() }).unwrap();
+    let mut lg = LighterGlue::new(&models().join("xfeat_lighterglue_dyn.onnx"), LighterGlueOptions::default()).unwrap();
+    let f: Vec<Features> = ["queries/q0000.jpg", "map/m0000.jpg"]
+        .iter()
+        .map(|p| {
+            let img = load_rgb(&common::shared().join("data/fountain").join(p)).unwrap();
+            xf.extract(&ImageView::new(&img.data, img.width, img.height, img.width as usize * 3, PixelFormat::Rgb8).unwrap()).unwrap()
+        })
+        .collect();
+    assert_eq!((f[0].len(), f[1].len()), (256, 256));
+    let symbolic = lg.log_assignment(&f[0], &f[1]).unwrap();
+    let m_sym = lg.match_pair(&f[0], &f[1]).unwrap();
+    lg.prepare_shape(256, 256).unwrap();
+    let shaped = lg.log_assignment(&f[0], &f[1]).unwrap();
+    let worst = symbolic.iter().zip(&shaped).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(worst <= 1e-4, "shaped vs symbolic log-scores differ by {worst}");
+    assert_eq!(lg.match_pair(&f[0], &f[1]).unwrap(), m_sym);
+    // another size still runs on the symbolic plan
+    let (s, _) = f[1].strongest(200);
+    assert_eq!(lg.log_assignment(&f[0], &s).unwrap().len(), 257 * 201);
+}

@@ -385,6 +385,20 @@ mod learned {
             Ok(())
         };
         timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
+        // The localizer runs LighterGlue on a plan optimised for its usual keypoint counts; the
+        // symbolic plan (any size) is timed first for reference, then the shaped one is used.
+        let lg_symbolic = median(&mut tl.clone());
+        tl.clear();
+        let t = Instant::now();
+        lg.prepare_shape(f0.len(), f1.len())?;
+        let shape_ms = ms(t);
+        let shaped_scores = lg.log_assignment(&f0, &f1)?;
+        let shaped_diff = scores.iter().zip(&shaped_scores).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        for _ in 0..a.reps {
+            let t = Instant::now();
+            lg.log_assignment(&f0, &f1)?;
+            tl.push(ms(t));
+        }
         let mut post = vec![];
         for _ in 0..a.reps {
             let t = Instant::now();
@@ -393,27 +407,8 @@ mod learned {
         }
         println!("speed at 640×480, {} threads, median of {} runs:", a.threads, a.reps);
         if a.profile {
-            let nodes = xf.profile_backbone(&prep, a.reps)?;
-            for (node, op, t) in nodes.iter().take(25) {
-                println!("  profile {t:7.2} ms  {op:<28} {node}");
-            }
-            // Totals per operator kind: where a graph rewrite would pay.
-            let mut by_op: Vec<(String, f64, usize)> = vec![];
-            for (_, op, t) in &nodes {
-                match by_op.iter_mut().find(|e| &e.0 == op) {
-                    Some(e) => {
-                        e.1 += t;
-                        e.2 += 1
-                    }
-                    None => by_op.push((op.clone(), *t, 1)),
-                }
-            }
-            by_op.sort_by(|a, b| b.1.total_cmp(&a.1));
-            let total: f64 = by_op.iter().map(|e| e.1).sum();
-            for (op, t, n) in by_op.iter().take(12) {
-                println!("  profile by op {t:7.2} ms  {op:<28} ({n} nodes)");
-            }
-            println!("  profile total {total:7.2} ms over {} nodes", nodes.len());
+            print_profile("backbone", &xf.profile_backbone(&prep, a.reps)?);
+            print_profile("lighterglue", &lg.profile_pair(&f0, &f1, a.reps)?);
         }
         println!(
             "  tract: backbone model load {load_bb:.0} ms, first run (incl. optimisation) {first:.0} ms; LighterGlue load+optimise {load_lg:.0} ms"
@@ -492,6 +487,12 @@ mod learned {
             f0.len(),
             f1.len()
         );
+        println!(
+            "  LighterGlue plan shaped for {}×{}: optimised in {shape_ms:.0} ms; symbolic plan {lg_symbolic:.1} ms; \
+             log-scores max |shaped − symbolic| {shaped_diff:.2e}",
+            f0.len(),
+            f1.len()
+        );
         if let Some((ob, ol, db, dl, dp, nm)) = ort {
             println!(
                 "  onnxruntime backbone {:.1} ms (fastest {:.1}); LighterGlue {:.1} ms (fastest {:.1})",
@@ -563,4 +564,27 @@ mod learned {
         }
         Ok(())
     }
+}
+
+/// The slowest nodes and the totals per operator kind (where a graph rewrite would pay).
+fn print_profile(what: &str, nodes: &[(String, String, f64)]) {
+    for (node, op, t) in nodes.iter().take(15) {
+        println!("  profile {what} {t:7.2} ms  {op:<28} {node}");
+    }
+    let mut by_op: Vec<(String, f64, usize)> = vec![];
+    for (_, op, t) in nodes {
+        match by_op.iter_mut().find(|e| &e.0 == op) {
+            Some(e) => {
+                e.1 += t;
+                e.2 += 1
+            }
+            None => by_op.push((op.clone(), *t, 1)),
+        }
+    }
+    by_op.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let total: f64 = by_op.iter().map(|e| e.1).sum();
+    for (op, t, n) in by_op.iter().take(12) {
+        println!("  profile {what} by op {t:7.2} ms  {op:<28} ({n} nodes)");
+    }
+    println!("  profile {what} total {total:7.2} ms over {} nodes", nodes.len());
 }

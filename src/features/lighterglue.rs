@@ -63,6 +63,8 @@ pub struct LighterGlue {
     opts: LighterGlueOptions,
     exec: multithread::Executor,
     stats: LighterGlueStats,
+    /// Plans optimised for one exact keypoint count pair (see [`LighterGlue::prepare_shape`]).
+    shaped: Vec<((usize, usize), Plan)>,
 }
 
 impl std::fmt::Debug for LighterGlue {
@@ -120,12 +122,54 @@ impl LighterGlue {
             exec: runtime::executor(opts.threads)?,
             opts,
             stats: LighterGlueStats::default(),
+            shaped: Vec::new(),
         })
+    }
+
+    /// Optimises a plan for exactly `m × n` keypoints, used from then on for pairs of that size
+    /// (the symbolic plan runs every other size). tract folds the shapes into the kernels, so
+    /// the usual size — the localizer's `learned_max_keypoints` on both sides — runs faster;
+    /// costs one optimisation (~0.5 s) up front. Which plan runs depends only on the pair's
+    /// size, never on the call history, so results stay reproducible.
+    pub fn prepare_shape(&mut self, m: usize, n: usize) -> Result<()> {
+        if m == 0 || n == 0 || self.shaped.iter().any(|(k, _)| *k == (m, n)) {
+            return Ok(());
+        }
+        if self.fixed_n.is_some() {
+            return Ok(()); // a fixed-size export is already concrete
+        }
+        let d = self.dim.ok_or_else(|| Error::Unsupported(format!("{}: descriptor size not fixed in the model", self.path.display())))?;
+        let what = format!("{} at {m}×{n} keypoints", self.path.display());
+        let mut model = runtime::load_onnx(&self.path)?;
+        let facts = [(self.inputs[0], [1, m, 2]), (self.inputs[1], [1, n, 2]), (self.inputs[2], [1, m, d]), (self.inputs[3], [1, n, d])];
+        for (i, shape) in facts {
+            model = model.with_input_fact(i, f32::fact(shape).into()).map_err(|e| runtime::model_err(&what, e))?;
+        }
+        let plan = runtime::optimise(&what, model)?;
+        self.shaped.push(((m, n), plan));
+        Ok(())
     }
 
     /// Timings of the last match.
     pub fn last_stats(&self) -> LighterGlueStats {
         self.stats
+    }
+
+    fn inputs_of(&self, f0: &Features, f1: &Features) -> Result<TVec<TValue>> {
+        let (m, n, d) = (f0.len(), f1.len(), f0.dim);
+        let mut tv: [Option<TValue>; 4] = [None, None, None, None];
+        tv[self.inputs[0]] = Some(runtime::tensor(&[1, m, 2], &normalize_keypoints(f0))?.into_tvalue());
+        tv[self.inputs[1]] = Some(runtime::tensor(&[1, n, 2], &normalize_keypoints(f1))?.into_tvalue());
+        tv[self.inputs[2]] = Some(runtime::tensor(&[1, m, d], &f0.descriptors)?.into_tvalue());
+        tv[self.inputs[3]] = Some(runtime::tensor(&[1, n, d], &f1.descriptors)?.into_tvalue());
+        Ok(tv.into_iter().flatten().collect())
+    }
+
+    /// Per-node network time on one pair, ms per run, slowest first (tuning aid).
+    pub fn profile_pair(&mut self, f0: &Features, f1: &Features, reps: usize) -> Result<Vec<(String, String, f64)>> {
+        check_pair(f0, f1)?;
+        let inputs = self.inputs_of(f0, f1)?;
+        runtime::profile("lighterglue profile", &self.plan, &self.exec, inputs, reps)
     }
 
     /// The raw log-assignment (M+1)×(N+1), row-major, for parity checks and benchmarks.
@@ -150,16 +194,11 @@ impl LighterGlue {
                 )));
             }
         }
-        let d = f0.dim;
-        let mut tv: [Option<TValue>; 4] = [None, None, None, None];
-        tv[self.inputs[0]] = Some(runtime::tensor(&[1, m, 2], &normalize_keypoints(f0))?.into_tvalue());
-        tv[self.inputs[1]] = Some(runtime::tensor(&[1, n, 2], &normalize_keypoints(f1))?.into_tvalue());
-        tv[self.inputs[2]] = Some(runtime::tensor(&[1, m, d], &f0.descriptors)?.into_tvalue());
-        tv[self.inputs[3]] = Some(runtime::tensor(&[1, n, d], &f1.descriptors)?.into_tvalue());
-        let inputs: TVec<TValue> = tv.into_iter().flatten().collect();
+        let inputs = self.inputs_of(f0, f1)?;
         let t = Instant::now();
         let what = self.path.display().to_string();
-        let out = runtime::run(&what, &self.plan, &self.exec, inputs)?;
+        let plan = self.shaped.iter().find(|(k, _)| *k == (m, n)).map_or(&self.plan, |(_, p)| p);
+        let out = runtime::run(&what, plan, &self.exec, inputs)?;
         self.stats.network_ms = t.elapsed().as_secs_f64() * 1e3;
         let v = out.get(self.output).ok_or_else(|| Error::Model(format!("{what}: missing output scores")))?;
         let (shape, data) = runtime::floats("scores", v)?;
@@ -175,6 +214,10 @@ impl LighterGlue {
 }
 
 impl Matcher for LighterGlue {
+    fn prepare_shape(&mut self, m: usize, n: usize) -> Result<()> {
+        LighterGlue::prepare_shape(self, m, n)
+    }
+
     fn match_pair(&mut self, f0: &Features, f1: &Features) -> Result<Vec<Match>> {
         check_pair(f0, f1)?;
         if f0.is_empty() || f1.is_empty() {

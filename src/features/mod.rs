@@ -228,6 +228,13 @@ pub trait Extractor: Send {
 pub trait Matcher: Send {
     /// Matches between `f0` and `f1`; empty when either is empty.
     fn match_pair(&mut self, f0: &Features, f1: &Features) -> Result<Vec<Match>>;
+
+    /// Prepares for pairs of exactly `m × n` keypoints, if the matcher gains from knowing a
+    /// size (a learned matcher optimises a plan for it). Results never depend on whether it was
+    /// called. Default: nothing to do.
+    fn prepare_shape(&mut self, _m: usize, _n: usize) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// File name of the XFeat backbone model (symbolic H, W) that `make models` writes.

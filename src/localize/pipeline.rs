@@ -169,6 +169,11 @@ impl Localizer {
                     return Err(Error::invalid("LighterGlue requested but not loaded"));
                 };
                 // The learned matcher is quadratic in the keypoints: it gets the strongest ones.
+                let (k0, k1) = (f0.len().min(cap), f1.len().min(cap));
+                if k0 == cap && k1 == cap && cap == self.config.learned_max_keypoints {
+                    // the usual size: a plan optimised for it (once; same results, faster)
+                    m.prepare_shape(cap, cap)?;
+                }
                 if f0.len() <= cap && f1.len() <= cap {
                     return m.match_pair(f0, f1);
                 }
