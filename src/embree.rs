@@ -676,6 +676,27 @@ pub trait Packet: Default + Send {
     fn lane_hit(&self, i: usize) -> bool;
     /// Lane `i`'s hit: distance, barycentrics, triangle and unnormalised geometric normal.
     fn lane(&self, i: usize) -> RayHit;
+    /// Lane `i`'s ray direction.
+    fn lane_dir(&self, i: usize) -> [f32; 3];
+    /// The rays and hits as arrays (lanes beyond `WIDTH` zero, `hits` bit `i` = lane `i` hit).
+    fn soa(&self) -> PacketHits;
+}
+
+/// A traced packet's rays and hits, structure of arrays, padded to 16 lanes so code over it can
+/// be written once for both widths and vectorise.
+#[derive(Clone, Copy, Default)]
+pub struct PacketHits {
+    pub hits: u32,
+    pub t: [f32; 16],
+    pub u: [f32; 16],
+    pub v: [f32; 16],
+    pub prim_id: [u32; 16],
+    pub ng_x: [f32; 16],
+    pub ng_y: [f32; 16],
+    pub ng_z: [f32; 16],
+    pub dir_x: [f32; 16],
+    pub dir_y: [f32; 16],
+    pub dir_z: [f32; 16],
 }
 
 macro_rules! packet_trait {
@@ -707,6 +728,29 @@ macro_rules! packet_trait {
                     prim_id: self.rh.prim_id[i],
                     ng: [self.rh.ng_x[i], self.rh.ng_y[i], self.rh.ng_z[i]],
                 }
+            }
+            #[inline(always)]
+            fn lane_dir(&self, i: usize) -> [f32; 3] {
+                [self.rh.dir_x[i], self.rh.dir_y[i], self.rh.dir_z[i]]
+            }
+            #[inline(always)]
+            fn soa(&self) -> PacketHits {
+                let mut s = PacketHits::default();
+                for i in 0..$n {
+                    s.hits |= (self.hit(i) as u32) << i;
+                }
+                let r = &self.rh;
+                s.t[..$n].copy_from_slice(&r.tfar);
+                s.u[..$n].copy_from_slice(&r.u);
+                s.v[..$n].copy_from_slice(&r.v);
+                s.prim_id[..$n].copy_from_slice(&r.prim_id);
+                s.ng_x[..$n].copy_from_slice(&r.ng_x);
+                s.ng_y[..$n].copy_from_slice(&r.ng_y);
+                s.ng_z[..$n].copy_from_slice(&r.ng_z);
+                s.dir_x[..$n].copy_from_slice(&r.dir_x);
+                s.dir_y[..$n].copy_from_slice(&r.dir_y);
+                s.dir_z[..$n].copy_from_slice(&r.dir_z);
+                s
             }
         }
     };
@@ -760,6 +804,9 @@ mod tests {
         let h = scene.intersect1([0.25, 0.75, 0.0], [0.0, 0.0, 1.0], 0.0, f32::INFINITY).unwrap();
         assert!((h.t - 1.0).abs() < 1e-6);
         assert_eq!(h.prim_id, 1);
+        // The renderer's mip level relies on |ng| being twice the triangle's area (here ½ m²).
+        let len = |n: [f32; 3]| (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        assert!((len(h.ng) - 1.0).abs() < 1e-6, "{:?}", h.ng);
         assert!(scene.intersect1([2.0, 0.5, 0.0], [0.0, 0.0, 1.0], 0.0, f32::INFINITY).is_none());
         // tfar shorter than the plane: no hit.
         assert!(scene.intersect1([0.5, 0.5, 0.0], [0.0, 0.0, 1.0], 0.0, 0.5).is_none());
@@ -780,6 +827,7 @@ mod tests {
             if expect {
                 assert!(p.hit(i), "lane {i}");
                 assert!((p.rh.tfar[i] - 1.0).abs() < 1e-6);
+                assert!((len(p.lane(i).ng) - 1.0).abs() < 1e-6);
             } else if i != 7 && !(0.0..=1.0).contains(&x) {
                 assert!(!p.hit(i), "lane {i}");
             }

@@ -101,9 +101,8 @@ unsafe impl embree::SharedTriangles for MeshShare {
 pub struct Map {
     pub(crate) scene: embree::Scene,
     pub(crate) share: Arc<MeshShare>,
+    /// Per mesh texture: its levels, level 0 included (the mesh keeps only the image's size).
     pub(crate) mips: Vec<MipChain>,
-    /// Per triangle: log2(texels per metre) of its texture at level 0 (textured triangles only).
-    pub(crate) tri_lod: Vec<f32>,
     pub(crate) packet: usize,
     rays: Mutex<Vec<Arc<RayTable>>>,
     max_pixels: usize,
@@ -139,7 +138,10 @@ impl Map {
             slot.write([0.0; 3]);
         }
         let mips: Vec<MipChain> = mesh.textures.iter().map(MipChain::build).collect();
-        let tri_lod = texel_density(&mesh);
+        // The chains hold level 0 packed for sampling: the RGB copy would only double the memory.
+        for t in &mut mesh.textures {
+            t.rgb = Vec::new();
+        }
         let share = Arc::new(MeshShare(mesh));
         let device = embree::Device::new()?;
         let info = device.info();
@@ -159,9 +161,9 @@ impl Map {
         };
         let mesh = &share.0;
         let texture_bytes = mesh.texture_bytes() + mips.iter().map(|m| m.bytes()).sum::<usize>();
-        let geometry_bytes = mesh.geometry_heap_bytes() as i64
-            + scene.bvh_bytes()
-            + (tri_lod.capacity() * std::mem::size_of::<f32>()) as i64;
+        // The renderer keeps no per-triangle data of its own: the mip level comes from the hit's
+        // geometric normal (twice the triangle's area) and the triangle's UVs.
+        let geometry_bytes = mesh.geometry_heap_bytes() as i64 + scene.bvh_bytes();
         let stats = MapStats {
             triangles: mesh.triangles.len(),
             degenerate_triangles: degenerate,
@@ -175,7 +177,6 @@ impl Map {
             scene,
             share,
             mips,
-            tri_lod,
             packet,
             rays: Mutex::new(Vec::new()),
             max_pixels: opts.max_render_pixels,
@@ -183,7 +184,8 @@ impl Map {
         })
     }
 
-    /// The mesh.
+    /// The mesh. Its textures keep their names and sizes, but their pixels (`rgb`) have moved
+    /// into the map's mip chains and are empty here.
     pub fn mesh(&self) -> &Mesh {
         &self.share.0
     }
@@ -340,37 +342,4 @@ fn count_degenerate(mesh: &Mesh) -> usize {
             t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || (p(t[1]) - p(t[0])).cross(&(p(t[2]) - p(t[0]))).norm() == 0.0
         })
         .count()
-}
-
-/// log2(texels per metre) per triangle: 0.5·log2(texel area / world area) of its texture at level 0.
-/// Empty when the mesh has no textured triangles.
-fn texel_density(mesh: &Mesh) -> Vec<f32> {
-    if mesh.tri_texcoords.is_empty() || !mesh.materials.iter().any(|m| m.texture.is_some()) {
-        return Vec::new();
-    }
-    let mut out = Vec::with_capacity(mesh.triangles.len());
-    for (i, t) in mesh.triangles.iter().enumerate() {
-        let mat = mesh.tri_material.get(i).copied().unwrap_or(0) as usize;
-        let tex = mesh.materials.get(mat).and_then(|m| m.texture).and_then(|k| mesh.textures.get(k));
-        let Some(tex) = tex else {
-            out.push(0.0);
-            continue;
-        };
-        let pv = |k: usize| {
-            let a = mesh.positions[t[k] as usize];
-            Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64)
-        };
-        let world = (pv(1) - pv(0)).cross(&(pv(2) - pv(0))).norm();
-        let tc = mesh.tri_texcoords[i];
-        let uv = |k: usize| mesh.texcoords[tc[k] as usize];
-        let (a, b, c) = (uv(0), uv(1), uv(2));
-        let w = tex.width as f64;
-        let h = tex.height as f64;
-        let e1 = ((b[0] - a[0]) as f64 * w, (b[1] - a[1]) as f64 * h);
-        let e2 = ((c[0] - a[0]) as f64 * w, (c[1] - a[1]) as f64 * h);
-        let texels = (e1.0 * e2.1 - e1.1 * e2.0).abs();
-        let d = if world > 0.0 && texels > 0.0 { 0.5 * (texels / world).log2() } else { f64::NEG_INFINITY };
-        out.push(d as f32);
-    }
-    out
 }

@@ -6,6 +6,7 @@
 //! rendered directly. Rays are built in f64 relative to the mesh origin before becoming f32, so
 //! georeferenced maps keep millimetre precision.
 
+mod lanes;
 mod map;
 mod raster;
 pub mod io;
@@ -33,7 +34,7 @@ pub struct RenderRequest {
     pub scale: f64,
     /// Worker threads; 0 = all cores.
     pub threads: usize,
-    /// Trilinear mip-mapping by pixel footprint (false: bilinear on the full-resolution level).
+    /// Mip-mapping by pixel footprint (false: bilinear on the full-resolution level).
     pub mipmaps: bool,
     /// Blend the two mip levels around the footprint (trilinear) instead of sampling the nearest
     /// level bilinearly; smoother level transitions at twice the texture reads.

@@ -3,9 +3,11 @@
 //! `threads` scoped workers, then shaded per hit.
 
 use super::map::Map;
+use super::lanes::{fast_log2, LaneGeometry, TexLanes};
+use super::texture::{pack, unpack, MipChain};
 use super::{RenderRequest, Rendered};
 use crate::camera::Camera;
-use crate::embree::{Packet, Packet16, Packet8, RayHit};
+use crate::embree::{Packet, Packet16, Packet8, PacketHits, RayHit};
 use crate::error::Result;
 use crate::pose::Pose;
 use nalgebra::Vector2;
@@ -122,8 +124,9 @@ fn worker_count(threads: usize, tiles: usize) -> usize {
     n.clamp(1, tiles.max(1))
 }
 
-/// Traces every pixel in packets and calls `f(packet, pixel index per lane)` after each trace.
-/// Returns the sum of `f`'s results.
+/// Traces every pixel in packets and calls `f(packet, pixel index per lane)` after each trace;
+/// every pixel of the image is in exactly one call (lanes outside the image are `NO_PIXEL`,
+/// pixels without a ray are lanes that did not hit). Returns the sum of `f`'s results.
 fn run_tiles<P, F>(scene: &crate::embree::Scene, table: &RayTable, frame: &Frame, threads: usize, f: F) -> u64
 where
     P: Packet,
@@ -154,21 +157,23 @@ where
                         let y = by + lane / bw;
                         if x < w && y < h {
                             let i = y * w + x;
+                            idx[lane] = i as u32;
                             let d = &table.dirs[i];
                             if !d[0].is_nan() {
                                 p.set(lane, frame.org, frame.world_dir(d), 0.0, f32::INFINITY);
-                                idx[lane] = i as u32;
                                 any = true;
                                 continue;
                             }
+                        } else {
+                            idx[lane] = NO_PIXEL;
                         }
                         p.clear(lane);
-                        idx[lane] = NO_PIXEL;
                     }
                     if any {
                         p.trace(scene, true);
-                        acc += f(&p, &idx);
                     }
+                    // Also without a ray: `f` writes every pixel of the image once, misses included.
+                    acc += f(&p, &idx);
                 }
             }
         }
@@ -207,11 +212,13 @@ fn ptr_or_null<T>(v: &mut [T]) -> *mut T {
 pub(crate) fn render(map: &Map, table: &RayTable, pose: &Pose, req: &RenderRequest) -> Result<Rendered> {
     let frame = Frame::new(map, table, pose);
     let n = frame.w * frame.h;
-    let mut color = if req.color { vec![req.background; n] } else { Vec::new() };
-    let mut depth = if req.depth { vec![f32::NAN; n] } else { Vec::new() };
-    let mut xyz = if req.xyz { vec![[f32::NAN; 3]; n] } else { Vec::new() };
-    let mut normals = if req.normals { vec![[f32::NAN; 3]; n] } else { Vec::new() };
-    let mut tri = vec![u32::MAX; n];
+    // Zeroed buffers come from calloc (fresh pages, no fill pass on this thread); the workers
+    // write every pixel, misses included, so nothing here is left at zero.
+    let mut color = if req.color { vec![[0u8; 3]; n] } else { Vec::new() };
+    let mut depth = if req.depth { vec![0f32; n] } else { Vec::new() };
+    let mut xyz = if req.xyz { vec![[0f32; 3]; n] } else { Vec::new() };
+    let mut normals = if req.normals { vec![[0f32; 3]; n] } else { Vec::new() };
+    let mut tri = vec![0u32; n];
     let out = Out {
         color: ptr_or_null(&mut color),
         depth: ptr_or_null(&mut depth),
@@ -219,7 +226,15 @@ pub(crate) fn render(map: &Map, table: &RayTable, pose: &Pose, req: &RenderReque
         normals: ptr_or_null(&mut normals),
         tri: tri.as_mut_ptr(),
     };
-    let ctx = ShadeCtx { table, frame: &frame, out, shader: Shader::new(map, req) };
+    let ctx = ShadeCtx {
+        table,
+        frame: &frame,
+        out,
+        shader: Shader::new(map, req),
+        background: req.background,
+        #[cfg(target_arch = "x86_64")]
+        avx2: std::arch::is_x86_feature_detected!("avx2"),
+    };
     if map.packet == 16 {
         run_tiles::<Packet16, _>(&map.scene, table, &frame, req.threads, |p, idx| ctx.shade(p, idx));
     } else {
@@ -257,42 +272,128 @@ struct ShadeCtx<'a> {
     frame: &'a Frame,
     out: Out,
     shader: Shader<'a>,
+    background: [u8; 3],
+    #[cfg(target_arch = "x86_64")]
+    avx2: bool,
 }
 
 impl ShadeCtx<'_> {
     #[inline]
     fn shade<P: Packet>(&self, p: &P, idx: &[u32; 16]) -> u64 {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: AVX2 was detected when the context was made.
+            return unsafe { self.shade_avx2(p, idx) };
+        }
+        self.shade_lanes(p, idx)
+    }
+
+    /// The same loops compiled for AVX2 (8-wide vectors over the 16 lanes).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn shade_avx2<P: Packet>(&self, p: &P, idx: &[u32; 16]) -> u64 {
+        self.shade_lanes(p, idx)
+    }
+
+    #[inline(always)]
+    fn shade_lanes<P: Packet>(&self, p: &P, idx: &[u32; 16]) -> u64 {
         let out = &self.out;
+        let org = self.frame.org;
+        let s = p.soa();
+        // Lanes that hit a pixel of the image; their pixel's angular size for the mip level.
+        let mut mask = 0u32;
+        let mut angle = [0f32; 16];
+        let mut depth_scale = [0f32; 16];
         for (lane, &pi) in idx.iter().enumerate().take(P::WIDTH) {
-            if pi == NO_PIXEL || !p.lane_hit(lane) {
+            if pi == NO_PIXEL || s.hits >> lane & 1 == 0 {
+                continue;
+            }
+            if let Some(d) = self.table.dirs.get(pi as usize) {
+                mask |= 1 << lane;
+                depth_scale[lane] = d[2];
+                angle[lane] = d[3];
+            }
+        }
+        // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over all lanes.
+        let mut len = [0f32; 16];
+        let mut dot = [0f32; 16];
+        for k in 0..16 {
+            len[k] = (s.ng_x[k] * s.ng_x[k] + s.ng_y[k] * s.ng_y[k] + s.ng_z[k] * s.ng_z[k]).sqrt().max(f32::MIN_POSITIVE);
+            dot[k] = s.ng_x[k] * s.dir_x[k] + s.ng_y[k] * s.dir_y[k] + s.ng_z[k] * s.dir_z[k];
+        }
+        let mut rgb = [0u32; 16];
+        if !out.color.is_null() {
+            self.shader.color_packet(&s, mask, &angle, &len, &dot, &mut rgb);
+        }
+        // Whole rows of 4 pixels (all but the image's right edge when its width is not a
+        // multiple of 4) and no per-pixel vectors: lanes into arrays, then one copy per row.
+        let rows = P::WIDTH / 4;
+        if out.xyz.is_null() && out.normals.is_null() && (0..rows).all(|r| idx[4 * r + 3] != NO_PIXEL) {
+            let mut tri = [u32::MAX; 16];
+            let mut depth = [f32::NAN; 16];
+            let mut color = [self.background; 16];
+            for k in 0..16 {
+                if mask >> k & 1 != 0 {
+                    tri[k] = s.prim_id[k];
+                    depth[k] = s.t[k] * depth_scale[k];
+                    color[k] = unpack(rgb[k]);
+                }
+            }
+            for r in 0..rows {
+                let (i, k) = (idx[4 * r] as usize, 4 * r);
+                // SAFETY: lanes 4r..4r+4 are the consecutive pixels i..i+4 of one image row
+                // (run_tiles builds 4-wide rows, and the last one is in the image), written by
+                // this lane group only (see `Out`).
+                unsafe {
+                    std::ptr::copy_nonoverlapping(tri.as_ptr().add(k), out.tri.add(i), 4);
+                    if !out.depth.is_null() {
+                        std::ptr::copy_nonoverlapping(depth.as_ptr().add(k), out.depth.add(i), 4);
+                    }
+                    if !out.color.is_null() {
+                        std::ptr::copy_nonoverlapping(color.as_ptr().add(k), out.color.add(i), 4);
+                    }
+                }
+            }
+            return 0;
+        }
+        for (lane, &pi) in idx.iter().enumerate().take(P::WIDTH) {
+            if pi == NO_PIXEL {
                 continue;
             }
             let i = pi as usize;
-            let hit = p.lane(lane);
-            let d = &self.table.dirs[i];
-            let dir = self.frame.world_dir(d);
-            let org = self.frame.org;
-            // SAFETY: i < w·h and each pixel is written by one lane of one tile only (see `Out`).
+            // SAFETY: i < w·h (run_tiles only hands out pixel indices of the image) and each
+            // pixel is written by one lane of one tile only (see `Out`).
             unsafe {
-                *out.tri.add(i) = hit.prim_id;
-                if !out.depth.is_null() {
-                    *out.depth.add(i) = hit.t * d[2];
-                }
-                if !out.xyz.is_null() {
-                    *out.xyz.add(i) = [org[0] + hit.t * dir[0], org[1] + hit.t * dir[1], org[2] + hit.t * dir[2]];
-                }
-                if !out.normals.is_null() || !out.color.is_null() {
-                    let ng = hit.ng;
-                    let len = (ng[0] * ng[0] + ng[1] * ng[1] + ng[2] * ng[2]).sqrt().max(f32::MIN_POSITIVE);
-                    let dot = ng[0] * dir[0] + ng[1] * dir[1] + ng[2] * dir[2];
+                if mask >> lane & 1 == 0 {
+                    *out.tri.add(i) = u32::MAX;
+                    if !out.depth.is_null() {
+                        *out.depth.add(i) = f32::NAN;
+                    }
+                    if !out.xyz.is_null() {
+                        *out.xyz.add(i) = [f32::NAN; 3];
+                    }
                     if !out.normals.is_null() {
-                        let s = if dot > 0.0 { -1.0 / len } else { 1.0 / len };
-                        *out.normals.add(i) = [ng[0] * s, ng[1] * s, ng[2] * s];
+                        *out.normals.add(i) = [f32::NAN; 3];
                     }
                     if !out.color.is_null() {
-                        let cos = (dot.abs() / len).max(1e-3);
-                        *out.color.add(i) = self.shader.color(&hit, d[3], cos);
+                        *out.color.add(i) = self.background;
                     }
+                    continue;
+                }
+                let t = s.t[lane];
+                *out.tri.add(i) = s.prim_id[lane];
+                if !out.depth.is_null() {
+                    *out.depth.add(i) = t * depth_scale[lane];
+                }
+                if !out.xyz.is_null() {
+                    *out.xyz.add(i) = [org[0] + t * s.dir_x[lane], org[1] + t * s.dir_y[lane], org[2] + t * s.dir_z[lane]];
+                }
+                if !out.normals.is_null() {
+                    let f = if dot[lane] > 0.0 { -1.0 / len[lane] } else { 1.0 / len[lane] };
+                    *out.normals.add(i) = [s.ng_x[lane] * f, s.ng_y[lane] * f, s.ng_z[lane] * f];
+                }
+                if !out.color.is_null() {
+                    *out.color.add(i) = unpack(rgb[lane]);
                 }
             }
         }
@@ -300,13 +401,24 @@ impl ShadeCtx<'_> {
     }
 }
 
-/// Flat unlit colour: texture (trilinear by footprint), vertex colour, or material colour.
+/// A material's texture, the texel count of its level 0, and whether its packets may be
+/// shaded with AVX2 (see `TexLanes::avx2_ok`).
+#[derive(Clone, Copy)]
+struct Tex<'a> {
+    chain: &'a MipChain,
+    texels: f32,
+    avx2: bool,
+}
+
+/// Flat unlit colour: texture (mip level by footprint), vertex colour, or material colour.
 struct Shader<'a> {
-    map: &'a Map,
+    mesh: &'a crate::mesh::Mesh,
     mipmaps: bool,
     trilinear: bool,
-    /// Per material: its texture index when the mesh has UVs and the texture exists, else None.
-    mat_tex: Vec<Option<usize>>,
+    /// Per material: its texture when the mesh has UVs and the texture exists.
+    mat_tex: Vec<Option<Tex<'a>>>,
+    /// Per material: the flat colour, packed.
+    mat_rgb: Vec<u32>,
 }
 
 impl<'a> Shader<'a> {
@@ -316,46 +428,120 @@ impl<'a> Shader<'a> {
         let mat_tex = mesh
             .materials
             .iter()
-            .map(|m| m.texture.filter(|&k| uv && k < mesh.textures.len() && k < map.mips.len()))
+            .map(|m| {
+                let chain = m.texture.filter(|_| uv).and_then(|k| map.mips.get(k))?;
+                let texels = chain.base_texels();
+                let lanes = TexLanes {
+                    chain,
+                    texels,
+                    tris: &mesh.tri_texcoords,
+                    uvs: &mesh.texcoords,
+                    mipmaps: req.mipmaps,
+                    trilinear: req.trilinear,
+                };
+                Some(Tex { chain, texels, avx2: lanes.avx2_ok() })
+            })
             .collect();
-        Shader { map, mipmaps: req.mipmaps, trilinear: req.trilinear, mat_tex }
+        let mat_rgb = mesh.materials.iter().map(|m| pack(m.diffuse)).collect();
+        Shader {
+            mesh,
+            mipmaps: req.mipmaps,
+            trilinear: req.trilinear,
+            mat_tex,
+            mat_rgb,
+        }
     }
 
-    #[inline]
-    fn color(&self, hit: &RayHit, pixel_angle: f32, cos: f32) -> [u8; 3] {
-        let mesh = self.map.mesh();
+    /// The texture every lane in `mask` samples, when they share one (the common case: one
+    /// material per map or per region).
+    #[inline(always)]
+    fn shared_texture(&self, s: &PacketHits, mask: u32) -> Option<Tex<'a>> {
+        let mesh = self.mesh;
+        if mesh.tri_texcoords.is_empty() {
+            return None;
+        }
+        if mesh.tri_material.is_empty() {
+            return self.mat_tex.first().copied().flatten();
+        }
+        let mut mat = None;
+        let mut m = mask;
+        while m != 0 {
+            let lane = m.trailing_zeros() as usize;
+            m &= m - 1;
+            let k = mesh.tri_material.get(s.prim_id[lane] as usize).copied().unwrap_or(0);
+            match mat {
+                None => mat = Some(k),
+                Some(j) if j != k => return None,
+                _ => {}
+            }
+        }
+        self.mat_tex.get(mat? as usize).copied().flatten()
+    }
+
+    /// Packed colours of the lanes in `mask` into `rgb`. With one texture for all lanes the UVs
+    /// and mip levels are computed as arrays (independent loads overlap, the maths vectorises);
+    /// otherwise lane by lane.
+    #[inline(always)]
+    fn color_packet(&self, s: &PacketHits, mask: u32, angle: &[f32; 16], len: &[f32; 16], dot: &[f32; 16], rgb: &mut [u32; 16]) {
+        let Some(tex) = self.shared_texture(s, mask) else {
+            let mut m = mask;
+            while m != 0 {
+                let lane = m.trailing_zeros() as usize;
+                m &= m - 1;
+                let hit = RayHit { t: s.t[lane], u: s.u[lane], v: s.v[lane], prim_id: s.prim_id[lane], ng: [0.0; 3] };
+                rgb[lane] = self.color(&hit, angle[lane], dot[lane].abs().max(1e-3 * len[lane]));
+            }
+            return;
+        };
+        let lanes = TexLanes {
+            chain: tex.chain,
+            texels: tex.texels,
+            tris: &self.mesh.tri_texcoords,
+            uvs: &self.mesh.texcoords,
+            mipmaps: self.mipmaps,
+            trilinear: self.trilinear,
+        };
+        lanes.shade(&LaneGeometry { s, angle, len, dot }, tex.avx2, rgb);
+    }
+
+    /// Packed colour of `hit`; `pixel_angle` is the pixel's angular size (radians) and `proj` the
+    /// geometric normal's length times the cosine of incidence (both from the hit's `ng`, whose
+    /// length is twice the triangle's area).
+    #[inline(always)]
+    fn color(&self, hit: &RayHit, pixel_angle: f32, proj: f32) -> u32 {
+        let mesh = self.mesh;
         let prim = hit.prim_id as usize;
         let (u, v) = (hit.u, hit.v);
-        let w0 = 1.0 - u - v;
         let mat = mesh.tri_material.get(prim).copied().unwrap_or(0) as usize;
-        let material = mesh.materials.get(mat);
-        if let (Some(Some(k)), Some(tc)) = (self.mat_tex.get(mat), mesh.tri_texcoords.get(prim)) {
-            {
-                let (tex, chain) = (&mesh.textures[*k], &self.map.mips[*k]);
-                let uv = |j: usize| mesh.texcoords.get(tc[j] as usize).copied().unwrap_or([0.0; 2]);
-                let (a, b, c) = (uv(0), uv(1), uv(2));
-                let tu = w0 * a[0] + u * b[0] + v * c[0];
-                let tv = w0 * a[1] + u * b[1] + v * c[1];
-                let lod = if self.mipmaps {
-                    let density = self.map.tri_lod.get(prim).copied().unwrap_or(0.0);
-                    // Footprint side on the surface: t·angle stretched by 1/sqrt(cos) (area-preserving).
-                    density + fast_log2(hit.t * pixel_angle / cos.sqrt())
-                } else {
-                    0.0
-                };
-                let s = chain.sample(tex, tu, tv, lod, self.trilinear);
-                return [to_u8(s[0]), to_u8(s[1]), to_u8(s[2])];
-            }
+        if let (Some(Some(tex)), Some(tc)) = (self.mat_tex.get(mat), mesh.tri_texcoords.get(prim)) {
+            let uv = |j: usize| mesh.texcoords.get(tc[j] as usize).copied().unwrap_or([0.0; 2]);
+            let (a, b, c) = (uv(0), uv(1), uv(2));
+            let e1 = [b[0] - a[0], b[1] - a[1]];
+            let e2 = [c[0] - a[0], c[1] - a[1]];
+            let tu = a[0] + u * e1[0] + v * e2[0];
+            let tv = a[1] + u * e1[1] + v * e2[1];
+            let lod = if self.mipmaps {
+                // log2 of the texels per pixel: ½·log2(texel area / world area of the triangle ×
+                // the pixel's footprint area t²·angle²/cos). The UV cross product and |ng| are
+                // both twice the areas, and |ng|·cos = proj.
+                let uv_area = (e1[0] * e2[1] - e1[1] * e2[0]).abs() * tex.texels;
+                let foot = hit.t * pixel_angle;
+                0.5 * fast_log2(uv_area * foot * foot / proj)
+            } else {
+                0.0
+            };
+            return tex.chain.sample_packed(tu, tv, lod, self.trilinear);
         }
         if !mesh.colors.is_empty() {
             if let Some(t) = mesh.triangles.get(prim) {
+                let w0 = 1.0 - u - v;
                 let c = |j: usize| mesh.colors.get(t[j] as usize).copied().unwrap_or([0; 3]);
                 let (a, b, cc) = (c(0), c(1), c(2));
                 let mix = |k: usize| to_u8(w0 * a[k] as f32 + u * b[k] as f32 + v * cc[k] as f32);
-                return [mix(0), mix(1), mix(2)];
+                return pack([mix(0), mix(1), mix(2)]);
             }
         }
-        material.map(|m| m.diffuse).unwrap_or(crate::mesh::Material::default().diffuse)
+        self.mat_rgb.get(mat).copied().unwrap_or(pack(crate::mesh::Material::default().diffuse))
     }
 }
 
@@ -364,26 +550,3 @@ fn to_u8(x: f32) -> u8 {
     (x + 0.5).clamp(0.0, 255.0) as u8
 }
 
-/// log2 to about ±0.005 (exponent plus a quadratic on the mantissa): enough to pick a mip level.
-#[inline(always)]
-fn fast_log2(x: f32) -> f32 {
-    if !(x > 0.0) {
-        return f32::NEG_INFINITY;
-    }
-    let b = x.to_bits();
-    let e = ((b >> 23) & 0xff) as i32 - 127;
-    let m = f32::from_bits((b & 0x007f_ffff) | 0x3f80_0000);
-    e as f32 + (-0.344_848_43 * m + 2.024_665_8) * m - 1.674_877_6
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn fast_log2_is_close() {
-        for i in 1..2000 {
-            let x = i as f32 * 0.0137;
-            assert!((super::fast_log2(x) - x.log2()).abs() < 0.006, "{x}");
-        }
-        assert_eq!(super::fast_log2(0.0), f32::NEG_INFINITY);
-    }
-}

@@ -1,0 +1,363 @@
+//! Texture colour of a whole traced packet (16 lanes) at once: UVs by barycentrics, the mip level
+//! from the footprint, and the bilinear sample. A portable version (plain loops over the lanes)
+//! and an AVX2 one with the same arithmetic in the same order, so both give the same texels for
+//! finite input (checked by a test); the AVX2 one is used when the CPU has it, because per-lane
+//! scalar code spent more time here than Embree did tracing.
+
+use super::texture::{MipChain, MAX_LEVELS};
+use crate::embree::PacketHits;
+
+/// One packet's inputs beyond the hits: per lane the pixel's angular size (radians), `|ng|`
+/// (twice the triangle's area) and `ng · dir`.
+pub(crate) struct LaneGeometry<'a> {
+    pub s: &'a PacketHits,
+    pub angle: &'a [f32; 16],
+    pub len: &'a [f32; 16],
+    pub dot: &'a [f32; 16],
+}
+
+/// A texture and the mesh's UV tables, for lanes that all sample it.
+#[derive(Clone, Copy)]
+pub(crate) struct TexLanes<'a> {
+    pub chain: &'a MipChain,
+    /// Texels of level 0.
+    pub texels: f32,
+    pub tris: &'a [[u32; 3]],
+    pub uvs: &'a [[f32; 2]],
+    pub mipmaps: bool,
+    pub trilinear: bool,
+}
+
+/// log2 to about ±0.005 (exponent plus a quadratic on the mantissa): enough to pick a mip level.
+/// −∞ for x ≤ 0 or NaN.
+#[inline(always)]
+pub(crate) fn fast_log2(x: f32) -> f32 {
+    let b = x.to_bits();
+    let e = ((b >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((b & 0x007f_ffff) | 0x3f80_0000);
+    let l = e as f32 + (LOG2_C0 * m + LOG2_C1) * m - LOG2_C2;
+    // A select rather than an early return, so loops over lanes vectorise.
+    if x > 0.0 {
+        l
+    } else {
+        f32::NEG_INFINITY
+    }
+}
+const LOG2_C0: f32 = -0.344_848_43;
+const LOG2_C1: f32 = 2.024_665_8;
+const LOG2_C2: f32 = 1.674_877_6;
+
+impl TexLanes<'_> {
+    /// Whether the AVX2 path may run: the CPU has it, every gather index fits an i32 and a level
+    /// side times 256 too.
+    pub fn avx2_ok(&self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::arch::is_x86_feature_detected!("avx2")
+                && self.tris.len() < (i32::MAX / 3) as usize
+                && self.uvs.len() < (i32::MAX / 2) as usize
+                && self.chain.texels.len() < i32::MAX as usize
+                && self.chain.levels.first().is_some_and(|l| l.width < 1 << 22 && l.height < 1 << 22)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    }
+
+    /// Packed texture colours of all 16 lanes into `out` (lanes without a hit compute garbage
+    /// from clamped indices, for the caller to ignore). `avx2` must come from [`Self::avx2_ok`].
+    #[inline(always)]
+    pub fn shade(&self, g: &LaneGeometry<'_>, avx2: bool, out: &mut [u32; 16]) {
+        if self.tris.is_empty() || self.uvs.is_empty() || self.chain.texels.is_empty() {
+            *out = [0; 16];
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: `avx2_ok` checked the CPU and the index ranges; the tables are non-empty.
+            unsafe { self.shade_avx2(g, out) };
+            return;
+        }
+        let _ = avx2;
+        self.shade_portable(g, out)
+    }
+
+    /// The reference version.
+    #[inline(always)]
+    fn shade_portable(&self, g: &LaneGeometry<'_>, out: &mut [u32; 16]) {
+        let s = g.s;
+        let (lt, lu) = (self.tris.len() - 1, self.uvs.len() - 1);
+        let (mut tu, mut tv, mut lod) = ([0f32; 16], [0f32; 16], [0f32; 16]);
+        for k in 0..16 {
+            let tc = self.tris[(s.prim_id[k] as usize).min(lt)];
+            let a = self.uvs[(tc[0] as usize).min(lu)];
+            let b = self.uvs[(tc[1] as usize).min(lu)];
+            let c = self.uvs[(tc[2] as usize).min(lu)];
+            let e1 = [b[0] - a[0], b[1] - a[1]];
+            let e2 = [c[0] - a[0], c[1] - a[1]];
+            tu[k] = a[0] + s.u[k] * e1[0] + s.v[k] * e2[0];
+            tv[k] = a[1] + s.u[k] * e1[1] + s.v[k] * e2[1];
+            // log2 of the texels per pixel: ½·log2(texel area / world area of the triangle ×
+            // the pixel's footprint area t²·angle²/cos). The UV cross product and |ng| are both
+            // twice the areas, and |ng|·cos = |ng · dir| (grazing angles capped at cos = 1e-3).
+            let uv_area = (e1[0] * e2[1] - e1[1] * e2[0]).abs() * self.texels;
+            let foot = s.t[k] * g.angle[k];
+            let proj = g.dot[k].abs().max(1e-3 * g.len[k]);
+            lod[k] = if self.mipmaps { 0.5 * fast_log2(uv_area * foot * foot / proj) } else { 0.0 };
+        }
+        self.chain.sample_lanes(&tu, &tv, &lod, self.trilinear, out);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn shade_avx2(&self, g: &LaneGeometry<'_>, out: &mut [u32; 16]) {
+        use std::arch::x86_64::*;
+        let s = g.s;
+        let ch = self.chain;
+        let last = _mm256_set1_epi32((ch.texels.len() - 1) as i32);
+        let top = _mm256_set1_ps((ch.levels.len().max(1) - 1) as f32);
+        let zero = _mm256_setzero_ps();
+        // UVs: triangle → its three UV indices → the UVs, by scalar loads (cheaper than
+        // gathers here), indices clamped like the portable version so idle lanes read valid
+        // memory.
+        let (lt, lu) = (self.tris.len() - 1, self.uvs.len() - 1);
+        let mut c = [[0f32; 16]; 6];
+        for k in 0..16 {
+            let tc = *self.tris.get_unchecked((s.prim_id[k] as usize).min(lt));
+            for j in 0..3 {
+                let p = *self.uvs.get_unchecked((tc[j] as usize).min(lu));
+                c[2 * j][k] = p[0];
+                c[2 * j + 1][k] = p[1];
+            }
+        }
+        for h in 0..2 {
+            let o = 8 * h;
+            let (ax, ay) = (ld(&c[0], o), ld(&c[1], o));
+            let (bx, by) = (ld(&c[2], o), ld(&c[3], o));
+            let (cx, cy) = (ld(&c[4], o), ld(&c[5], o));
+            let (e1x, e1y) = (_mm256_sub_ps(bx, ax), _mm256_sub_ps(by, ay));
+            let (e2x, e2y) = (_mm256_sub_ps(cx, ax), _mm256_sub_ps(cy, ay));
+            let (u, v) = (ld(&s.u, o), ld(&s.v, o));
+            let tu = _mm256_add_ps(_mm256_add_ps(ax, _mm256_mul_ps(u, e1x)), _mm256_mul_ps(v, e2x));
+            let tv = _mm256_add_ps(_mm256_add_ps(ay, _mm256_mul_ps(u, e1y)), _mm256_mul_ps(v, e2y));
+            let lod = if self.mipmaps {
+                let cross = _mm256_sub_ps(_mm256_mul_ps(e1x, e2y), _mm256_mul_ps(e1y, e2x));
+                let uv_area = _mm256_mul_ps(abs_ps(cross), _mm256_set1_ps(self.texels));
+                let foot = _mm256_mul_ps(ld(&s.t, o), ld(g.angle, o));
+                let proj = _mm256_max_ps(abs_ps(ld(g.dot, o)), _mm256_mul_ps(_mm256_set1_ps(1e-3), ld(g.len, o)));
+                let q = _mm256_div_ps(_mm256_mul_ps(_mm256_mul_ps(uv_area, foot), foot), proj);
+                _mm256_mul_ps(_mm256_set1_ps(0.5), log2_ps(q))
+            } else {
+                zero
+            };
+            // Level: max(lod, 0) maps NaN to 0 (maxps returns its second operand on NaN).
+            let l = _mm256_min_ps(_mm256_max_ps(lod, zero), top);
+            let res = if self.trilinear {
+                let lo = _mm256_cvttps_epi32(l);
+                let f = _mm256_cvttps_epi32(_mm256_mul_ps(_mm256_sub_ps(l, _mm256_cvtepi32_ps(lo)), _mm256_set1_ps(256.0)));
+                let a = bilinear_avx2(ch, lo, tu, tv, last);
+                let hi = _mm256_min_epi32(_mm256_add_epi32(lo, _mm256_set1_epi32(1)), _mm256_set1_epi32(MAX_LEVELS as i32 - 1));
+                let b = bilinear_avx2(ch, hi, tu, tv, last);
+                lerp_avx2(a, b, f)
+            } else {
+                let li = _mm256_cvttps_epi32(_mm256_add_ps(l, _mm256_set1_ps(0.5)));
+                bilinear_avx2(ch, li, tu, tv, last)
+            };
+            _mm256_storeu_si256(out.as_mut_ptr().add(o) as *mut __m256i, res);
+        }
+    }
+}
+
+/// 8 lanes of `a` from lane `o`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn ld(a: &[f32; 16], o: usize) -> std::arch::x86_64::__m256 {
+    std::arch::x86_64::_mm256_loadu_ps(a.as_ptr().add(o))
+}
+
+/// `base[idx[k]]` for 8 lanes by scalar loads (measured no slower than `vpgatherdd` here, which
+/// CPUs with the Gather Data Sampling mitigation run slowly). The helpers below are
+/// `inline(always)` without a target feature of their own: they only run inlined into
+/// `shade_avx2`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn gather(base: *const i32, idx: std::arch::x86_64::__m256i) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let mut i = [0u32; 8];
+    _mm256_storeu_si256(i.as_mut_ptr() as *mut __m256i, idx);
+    let v = [
+        *base.add(i[0] as usize),
+        *base.add(i[1] as usize),
+        *base.add(i[2] as usize),
+        *base.add(i[3] as usize),
+        *base.add(i[4] as usize),
+        *base.add(i[5] as usize),
+        *base.add(i[6] as usize),
+        *base.add(i[7] as usize),
+    ];
+    _mm256_loadu_si256(v.as_ptr() as *const __m256i)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn abs_ps(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    _mm256_and_ps(x, _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff)))
+}
+
+/// [`fast_log2`] on 8 lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn log2_ps(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let b = _mm256_castps_si256(x);
+    let e = _mm256_sub_epi32(_mm256_and_si256(_mm256_srli_epi32::<23>(b), _mm256_set1_epi32(0xff)), _mm256_set1_epi32(127));
+    let m = _mm256_castsi256_ps(_mm256_or_si256(_mm256_and_si256(b, _mm256_set1_epi32(0x007f_ffff)), _mm256_set1_epi32(0x3f80_0000)));
+    let p = _mm256_mul_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(LOG2_C0), m), _mm256_set1_ps(LOG2_C1)), m);
+    let l = _mm256_sub_ps(_mm256_add_ps(_mm256_cvtepi32_ps(e), p), _mm256_set1_ps(LOG2_C2));
+    let pos = _mm256_cmp_ps::<_CMP_GT_OQ>(x, _mm256_setzero_ps());
+    _mm256_blendv_ps(_mm256_set1_ps(f32::NEG_INFINITY), l, pos)
+}
+
+/// The texture module's `lerp` on 8 lanes: the channels as 16-bit lanes, each product at most
+/// 255·256 and each sum at most 255·256 + 128, so 16-bit arithmetic is exact.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn lerp_avx2(a: std::arch::x86_64::__m256i, b: std::arch::x86_64::__m256i, f: std::arch::x86_64::__m256i) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let m = _mm256_set1_epi32(0x00ff_00ff);
+    let half = _mm256_set1_epi16(0x80);
+    let f16 = _mm256_or_si256(f, _mm256_slli_epi32::<16>(f));
+    let g16 = _mm256_sub_epi16(_mm256_set1_epi16(256), f16);
+    let (ar, br) = (_mm256_and_si256(a, m), _mm256_and_si256(b, m));
+    let rb = _mm256_srli_epi16::<8>(_mm256_add_epi16(_mm256_add_epi16(_mm256_mullo_epi16(ar, g16), _mm256_mullo_epi16(br, f16)), half));
+    let (ag, bg) = (_mm256_srli_epi16::<8>(a), _mm256_srli_epi16::<8>(b));
+    let ga = _mm256_srli_epi16::<8>(_mm256_add_epi16(_mm256_add_epi16(_mm256_mullo_epi16(ag, g16), _mm256_mullo_epi16(bg, f16)), half));
+    _mm256_or_si256(rb, _mm256_slli_epi16::<8>(ga))
+}
+
+/// The texture module's bilinear sample on 8 lanes, each at its own level (`level` already in
+/// `[0, MAX_LEVELS)`); `last` = texel count − 1.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn bilinear_avx2(
+    ch: &MipChain,
+    level: std::arch::x86_64::__m256i,
+    u: std::arch::x86_64::__m256,
+    v: std::arch::x86_64::__m256,
+    last: std::arch::x86_64::__m256i,
+) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    // Level sizes by shifts (level l of a w × h chain is max(w >> l, 1) × max(h >> l, 1), as the
+    // tables hold), offsets from the table.
+    let one = _mm256_set1_epi32(1);
+    let w = _mm256_max_epi32(_mm256_srlv_epi32(_mm256_set1_epi32(ch.w[0]), level), one);
+    let h = _mm256_max_epi32(_mm256_srlv_epi32(_mm256_set1_epi32(ch.h[0]), level), one);
+    let mut l = [0i32; 8];
+    _mm256_storeu_si256(l.as_mut_ptr() as *mut __m256i, level);
+    // Usually every lane is at one level.
+    let off = if l.iter().all(|&x| x == l[0]) {
+        _mm256_set1_epi32(ch.off[(l[0] as usize).min(MAX_LEVELS - 1)] as i32)
+    } else {
+        gather(ch.off.as_ptr() as *const i32, level)
+    };
+    let wf = _mm256_cvtepi32_ps(_mm256_slli_epi32::<8>(w));
+    let hf = _mm256_cvtepi32_ps(_mm256_slli_epi32::<8>(h));
+    let lim = _mm256_set1_ps(1e6);
+    let nlim = _mm256_set1_ps(-1e6);
+    let u = _mm256_sub_ps(u, _mm256_floor_ps(_mm256_max_ps(_mm256_min_ps(u, lim), nlim)));
+    let v = _mm256_sub_ps(v, _mm256_floor_ps(_mm256_max_ps(_mm256_min_ps(v, lim), nlim)));
+    let c128 = _mm256_set1_epi32(128);
+    let x = _mm256_sub_epi32(_mm256_cvttps_epi32(_mm256_mul_ps(u, wf)), c128);
+    let y = _mm256_sub_epi32(_mm256_cvttps_epi32(_mm256_mul_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), v), hf)), c128);
+    let minus1 = _mm256_set1_epi32(-1);
+    let zero = _mm256_setzero_si256();
+    let xi = _mm256_max_epi32(_mm256_min_epi32(_mm256_srai_epi32::<8>(x), _mm256_sub_epi32(w, one)), minus1);
+    let yi = _mm256_max_epi32(_mm256_min_epi32(_mm256_srai_epi32::<8>(y), _mm256_sub_epi32(h, one)), minus1);
+    let byte = _mm256_set1_epi32(255);
+    let (fx, fy) = (_mm256_and_si256(x, byte), _mm256_and_si256(y, byte));
+    // Repeat: −1 → n − 1 and n → 0.
+    let x0 = _mm256_add_epi32(xi, _mm256_and_si256(_mm256_cmpgt_epi32(zero, xi), w));
+    let x1 = _mm256_add_epi32(xi, one);
+    let x1 = _mm256_sub_epi32(x1, _mm256_andnot_si256(_mm256_cmpgt_epi32(w, x1), w));
+    let y0 = _mm256_add_epi32(yi, _mm256_and_si256(_mm256_cmpgt_epi32(zero, yi), h));
+    let y1 = _mm256_add_epi32(yi, one);
+    let y1 = _mm256_sub_epi32(y1, _mm256_andnot_si256(_mm256_cmpgt_epi32(h, y1), h));
+    let r0 = _mm256_add_epi32(off, _mm256_mullo_epi32(y0, w));
+    let r1 = _mm256_add_epi32(off, _mm256_mullo_epi32(y1, w));
+    let t = ch.texels.as_ptr() as *const i32;
+    let p00 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r0, x0), last));
+    let p01 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r0, x1), last));
+    let p10 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r1, x0), last));
+    let p11 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r1, x1), last));
+    let top = lerp_avx2(p00, p01, fx);
+    let bot = lerp_avx2(p10, p11, fx);
+    lerp_avx2(top, bot, fy)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::TextureImage;
+
+    #[test]
+    fn fast_log2_is_close() {
+        for i in 1..2000 {
+            let x = i as f32 * 0.0137;
+            assert!((fast_log2(x) - x.log2()).abs() < 0.006, "{x}");
+        }
+        assert_eq!(fast_log2(0.0), f32::NEG_INFINITY);
+        assert_eq!(fast_log2(-1.0), f32::NEG_INFINITY);
+    }
+
+    /// The AVX2 path gives exactly the portable path's texels on random finite input, at every
+    /// level, both filters, with UVs outside [0, 1] and lanes with out-of-range indices.
+    #[test]
+    fn avx2_matches_portable() {
+        let n = 37u32; // odd size: every level has a wrap column
+        let mut seed = 0x1234_5678_9abc_def0u64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let rgb: Vec<u8> = (0..n * n * 3).map(|_| rnd() as u8).collect();
+        let chain = MipChain::build(&TextureImage { name: String::new(), width: n, height: n, rgb });
+        let uvs: Vec<[f32; 2]> = (0..50).map(|_| [(rnd() % 3000) as f32 / 1000.0 - 1.0, (rnd() % 3000) as f32 / 1000.0 - 1.0]).collect();
+        let tris: Vec<[u32; 3]> = (0..40).map(|_| [(rnd() % 50) as u32, (rnd() % 50) as u32, (rnd() % 55) as u32]).collect();
+        let mut checked = 0;
+        for mipmaps in [false, true] {
+            for trilinear in [false, true] {
+                let tl = TexLanes { chain: &chain, texels: (n * n) as f32, tris: &tris, uvs: &uvs, mipmaps, trilinear };
+                if !tl.avx2_ok() {
+                    continue;
+                }
+                for _ in 0..300 {
+                    let mut s = PacketHits::default();
+                    let (mut angle, mut len, mut dot) = ([0f32; 16], [0f32; 16], [0f32; 16]);
+                    for k in 0..16 {
+                        s.prim_id[k] = if k == 5 { u32::MAX } else { (rnd() % 42) as u32 };
+                        let a = (rnd() % 1000) as f32 / 1000.0;
+                        let b = (rnd() % 1000) as f32 / 1000.0 * (1.0 - a);
+                        (s.u[k], s.v[k]) = (a, b);
+                        s.t[k] = 0.1 + (rnd() % 100_000) as f32 / 100.0;
+                        angle[k] = 1e-3 * (1 + rnd() % 10) as f32;
+                        len[k] = 0.01 + (rnd() % 1000) as f32 / 100.0;
+                        dot[k] = len[k] * ((rnd() % 2001) as f32 / 1000.0 - 1.0);
+                    }
+                    let g = LaneGeometry { s: &s, angle: &angle, len: &len, dot: &dot };
+                    let (mut a, mut b) = ([0u32; 16], [0u32; 16]);
+                    tl.shade_portable(&g, &mut a);
+                    tl.shade(&g, true, &mut b);
+                    assert_eq!(a, b, "mipmaps {mipmaps} trilinear {trilinear}");
+                    checked += 1;
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            assert_eq!(checked, 1200);
+        }
+    }
+}
+
