@@ -676,8 +676,6 @@ pub trait Packet: Default + Send {
     fn lane_hit(&self, i: usize) -> bool;
     /// Lane `i`'s hit: distance, barycentrics, triangle and unnormalised geometric normal.
     fn lane(&self, i: usize) -> RayHit;
-    /// Lane `i`'s ray direction.
-    fn lane_dir(&self, i: usize) -> [f32; 3];
     /// The rays and hits as arrays (lanes beyond `WIDTH` zero, `hits` bit `i` = lane `i` hit).
     fn soa(&self) -> PacketHits;
 }
@@ -728,10 +726,6 @@ macro_rules! packet_trait {
                     prim_id: self.rh.prim_id[i],
                     ng: [self.rh.ng_x[i], self.rh.ng_y[i], self.rh.ng_z[i]],
                 }
-            }
-            #[inline(always)]
-            fn lane_dir(&self, i: usize) -> [f32; 3] {
-                [self.rh.dir_x[i], self.rh.dir_y[i], self.rh.dir_z[i]]
             }
             #[inline(always)]
             fn soa(&self) -> PacketHits {

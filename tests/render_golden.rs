@@ -444,3 +444,35 @@ fn renders_are_deterministic_and_thread_count_independent() {
     let hits = map.trace_primary_rays(&cam(), &pose, 1.0, 2).unwrap();
     assert_eq!(hits as usize, a.tri_ids.iter().filter(|&&t| t != u32::MAX).count());
 }
+
+/// 8- and 16-wide packets shade the same pixels the same way, also on an image whose width is
+/// not a multiple of the 4-pixel packet rows, with and without the per-pixel vectors.
+#[test]
+fn packet_widths_agree() {
+    use renderloc::render::PacketWidth;
+    let mesh = || scene(Vector3::zeros(), Vector3::zeros());
+    let m8 = Map::from_mesh(mesh(), &MapOptions { packet: PacketWidth::W8, ..MapOptions::default() }).unwrap();
+    let m16 = Map::from_mesh(mesh(), &MapOptions { packet: PacketWidth::W16, ..MapOptions::default() }).unwrap();
+    let pose = look_at(Vector3::new(-6.0, -9.0, 4.0), Vector3::new(1.5, 1.5, 0.5));
+    let camera = Camera::pinhole(161, 119, 100.0, 100.0, 80.5, 59.5).unwrap();
+    for req in [RenderRequest::default(), req_all(), RenderRequest { trilinear: true, background: [9, 8, 7], ..req_all() }] {
+        let a = m8.render(&camera, &pose, &req).unwrap();
+        let b = m16.render(&camera, &pose, &req).unwrap();
+        assert_eq!(a.color, b.color);
+        assert_eq!(a.tri_ids, b.tri_ids);
+        assert!(a.depth.iter().zip(&b.depth).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert_eq!(a.xyz.len(), b.xyz.len());
+        assert!(a.xyz.iter().flatten().zip(b.xyz.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()));
+        // Every pixel written: misses carry the background, NaN depth and no triangle.
+        let misses = a.tri_ids.iter().filter(|&&t| t == u32::MAX).count();
+        assert!(misses > 0 && misses < a.tri_ids.len());
+        for (i, &t) in a.tri_ids.iter().enumerate() {
+            if t == u32::MAX {
+                assert_eq!(&a.color[3 * i..3 * i + 3], &req.background);
+                assert!(a.depth[i].is_nan());
+            } else {
+                assert!(a.depth[i] > 0.0);
+            }
+        }
+    }
+}

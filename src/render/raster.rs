@@ -1,6 +1,6 @@
 //! The tile loop: primary rays from a per-camera ray table, traced in Embree packets (4×4 pixel
 //! blocks for 16-wide, 4×2 for 8-wide) over 16×16 tiles handed out by an atomic counter to
-//! `threads` scoped workers, then shaded per hit.
+//! `threads` scoped workers, then shaded a packet at a time (texture lanes in `lanes`).
 
 use super::map::Map;
 use super::lanes::{fast_log2, LaneGeometry, TexLanes};
