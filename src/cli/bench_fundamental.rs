@@ -36,6 +36,9 @@ pub struct Args {
     /// Iteration cap (ours and OpenCV's maxIters).
     #[arg(long, default_value_t = 10000)]
     max_iterations: usize,
+    /// Disable the SPRT early rejection.
+    #[arg(long)]
+    no_sprt: bool,
     /// Skip the OpenCV reference.
     #[arg(long)]
     no_opencv: bool,
@@ -167,6 +170,7 @@ pub fn run(a: Args) -> Result<()> {
         confidence: a.confidence,
         seed: a.seed,
         max_iterations: a.max_iterations,
+        sprt: !a.no_sprt,
         ..Default::default()
     };
     opts.validate()?;

@@ -114,9 +114,10 @@ impl Poly {
 }
 
 /// Null space of an r×9 matrix (r < 9) by Gauss–Jordan elimination with partial pivoting;
-/// fills `out` with 9 − r vectors, `false` when the rank is below r.
-pub(crate) fn null_space_rows(a: &mut [[f64; 9]], out: &mut [[f64; 9]]) -> bool {
-    let rows = a.len();
+/// fills `out` with 9 − r vectors, `false` when the rank is below r. The row count is a constant
+/// so that the loops unroll (this runs once per RANSAC sample).
+pub(crate) fn null_space_rows<const R: usize>(a: &mut [[f64; 9]; R], out: &mut [[f64; 9]]) -> bool {
+    let rows = R;
     let scale = a
         .iter()
         .flat_map(|r| r.iter())

@@ -13,9 +13,62 @@ use nalgebra::Vector2;
 use super::fundamental_8pt::epipolar_row;
 use super::p3p_lambda_twist::solve_cubic_real;
 
-/// Null space of a 7×9 matrix by Gauss–Jordan elimination with partial pivoting: the two null
-/// vectors, or `None` when the rank is below 7.
+/// Null space of a 7×9 matrix: forward elimination with partial pivoting to an upper
+/// triangle in the first seven columns, then back substitution for the two free columns (half
+/// the work of Gauss–Jordan; this runs once per RANSAC sample). The basis is the Gauss–Jordan one
+/// (free entries (1, 0) and (0, 1)); when a pivot of the first seven columns is tiny the general
+/// elimination takes over. `None` when the rank is below 7.
 pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9])> {
+    // A plain comparison, not `f64::max` (its NaN rules cost more than the rest of the loop); a
+    // NaN entry fails the finiteness checks of the caller's candidates.
+    let mut scale = 0.0f64;
+    for v in a.iter().flat_map(|r| r.iter()) {
+        let v = v.abs();
+        if v > scale {
+            scale = v;
+        }
+    }
+    if !(scale > 0.0) || !scale.is_finite() {
+        return None;
+    }
+    // Row operations keep the null space, so the fallback may start from a partly reduced `a`.
+    let u = a;
+    for col in 0..7 {
+        let (mut best, mut bv) = (col, u[col][col].abs());
+        for r in col + 1..7 {
+            if u[r][col].abs() > bv {
+                best = r;
+                bv = u[r][col].abs();
+            }
+        }
+        if bv < 1e-12 * scale {
+            return general_null_space(u);
+        }
+        u.swap(col, best);
+        let ip = 1.0 / u[col][col];
+        for r in col + 1..7 {
+            let f = u[r][col] * ip;
+            for c in col..9 {
+                u[r][c] -= f * u[col][c];
+            }
+        }
+    }
+    let solve = |free: usize| {
+        let mut v = [0.0; 9];
+        v[free] = 1.0;
+        for k in (0..7).rev() {
+            let mut s = 0.0;
+            for j in k + 1..9 {
+                s += u[k][j] * v[j];
+            }
+            v[k] = -s / u[k][k];
+        }
+        v
+    };
+    Some((solve(7), solve(8)))
+}
+
+fn general_null_space(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9])> {
     let mut out = [[0.0; 9]; 2];
     super::essential_5pt::null_space_rows(a, &mut out).then_some((out[0], out[1]))
 }

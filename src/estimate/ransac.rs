@@ -4,7 +4,10 @@
 //!
 //! Estimators plug in through [`Estimator`] (minimal solver, residual, local optimisation) and the
 //! sampler through [`Sampler`]. The hot loop (sample → solve → score) allocates nothing: model and
-//! sample buffers are made once per call, estimators keep their own scratch space.
+//! sample buffers are made once per call, estimators keep their own scratch space. Models are
+//! scored [`SCORE_BLOCK`] correspondences at a time in a seeded random order
+//! ([`Estimator::score_block`], which an estimator may vectorise), with the SPRT and the MSAC
+//! bound tested between blocks.
 //!
 //! Scoring is MSAC: `score = Σ min(r², τ²)` (lower is better), with `r²` the estimator's squared
 //! residual in its own units and `τ²` the estimator's squared threshold in the same units.
@@ -35,7 +38,9 @@ pub struct RansacOptions {
     /// Multiplier on the iteration count of the stopping rule (PoseLib uses 3; the SPRT
     /// correction already accounts for rejected good models).
     pub trials_mult: f64,
-    /// Wald's sequential probability ratio test to stop scoring bad models early.
+    /// Wald's sequential probability ratio test to stop scoring bad models early: `ε` from the
+    /// best model's inlier ratio, `δ` from the consistency of rejected models, and the stopping
+    /// rule corrected for the rejection of good models. On by default (5–10× fewer residuals).
     pub sprt: bool,
 }
 
@@ -106,6 +111,8 @@ pub struct RansacStats {
     pub sprt_rejections: usize,
     /// The iteration that found the returned model's best minimal sample.
     pub best_iteration: usize,
+    /// Residuals evaluated while scoring minimal-sample models (what the SPRT saves).
+    pub residuals: usize,
     /// Wall time of the whole run in milliseconds.
     pub time_ms: f64,
 }
@@ -134,6 +141,29 @@ pub trait Estimator {
     #[inline(always)]
     fn residual_sq_capped(&self, model: &Self::Model, i: usize, _th_sq: f64) -> f64 {
         self.residual_sq(model, i)
+    }
+    /// Receives, once per run, the order in which the driver scores correspondences (e.g. to
+    /// lay the data out in that order for [`Estimator::score_block`]). Default: ignored.
+    fn set_score_order(&mut self, _order: &[u32]) {}
+    /// Consistent count (residual below `th_sq`) and MSAC score (`Σ min(r², th_sq)`) of the
+    /// correspondences `idx` (at most [`SCORE_BLOCK`]; they are positions `pos..pos + idx.len()`
+    /// of the score order). Default: [`Estimator::residual_sq_capped`] one by one.
+    #[inline(always)]
+    fn score_block(
+        &self,
+        model: &Self::Model,
+        _pos: usize,
+        idx: &[u32],
+        th_sq: f64,
+    ) -> (usize, f64) {
+        let (mut c, mut s) = (0usize, 0.0);
+        for &i in idx {
+            let r = self.residual_sq_capped(model, i as usize, th_sq);
+            let ok = r < th_sq;
+            c += ok as usize;
+            s += if ok { r } else { th_sq };
+        }
+        (c, s)
     }
     /// Local optimisation from `model` on the data (e.g. least squares on the inliers of
     /// `model`); `None` when it fails. `final_pass` asks for the more thorough final polish.
@@ -192,6 +222,10 @@ struct Sprt {
     // Cost of one model, in residual evaluations (for the choice of A).
     t_m: f64,
     m_s: f64,
+    // ln(δ/ε), ln((1 − δ)/(1 − ε)) and ln A: the scoring loop adds up log-likelihood ratios.
+    ln_in: f64,
+    ln_out: f64,
+    ln_a: f64,
 }
 
 impl Sprt {
@@ -204,6 +238,9 @@ impl Sprt {
             delta_n: 0.0,
             t_m,
             m_s,
+            ln_in: 0.0,
+            ln_out: 0.0,
+            ln_a: f64::INFINITY,
         };
         s.update_a();
         s
@@ -217,6 +254,7 @@ impl Sprt {
         let (d, e) = (self.delta, self.epsilon);
         if !(e > d && e < 1.0) {
             self.a = f64::INFINITY;
+            self.ln_a = f64::INFINITY;
             return;
         }
         // Chum & Matas eq. 8: A* = t_M·C/m_S + 1 + ln A*, C the KL divergence of the two Bernoullis.
@@ -227,6 +265,9 @@ impl Sprt {
             a = a0 + a.ln();
         }
         self.a = a.max(2.0);
+        self.ln_in = (d / e).ln();
+        self.ln_out = ((1.0 - d) / (1.0 - e)).ln();
+        self.ln_a = self.a.ln();
     }
 
     fn set_epsilon(&mut self, e: f64) {
@@ -247,6 +288,10 @@ impl Sprt {
         }
     }
 }
+
+/// Correspondences the driver scores at a time (the estimator may vectorise a block); the SPRT
+/// and the MSAC bound are tested between blocks.
+pub const SCORE_BLOCK: usize = 8;
 
 /// Result of [`ransac`]: the best model (if any) and its inlier mask in input order.
 pub struct RansacOutput<M> {
@@ -297,6 +342,7 @@ pub fn ransac<E: Estimator>(
     let mut best_minimal_score = f64::INFINITY;
     let mut models: Vec<E::Model> = Vec::with_capacity(E::MAX_MODELS.max(1));
     let mut sample = vec![0usize; s];
+    est.set_score_order(&eval_order);
     let mut sprt = Sprt::new(200.0, (E::MAX_MODELS as f64 * 0.5).max(1.0));
     let mut dynamic_max = opts.max_iterations as f64;
 
@@ -313,45 +359,37 @@ pub fn ransac<E: Estimator>(
         est.minimal_solve(&sample, &mut models);
         let mut improved: Option<usize> = None;
         for (mi, m) in models.iter().enumerate() {
-            // Score with two early exits: the MSAC bound (partial score already worse than the
-            // best minimal model) and the SPRT likelihood ratio.
+            // Score block by block with two early exits: the MSAC bound (partial score already
+            // worse than the best minimal model) and the SPRT likelihood ratio.
             let bound = best_minimal_score;
             let use_sprt = opts.sprt && sprt.active();
-            let (ratio_in, ratio_out) = (
-                sprt.delta / sprt.epsilon.max(1e-12),
-                (1.0 - sprt.delta) / (1.0 - sprt.epsilon).max(1e-12),
-            );
-            let mut lambda = 1.0;
+            let (ln_in, ln_out, ln_a) = (sprt.ln_in, sprt.ln_out, sprt.ln_a);
+            let mut log_lambda = 0.0;
             let mut score = 0.0;
             let mut inl = 0usize;
             let mut rejected = false;
             let mut tested = 0usize;
-            for &i in eval_order.iter() {
-                let r = est.residual_sq_capped(m, i as usize, th);
-                tested += 1;
-                if r < th {
-                    score += r;
-                    inl += 1;
-                    if use_sprt {
-                        lambda *= ratio_in;
-                    }
-                } else {
-                    score += th;
-                    if use_sprt {
-                        lambda *= ratio_out;
-                        if lambda > sprt.a {
-                            rejected = true;
-                            break;
-                        }
+            while tested < n {
+                let len = SCORE_BLOCK.min(n - tested);
+                let (c, sc) = est.score_block(m, tested, &eval_order[tested..tested + len], th);
+                tested += len;
+                inl += c;
+                score += sc;
+                if use_sprt {
+                    log_lambda += c as f64 * ln_in + (len - c) as f64 * ln_out;
+                    if log_lambda > ln_a {
+                        rejected = true;
+                        break;
                     }
                 }
                 if score >= bound {
                     break;
                 }
             }
+            stats.residuals += tested;
             if rejected {
-                stats.sprt_rejections += 1;
                 sprt.record_rejection(inl, tested);
+                stats.sprt_rejections += 1;
                 continue;
             }
             if tested == n && score < best_minimal_score {
@@ -581,6 +619,51 @@ mod tests {
             );
         }
         assert!(a.stats.sprt_rejections > 0);
+    }
+
+    #[test]
+    fn sprt_rejects_bad_models_after_a_few_points() {
+        // 50 % inliers: once the line is found, ε ≈ 0.5 against δ ≈ 0.01, so a bad model is
+        // rejected on its first block or two; without the SPRT only the MSAC bound stops it
+        // (near half-way through the data).
+        let pts = line_data(2000, 0.5, 21);
+        let run = |sprt: bool| {
+            let mut est = Line {
+                pts: pts.clone(),
+                th: 0.05,
+                solves: 0,
+            };
+            let opts = RansacOptions {
+                sprt,
+                threshold_px: 1.0,
+                min_iterations: 200,
+                seed: 3,
+                ..Default::default()
+            };
+            ransac(&mut est, &opts, None).unwrap()
+        };
+        let on = run(true);
+        let off = run(false);
+        assert!(on.stats.sprt_rejections > 150, "{:?}", on.stats);
+        let full = (on.stats.iterations - on.stats.sprt_rejections) * 2000;
+        let per_rejected =
+            (on.stats.residuals.saturating_sub(full)) as f64 / on.stats.sprt_rejections as f64;
+        assert!(
+            per_rejected <= 3.0 * SCORE_BLOCK as f64,
+            "{per_rejected} {:?}",
+            on.stats
+        );
+        assert_eq!(off.stats.sprt_rejections, 0);
+        assert!(
+            off.stats.residuals > 20 * on.stats.residuals,
+            "{:?} {:?}",
+            off.stats,
+            on.stats
+        );
+        // Both keep every inlier.
+        for o in [&on, &off] {
+            assert!((o.stats.inlier_ratio - 0.5).abs() < 0.01, "{:?}", o.stats);
+        }
     }
 
     #[test]

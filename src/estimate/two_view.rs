@@ -11,7 +11,7 @@ use super::fundamental_7pt::fundamental_7pt;
 use super::fundamental_8pt::{
     apply, eight_point_raw, eight_point_warm, enforce_rank2, hartley_normalisation,
 };
-use super::ransac::{ransac, Estimator, RansacOptions, RansacStats};
+use super::ransac::{ransac, Estimator, RansacOptions, RansacStats, SCORE_BLOCK};
 use super::refine::{Loss, LossKind};
 use super::refine_relative::{essential_from_pose, refine_relative_pose};
 use super::sampler::SplitMix64;
@@ -98,6 +98,10 @@ struct TwoViewEstimator<'a> {
     rng: SplitMix64,
     pool: Vec<usize>,
     sample: Vec<usize>,
+    // The points in the driver's score order, coordinate by coordinate (x₀, y₀, x₁, y₁), for the
+    // vectorised Sampson kernel (see `sampson_block`).
+    soa: [Vec<f64>; 4],
+    avx2: bool,
 }
 
 impl<'a> TwoViewEstimator<'a> {
@@ -128,6 +132,13 @@ impl<'a> TwoViewEstimator<'a> {
             rng: SplitMix64::new(seed ^ 0x5DEE_CE66_D1CE_4E5B),
             pool: Vec::with_capacity(n),
             sample: Vec::with_capacity(16),
+            soa: [
+                x0.iter().map(|p| p.x).collect(),
+                x0.iter().map(|p| p.y).collect(),
+                x1.iter().map(|p| p.x).collect(),
+                x1.iter().map(|p| p.y).collect(),
+            ],
+            avx2: avx2_detected(),
         }
     }
 
@@ -186,6 +197,136 @@ fn inlier_ratio(a: f64, b: f64) -> f64 {
     a / b
 }
 
+#[cfg(target_arch = "x86_64")]
+fn avx2_detected() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+#[cfg(not(target_arch = "x86_64"))]
+fn avx2_detected() -> bool {
+    false
+}
+
+/// Consistent count and MSAC score (`Σ min(d², th_sq)`, [`sampson_capped`] below the threshold)
+/// of the points `soa[·][pos..pos + len]`, branch-free so that it vectorises (the division is
+/// paid for every point, but four at a time). The same IEEE operations per point as the scalar
+/// form (no FMA contraction); only the order of the sum differs.
+#[inline(always)]
+fn sampson_score_portable(
+    f: &Matrix3<f64>,
+    soa: &[Vec<f64>; 4],
+    pos: usize,
+    len: usize,
+    th_sq: f64,
+) -> (usize, f64) {
+    let end = (pos + len).min(soa[0].len());
+    let (ax, ay, bx, by) = (
+        &soa[0][pos..end],
+        &soa[1][pos..end],
+        &soa[2][pos..end],
+        &soa[3][pos..end],
+    );
+    let mut c = [0u64; SCORE_BLOCK];
+    let mut s = [0.0f64; SCORE_BLOCK];
+    let mut k0 = 0;
+    // Full blocks with a constant length, lane-wise sums: no loop left after unrolling.
+    while k0 + SCORE_BLOCK <= ax.len() {
+        sampson_lanes(
+            f,
+            &ax[k0..k0 + SCORE_BLOCK],
+            &ay[k0..k0 + SCORE_BLOCK],
+            &bx[k0..k0 + SCORE_BLOCK],
+            &by[k0..k0 + SCORE_BLOCK],
+            th_sq,
+            &mut c,
+            &mut s,
+        );
+        k0 += SCORE_BLOCK;
+    }
+    let (mut ct, mut st) = (c.iter().sum::<u64>() as usize, s.iter().sum::<f64>());
+    for k in k0..ax.len() {
+        let (mut c1, mut s1) = ([0u64; 1], [0.0f64; 1]);
+        sampson_lanes(
+            f,
+            &ax[k..=k],
+            &ay[k..=k],
+            &bx[k..=k],
+            &by[k..=k],
+            th_sq,
+            &mut c1,
+            &mut s1,
+        );
+        ct += c1[0] as usize;
+        st += s1[0];
+    }
+    (ct, st)
+}
+
+/// The kernel on `L` points (coordinates `ax, ay` in image 0, `bx, by` in image 1), adding
+/// each lane's consistency and capped score to `c`, `s`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn sampson_lanes<const L: usize>(
+    f: &Matrix3<f64>,
+    ax: &[f64],
+    ay: &[f64],
+    bx: &[f64],
+    by: &[f64],
+    th_sq: f64,
+    c: &mut [u64; L],
+    s: &mut [f64; L],
+) {
+    let (ax, ay, bx, by) = (&ax[..L], &ay[..L], &bx[..L], &by[..L]);
+    let (f00, f01, f02) = (f[(0, 0)], f[(0, 1)], f[(0, 2)]);
+    let (f10, f11, f12) = (f[(1, 0)], f[(1, 1)], f[(1, 2)]);
+    let (f20, f21, f22) = (f[(2, 0)], f[(2, 1)], f[(2, 2)]);
+    for k in 0..L {
+        let a0 = f00 * ax[k] + f01 * ay[k] + f02;
+        let a1 = f10 * ax[k] + f11 * ay[k] + f12;
+        let a2 = f20 * ax[k] + f21 * ay[k] + f22;
+        let b0 = f00 * bx[k] + f10 * by[k] + f20;
+        let b1 = f01 * bx[k] + f11 * by[k] + f21;
+        let e = bx[k] * a0 + by[k] * a1 + a2;
+        let den = a0 * a0 + a1 * a1 + (b0 * b0 + b1 * b1);
+        let e2 = e * e;
+        let r = e2 / den;
+        let ok = e2 < th_sq * den;
+        c[k] += ok as u64;
+        s[k] += if ok { r } else { th_sq };
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sampson_score_avx2(
+    f: &Matrix3<f64>,
+    soa: &[Vec<f64>; 4],
+    pos: usize,
+    len: usize,
+    th_sq: f64,
+) -> (usize, f64) {
+    sampson_score_portable(f, soa, pos, len, th_sq)
+}
+
+#[inline(always)]
+fn sampson_score(
+    f: &Matrix3<f64>,
+    soa: &[Vec<f64>; 4],
+    pos: usize,
+    len: usize,
+    th_sq: f64,
+    avx2: bool,
+) -> (usize, f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2 {
+            // SAFETY: `avx2` is set only where the feature was detected.
+            return unsafe { sampson_score_avx2(f, soa, pos, len, th_sq) };
+        }
+    }
+    let _ = avx2;
+    sampson_score_portable(f, soa, pos, len, th_sq)
+}
+
 /// Nearest essential matrix (singular values (1, 1, 0)).
 fn project_essential(e: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = e.svd(true, true);
@@ -236,6 +377,24 @@ impl Estimator for TwoViewEstimator<'_> {
     fn residual_sq_capped(&self, f: &Matrix3<f64>, i: usize, th_sq: f64) -> f64 {
         sampson_capped(f, &self.x0[i], &self.x1[i], th_sq)
     }
+    fn set_score_order(&mut self, order: &[u32]) {
+        for (k, c) in self.soa.iter_mut().enumerate() {
+            c.clear();
+            c.extend(order.iter().map(|&i| {
+                let i = i as usize;
+                match k {
+                    0 => self.x0[i].x,
+                    1 => self.x0[i].y,
+                    2 => self.x1[i].x,
+                    _ => self.x1[i].y,
+                }
+            }));
+        }
+    }
+    #[inline(always)]
+    fn score_block(&self, f: &Matrix3<f64>, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
+        sampson_score(f, &self.soa, pos, idx.len(), th_sq, self.avx2)
+    }
     fn refine(&mut self, model: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
         match self.kind {
             Kind::Fundamental => self.refine_fundamental(model, final_pass),
@@ -282,13 +441,9 @@ impl TwoViewEstimator<'_> {
             .filter(|e| e.iter().all(|v| v.is_finite()))
     }
 
-    /// MSAC score of `f` on every correspondence.
+    /// MSAC score of `f` on every correspondence (in the score order: a sum does not care).
     fn score(&self, f: &Matrix3<f64>) -> f64 {
-        let mut s = 0.0;
-        for i in 0..self.x0.len() {
-            s += sampson_capped(f, &self.x0[i], &self.x1[i], self.th_sq).min(self.th_sq);
-        }
-        s
+        sampson_score(f, &self.soa, 0, self.x0.len(), self.th_sq, self.avx2).1
     }
 
     /// LO for F (after Lebeda, Matas & Chum, "Fixing the Locally Optimized RANSAC", BMVC 2012),
@@ -773,6 +928,62 @@ mod tests {
             }
         }
         assert!(below > 100 && above > 100, "{below} {above}");
+        // The vectorised block kernel (both code paths) gives the same count and score as the
+        // scalar form, block by block and over everything.
+        let mut est = TwoViewEstimator::new(Kind::Fundamental, &x0, &x1, 2.0, 1);
+        let order: Vec<u32> = (0..x0.len() as u32).rev().collect();
+        est.set_score_order(&order);
+        for avx2 in [false, est.avx2] {
+            let mut pos = 0;
+            let (mut ct, mut st) = (0, 0.0);
+            while pos < order.len() {
+                let len = SCORE_BLOCK.min(order.len() - pos);
+                let (c, sc) = sampson_score(&f, &est.soa, pos, len, th_sq, avx2);
+                let (mut c_ref, mut s_ref) = (0, 0.0);
+                for &i in &order[pos..pos + len] {
+                    let r = sampson_capped(&f, &x0[i as usize], &x1[i as usize], th_sq);
+                    c_ref += (r < th_sq) as usize;
+                    s_ref += r.min(th_sq);
+                }
+                assert_eq!(c, c_ref);
+                assert!((sc - s_ref).abs() <= 1e-12 * s_ref, "{sc} vs {s_ref}");
+                ct += c;
+                st += sc;
+                pos += len;
+            }
+            let (c_all, s_all) = sampson_score(&f, &est.soa, 0, order.len(), th_sq, avx2);
+            assert_eq!(c_all, ct);
+            assert!((s_all - st).abs() <= 1e-9 * st);
+            assert!((est.score(&f) - st).abs() <= 1e-9 * st);
+        }
+    }
+
+    #[test]
+    fn sprt_keeps_every_inlier_of_a_clean_problem_and_is_seeded() {
+        let (_, _, _, x0, x1) = problem(1000, 0.0, 1.0, 31);
+        let o = RansacOptions {
+            threshold_px: 3.0,
+            confidence: 0.999,
+            ..Default::default()
+        };
+        let a = estimate_fundamental(&x0, &x1, &o).unwrap();
+        // 1 px noise, 3 px threshold: all but the odd far tail.
+        assert!(recovered(&a.f, &x0, &x1, 0, 3.0) > 0.99, "{:?}", a.stats);
+        let b = estimate_fundamental(&x0, &x1, &o).unwrap();
+        assert_eq!(a.f, b.f);
+        assert_eq!(a.inliers, b.inliers);
+        assert_eq!(a.stats.iterations, b.stats.iterations);
+        assert_eq!(a.stats.residuals, b.stats.residuals);
+        // At 60 % outliers the SPRT scores a rejected model on a few blocks, not on all points.
+        let (_, _, _, x0, x1) = problem(1000, 0.6, 1.0, 32);
+        let r = estimate_fundamental(&x0, &x1, &o).unwrap();
+        assert!(r.stats.sprt_rejections > 1000, "{:?}", r.stats);
+        assert!(
+            r.stats.residuals < 40 * r.stats.sprt_rejections + 200_000,
+            "{:?}",
+            r.stats
+        );
+        assert!(recovered(&r.f, &x0, &x1, 600, 3.0) > 0.95, "{:?}", r.stats);
     }
 
     #[test]
