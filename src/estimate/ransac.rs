@@ -40,7 +40,8 @@ pub struct RansacOptions {
     pub trials_mult: f64,
     /// Wald's sequential probability ratio test to stop scoring bad models early: `ε` from the
     /// best model's inlier ratio, `δ` from the consistency of rejected models, and the stopping
-    /// rule corrected for the rejection of good models. On by default (5–10× fewer residuals).
+    /// rule corrected for the rejection of good models. On by default (12–50× fewer residuals on
+    /// `bench fundamental`).
     pub sprt: bool,
 }
 

@@ -732,6 +732,13 @@ impl Estimator for Essential5<'_, '_> {
     fn refine(&mut self, m: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
         self.0.refine(m, final_pass)
     }
+    fn set_score_order(&mut self, order: &[u32]) {
+        self.0.set_score_order(order)
+    }
+    #[inline(always)]
+    fn score_block(&self, m: &Matrix3<f64>, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
+        self.0.score_block(m, pos, idx, th_sq)
+    }
 }
 
 #[cfg(test)]
