@@ -106,7 +106,8 @@ pub fn run(a: Args) -> Result<()> {
             renders.push((false, coarse_name, map.render(&cam_c, &s.pose, &req)?));
         }
         for it in &r.iterations {
-            renders.push((true, it.matcher, map.render(&cam_f, &it.pose, &req)?));
+            let m = if it.learned_retry { "lighterglue+retry" } else { it.matcher };
+            renders.push((true, m, map.render(&cam_f, &it.pose, &req)?));
         }
         let render_alone = ms(t);
         let qc = renderloc::localize::imageops::Rgb8::from_view(&view)?;
@@ -132,9 +133,17 @@ pub fn run(a: Args) -> Result<()> {
             }
             let _ = match *matcher {
                 "guided" => guided_mutual_nearest(fq, f, &guided)?,
-                "lighterglue" => {
+                "lighterglue" | "lighterglue+retry" => {
                     let cap = cfg.learned_max_keypoints;
-                    lg.match_pair(&fq.strongest(cap).0, &f.strongest(cap).0)?
+                    if fq.len().min(cap) == cap && f.len().min(cap) == cap {
+                        lg.prepare_shape(cap, cap)?; // as the localizer does (outside the timing on later queries)
+                    }
+                    let m = lg.match_pair(&fq.strongest(cap).0, &f.strongest(cap).0)?;
+                    if *matcher == "lighterglue+retry" {
+                        lg.match_pair(fq, f)?
+                    } else {
+                        m
+                    }
                 }
                 _ => mnn.match_pair(fq, f)?,
             };

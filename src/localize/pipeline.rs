@@ -429,7 +429,8 @@ impl Localizer {
                 // again with all keypoints (hard queries pay for it, easy ones do not).
                 let weak = est.as_ref().map_or(true, |e| e.num_inliers < cfg.min_inliers);
                 let capped = fq_f.len().max(fr.len()) > cfg.learned_max_keypoints;
-                if weak && capped && !guided && cfg.fine_matcher == MatcherKind::LighterGlue {
+                let retry = weak && capped && !guided && cfg.fine_matcher == MatcherKind::LighterGlue;
+                if retry {
                     let t = Instant::now();
                     let all = self.run_matcher_capped(cfg.fine_matcher, &fq_f, &fr, usize::MAX)?;
                     st.match_ms += ms(t);
@@ -457,6 +458,7 @@ impl Localizer {
                         time_ms: st.total_ms,
                         times: st,
                         matcher,
+                        learned_retry: retry,
                         ..IterDiag::default()
                     });
                     break;
@@ -474,6 +476,7 @@ impl Localizer {
                     time_ms: st.total_ms,
                     times: st,
                     matcher,
+                    learned_retry: retry,
                 });
                 let ratio = est.num_inliers as f64 / l.x2d.len().max(1) as f64;
                 let (x2d, x3d): (Vec<_>, Vec<_>) =

@@ -62,6 +62,8 @@ pub struct IterDiag {
     pub times: StageTimes,
     /// The matcher this iteration used: `mnn`, `lighterglue` or `guided`.
     pub matcher: &'static str,
+    /// The learned matcher ran a second time on all keypoints (its capped result was weak).
+    pub learned_retry: bool,
 }
 
 /// Wall time per stage, milliseconds.
