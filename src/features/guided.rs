@@ -154,20 +154,7 @@ mod tests {
     use super::*;
 
     fn feats(kp: &[[f32; 2]], desc: &[[f32; 2]]) -> Features {
-        Features {
-            keypoints: kp.to_vec(),
-            scores: vec![1.0; kp.len()],
-            descriptors: desc
-                .iter()
-                .flat_map(|d| {
-                    let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                    [d[0] / l, d[1] / l]
-                })
-                .collect(),
-            dim: 2,
-            image_width: 100,
-            image_height: 100,
-        }
+        crate::features::test_features(kp, desc, 100, 100)
     }
 
     #[test]

@@ -128,21 +128,8 @@ mod tests {
     use super::*;
 
     fn feats(desc: &[[f32; 2]]) -> Features {
-        let n = desc.len();
-        Features {
-            keypoints: (0..n).map(|i| [i as f32, 0.0]).collect(),
-            scores: vec![1.0; n],
-            descriptors: desc
-                .iter()
-                .flat_map(|d| {
-                    let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                    [d[0] / l, d[1] / l]
-                })
-                .collect(),
-            dim: 2,
-            image_width: 10,
-            image_height: 10,
-        }
+        let kp: Vec<[f32; 2]> = (0..desc.len()).map(|i| [i as f32, 0.0]).collect();
+        crate::features::test_features(&kp, desc, 10, 10)
     }
 
     #[test]

@@ -333,6 +333,25 @@ pub(crate) fn mutual_argmax(
     out
 }
 
+/// Features from 2-d descriptors (normalised here) at the given keypoints: unit-test input.
+#[cfg(test)]
+pub(crate) fn test_features(kp: &[[f32; 2]], desc: &[[f32; 2]], width: u32, height: u32) -> Features {
+    Features {
+        keypoints: kp.to_vec(),
+        scores: vec![1.0; kp.len()],
+        descriptors: desc
+            .iter()
+            .flat_map(|d| {
+                let l = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                [d[0] / l, d[1] / l]
+            })
+            .collect(),
+        dim: 2,
+        image_width: width,
+        image_height: height,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
