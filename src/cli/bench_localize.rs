@@ -1,5 +1,6 @@
 //! `renderloc bench localize`: per-query latency, the stage breakdown, and the ratio of the total
 //! to the sum of the stages timed alone (each stage replayed on its own with the same inputs).
+#![cfg_attr(not(feature = "learned"), allow(unused_imports, dead_code))]
 
 use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, DEFAULT_THRESHOLDS};

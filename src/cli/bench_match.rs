@@ -566,6 +566,7 @@ mod learned {
     }
 }
 
+#[cfg(feature = "learned")]
 /// The slowest nodes and the totals per operator kind (where a graph rewrite would pay).
 fn print_profile(what: &str, nodes: &[(String, String, f64)]) {
     for (node, op, t) in nodes.iter().take(15) {

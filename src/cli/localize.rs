@@ -1,4 +1,5 @@
 //! `renderloc localize`: a batch of queries against one map; results in the pose format.
+#![cfg_attr(not(feature = "learned"), allow(unused_imports, dead_code))]
 
 use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
