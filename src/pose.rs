@@ -36,11 +36,15 @@ impl Pose {
     pub fn from_wxyz(q: [f64; 4], t: [f64; 3]) -> Result<Self> {
         crate::error::ensure_finite("quaternion", &q)?;
         crate::error::ensure_finite("translation", &t)?;
-        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-        if !(n > 1e-12) {
+        // Scaled by the largest component first: squaring finite components as large as 1e200
+        // would overflow the norm to infinity and normalise to a zero quaternion.
+        let m = q.iter().fold(0f64, |a, v| a.max(v.abs()));
+        if !(m > 1e-12) {
             return Err(Error::invalid(format!("zero quaternion {q:?}")));
         }
-        let quat = Quaternion::new(q[0] / n, q[1] / n, q[2] / n, q[3] / n);
+        let s = q.map(|v| v / m);
+        let n = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]).sqrt();
+        let quat = Quaternion::new(s[0] / n, s[1] / n, s[2] / n, s[3] / n);
         Ok(Pose { q: UnitQuaternion::new_unchecked(quat), t: Vector3::from(t) })
     }
 
@@ -159,6 +163,11 @@ mod tests {
     fn zero_quaternion_is_an_error() {
         assert!(Pose::from_wxyz([0.0; 4], [0.0; 3]).is_err());
         assert!(Pose::from_wxyz([f64::NAN, 0.0, 0.0, 1.0], [0.0; 3]).is_err());
+        // finite but huge components (found by fuzzing): normalised, not overflowed to zero
+        let p = Pose::from_wxyz([0.0, 2e211, 5.0, 0.1], [0.0; 3]).unwrap();
+        assert_eq!(p.wxyz(), [0.0, 1.0, 5.0 / 2e211, 0.1 / 2e211]);
+        let p = Pose::from_wxyz([1e300, 1e300, 0.0, 0.0], [0.0; 3]).unwrap();
+        assert!((p.wxyz()[0] - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
     }
 
     #[test]
