@@ -5,7 +5,6 @@
 use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, DEFAULT_THRESHOLDS};
 use renderloc::features::{ImageView, PixelFormat};
-use renderloc::localize::MatcherKind;
 use renderloc::render::{Map, MapOptions, RenderRequest};
 use renderloc::Result;
 use std::time::Instant;
@@ -43,7 +42,7 @@ pub fn run(_a: Args) -> Result<()> {
 #[cfg(feature = "learned")]
 pub fn run(a: Args) -> Result<()> {
     use renderloc::features::{
-        guided_mutual_nearest, Extractor, GuidedOptions, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions,
+        guided_mutual_nearest, Extractor, LighterGlue, LighterGlueOptions, Matcher, MutualNearest, XFeat, XFeatOptions,
     };
     use renderloc::localize::Localizer;
     let dir = super::localize::models_dir(&a.run.models);
@@ -98,10 +97,7 @@ pub fn run(a: Args) -> Result<()> {
         let req = RenderRequest { color: true, depth: true, normals: true, threads: cfg.threads, ..RenderRequest::default() };
         // (matcher of the stage, render); the iterations name the matcher they used
         let mut renders = Vec::new();
-        let coarse_name = match cfg.coarse_matcher {
-            MatcherKind::Mnn => "mnn",
-            MatcherKind::LighterGlue => "lighterglue",
-        };
+        let coarse_name = cfg.coarse_matcher.name();
         let t = Instant::now();
         for s in &r.seeds {
             renders.push((false, coarse_name, map.render(&cam_c, &s.pose, &req)?));
@@ -123,10 +119,7 @@ pub fn run(a: Args) -> Result<()> {
         }
         let extract_alone = ms(t);
         let t = Instant::now();
-        let guided = GuidedOptions {
-            radius_px: (cfg.guided_radius_frac * cam_f.width.max(cam_f.height) as f64) as f32,
-            min_cosine: cfg.guided_min_cosine as f32,
-        };
+        let guided = cfg.guided_options(cam_f.width, cam_f.height);
         for (fine, matcher, f) in &feats {
             let fq = if *fine { &fqf } else { &fqc };
             if f.keypoints.is_empty() || fq.keypoints.is_empty() {

@@ -35,6 +35,16 @@ pub enum MatcherKind {
     LighterGlue,
 }
 
+impl MatcherKind {
+    /// The name used in config files and diagnostics: `mnn` or `lighterglue`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MatcherKind::Mnn => "mnn",
+            MatcherKind::LighterGlue => "lighterglue",
+        }
+    }
+}
+
 /// Which matcher the refinement iterations after the first use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RefineMatcher {
@@ -130,6 +140,14 @@ pub struct LocalizerConfig {
 pub const MAX_KEYPOINTS_CAP: usize = 16384;
 
 impl LocalizerConfig {
+    /// Guided-matching options for images of `width × height` at the fine scale.
+    pub fn guided_options(&self, width: u32, height: u32) -> crate::features::GuidedOptions {
+        crate::features::GuidedOptions {
+            radius_px: (self.guided_radius_frac * width.max(height) as f64) as f32,
+            min_cosine: self.guided_min_cosine as f32,
+        }
+    }
+
     /// Phone profile: height = map surface + 1.5 m, ±5 m x-y, ±60° yaw, k = 15 (the paper).
     pub fn phone() -> Self {
         let seeds = SeedConfig { count: 15, radius_m: 5.0, yaw_range_deg: 60.0, pitch_range_deg: 0.0, height_range_m: 0.0 };

@@ -16,7 +16,7 @@ use super::seeds::{heading_diff_deg, seed_poses};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::estimate::{self, AbsolutePoseOptions, RansacOptions};
-use crate::features::{guided_mutual_nearest, Extractor, Features, GuidedOptions, ImageView, Match, Matcher, MutualNearest};
+use crate::features::{guided_mutual_nearest, Extractor, Features, ImageView, Match, Matcher, MutualNearest};
 use crate::pose::Pose;
 use crate::render::{Map, RenderRequest, Rendered};
 use nalgebra::{Vector2, Vector3};
@@ -227,8 +227,8 @@ impl Localizer {
         cam_f: &Camera,
         seeds: &[Pose],
         renders: &std::sync::mpsc::Receiver<(Result<Rendered>, f64)>,
+        cfg: &LocalizerConfig,
     ) -> Result<Coarse> {
-        let cfg = self.config.clone();
         let mut out = Coarse { fq_f: Features::default(), starts: Vec::new(), seeds: Vec::new(), times: StageTimes::default() };
         // Query features at the coarse and fine scales (the same when the scales are equal).
         let t = Instant::now();
@@ -356,7 +356,7 @@ impl Localizer {
                     }
                 }
             });
-            let out = self.coarse_stage(&query, &cam_c, &cam_f, &seeds, &rx);
+            let out = self.coarse_stage(&query, &cam_c, &cam_f, &seeds, &rx, &cfg);
             drop(rx); // unblocks the renderer if it is still sending
             out
         })?;
@@ -407,17 +407,9 @@ impl Localizer {
                 // that estimate has the support of a localized pose; before, the fine matcher again.
                 let guided = it > 0 && cfg.refine_matcher == RefineMatcher::Guided && prev_inliers >= cfg.min_inliers;
                 let (mut matches, matcher) = if guided {
-                    let o = GuidedOptions {
-                        radius_px: (cfg.guided_radius_frac * cam_f.width.max(cam_f.height) as f64) as f32,
-                        min_cosine: cfg.guided_min_cosine as f32,
-                    };
-                    (guided_mutual_nearest(&fq_f, &fr, &o)?, "guided")
+                    (guided_mutual_nearest(&fq_f, &fr, &cfg.guided_options(cam_f.width, cam_f.height))?, "guided")
                 } else {
-                    let name = match cfg.fine_matcher {
-                        MatcherKind::Mnn => "mnn",
-                        MatcherKind::LighterGlue => "lighterglue",
-                    };
-                    (self.run_matcher(cfg.fine_matcher, &fq_f, &fr)?, name)
+                    (self.run_matcher(cfg.fine_matcher, &fq_f, &fr)?, cfg.fine_matcher.name())
                 };
                 st.match_ms = ms(t);
                 let t = Instant::now();
