@@ -569,11 +569,13 @@ mod learned {
 #[cfg(feature = "learned")]
 /// The slowest nodes and the totals per operator kind (where a graph rewrite would pay).
 fn print_profile(what: &str, nodes: &[(String, String, f64)]) {
-    for (node, op, t) in nodes.iter().take(15) {
-        println!("  profile {what} {t:7.2} ms  {op:<28} {node}");
+    for (node, op, t) in nodes.iter().take(30) {
+        println!("  profile {what} {t:7.2} ms  {node:<24} {op}");
     }
     let mut by_op: Vec<(String, f64, usize)> = vec![];
     for (_, op, t) in nodes {
+        // Group by the op's kind, without its per-node description.
+        let op = &op.split(" [").next().unwrap_or(op).to_string();
         match by_op.iter_mut().find(|e| &e.0 == op) {
             Some(e) => {
                 e.1 += t;

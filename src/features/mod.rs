@@ -304,33 +304,81 @@ pub(crate) fn mutual_argmax(
         return vec![];
     }
     let mut row_best = vec![0usize; m];
-    let mut col_best = vec![0usize; n];
+    let mut col_best = vec![0u32; n];
     let mut col_val = vec![f32::NEG_INFINITY; n];
-    for i in 0..m {
-        let row = &scores[i * row_stride..i * row_stride + n];
-        let mut bj = 0;
-        let mut bv = f32::NEG_INFINITY;
-        for (j, &v) in row.iter().enumerate() {
-            if v > bv {
-                bv = v;
-                bj = j;
-            }
-            if v > col_val[j] {
-                col_val[j] = v;
-                col_best[j] = i;
-            }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the feature the function is compiled for was just detected.
+            unsafe { best_per_row_and_column_avx2(scores, m, n, row_stride, &mut row_best, &mut col_best, &mut col_val) };
+        } else {
+            best_per_row_and_column(scores, m, n, row_stride, &mut row_best, &mut col_best, &mut col_val);
         }
-        row_best[i] = bj;
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    best_per_row_and_column(scores, m, n, row_stride, &mut row_best, &mut col_best, &mut col_val);
     let mut out = vec![];
     for i in 0..m {
         let j = row_best[i];
         let v = scores[i * row_stride + j];
-        if col_best[j] == i && keep(v) {
+        if col_best[j] as usize == i && keep(v) {
             out.push((i as u32, j as u32, v));
         }
     }
     out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn best_per_row_and_column_avx2(
+    scores: &[f32],
+    m: usize,
+    n: usize,
+    row_stride: usize,
+    row_best: &mut [usize],
+    col_best: &mut [u32],
+    col_val: &mut [f32],
+) {
+    best_per_row_and_column(scores, m, n, row_stride, row_best, col_best, col_val)
+}
+
+/// The first index of each row's and each column's maximum (NaN never wins; a row of NaN
+/// gives 0). Written as lane-wise selects so that it vectorises: the scalar loop with two
+/// data-dependent branches per element took as long as the similarity matrix itself.
+#[inline(always)]
+fn best_per_row_and_column(
+    scores: &[f32],
+    m: usize,
+    n: usize,
+    row_stride: usize,
+    row_best: &mut [usize],
+    col_best: &mut [u32],
+    col_val: &mut [f32],
+) {
+    const L: usize = 16;
+    for (i, best) in row_best.iter_mut().enumerate().take(m) {
+        let row = &scores[i * row_stride..i * row_stride + n];
+        let mut lanes = [f32::NEG_INFINITY; L];
+        let chunks = row.chunks_exact(L);
+        let tail = chunks.remainder();
+        for c in chunks {
+            for l in 0..L {
+                lanes[l] = if c[l] > lanes[l] { c[l] } else { lanes[l] };
+            }
+        }
+        let mut bv = lanes.iter().fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+        for &v in tail {
+            bv = if v > bv { v } else { bv };
+        }
+        // The first position holding the maximum is the one a strict `>` scan keeps.
+        *best = if bv > f32::NEG_INFINITY { row.iter().position(|&v| v == bv).unwrap_or(0) } else { 0 };
+        let iu = i as u32;
+        for ((cv, cb), &v) in col_val.iter_mut().zip(col_best.iter_mut()).zip(row) {
+            let gt = v > *cv;
+            *cv = if gt { v } else { *cv };
+            *cb = if gt { iu } else { *cb };
+        }
+    }
 }
 
 /// Features from 2-d descriptors (normalised here) at the given keypoints: unit-test input.
@@ -395,6 +443,47 @@ mod tests {
         assert_eq!(m, vec![(0, 1, 0.9), (2, 0, 0.8)]);
         assert!(mutual_argmax(&s, 3, 3, 3, |v| v > 0.85).len() == 1);
         assert!(mutual_argmax(&[], 0, 3, 3, |_| true).is_empty());
+    }
+
+    #[test]
+    fn features_mutual_argmax_equals_the_scalar_scan() {
+        // The vectorised search against the plain strict-`>` scan, on matrices with many ties
+        // (8 levels), NaN, a padded row stride and sizes off the 16-lane chunks.
+        fn scalar(s: &[f32], m: usize, n: usize, stride: usize) -> Vec<(u32, u32, f32)> {
+            let (mut rb, mut cb, mut cv) = (vec![0usize; m], vec![0usize; n], vec![f32::NEG_INFINITY; n]);
+            for i in 0..m {
+                let mut bv = f32::NEG_INFINITY;
+                for j in 0..n {
+                    let v = s[i * stride + j];
+                    if v > bv {
+                        bv = v;
+                        rb[i] = j;
+                    }
+                    if v > cv[j] {
+                        cv[j] = v;
+                        cb[j] = i;
+                    }
+                }
+            }
+            (0..m).filter(|&i| cb[rb[i]] == i).map(|i| (i as u32, rb[i] as u32, s[i * stride + rb[i]])).collect()
+        }
+        let mut state = 12345u64;
+        for (m, n, pad) in [(37usize, 53usize, 1usize), (16, 16, 0), (5, 100, 3), (64, 33, 0), (1, 1, 0)] {
+            let stride = n + pad;
+            let s: Vec<f32> = (0..m * stride)
+                .map(|_| {
+                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    let r = (state >> 33) % 9;
+                    if r == 8 { f32::NAN } else { r as f32 / 8.0 }
+                })
+                .collect();
+            let got = mutual_argmax(&s, m, n, stride, |_| true);
+            let want = scalar(&s, m, n, stride);
+            assert_eq!(got.len(), want.len(), "{m}x{n}");
+            for (g, w) in got.iter().zip(&want) {
+                assert_eq!((g.0, g.1), (w.0, w.1), "{m}x{n}");
+            }
+        }
     }
 
     #[test]

@@ -166,7 +166,12 @@ pub(crate) fn profile(
         let mut v: Vec<(String, String, f64)> = model
             .nodes()
             .iter()
-            .map(|n| (n.name.clone(), n.op().name().to_string(), times[n.id] / reps.max(1) as f64))
+            .map(|n| {
+                // The op's own description (e.g. the matmul kernel tract picked) helps tuning.
+                let info = n.op().info().map(|v| v.join("; ")).unwrap_or_default();
+                let op = if info.is_empty() { n.op().name().to_string() } else { format!("{} [{info}]", n.op().name()) };
+                (n.name.clone(), op, times[n.id] / reps.max(1) as f64)
+            })
             .collect();
         v.sort_by(|a, b| b.2.total_cmp(&a.2));
         Ok(v)
