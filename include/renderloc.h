@@ -21,9 +21,9 @@
 #include <stdint.h>
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
-#define RL_VERSION_MINOR 1
+#define RL_VERSION_MINOR 2
 #define RL_VERSION_PATCH 0
-#define RL_VERSION_STRING "0.1.0"
+#define RL_VERSION_STRING "0.2.0"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -35,6 +35,23 @@
 #define RL_MATCHER_MNN 0
 
 #define RL_MATCHER_LIGHTERGLUE 1
+
+// `rl_localizer_config.refine_matcher`: the matcher of the iterations after the first.
+// Guided mutual nearest neighbours within `guided_radius_frac` of the image side (the default).
+#define RL_REFINE_GUIDED 0
+
+// `fine_matcher` on every iteration (the paper's schedule).
+#define RL_REFINE_FINE 1
+
+// `rl_localizer_config.seed_scoring`: how seeds are ranked.
+// Inliers of a fundamental-matrix RANSAC (the paper).
+#define RL_SEED_SCORING_FUNDAMENTAL 0
+
+// Inliers of an essential-matrix RANSAC.
+#define RL_SEED_SCORING_ESSENTIAL 1
+
+// Inliers of an absolute-pose RANSAC on the matches lifted through the render's depth (the default).
+#define RL_SEED_SCORING_PNP 2
 
 // Outcomes of `rl_result.outcome`.
 #define RL_LOCALIZED 0
@@ -160,6 +177,37 @@ typedef struct rl_localizer_config {
   uint64_t rng_seed;
   // Largest query image accepted (width × height); bigger ones are `RL_ERR_RESOURCE_LIMIT`.
   uint64_t max_image_pixels;
+  // `RL_REFINE_GUIDED` or `RL_REFINE_FINE`.
+  int32_t refine_matcher;
+  // `RL_SEED_SCORING_*`.
+  int32_t seed_scoring;
+  // Seeds carried from coarse scoring to a full-resolution check.
+  uint32_t fine_seeds;
+  // Keypoints per image given to the learned matcher (the strongest).
+  uint32_t learned_max_keypoints;
+  // Guided-matching radius as a fraction of the larger image side.
+  double guided_radius_frac;
+  // Minimum cosine similarity of a guided match.
+  double guided_min_cosine;
+  // Queries whose mean level (0–1) is below this are brightened by a gamma (0 disables).
+  double brighten_below_mean;
+  // The mean level a dark query is brightened to.
+  double brighten_to_mean;
+  // Two-view RANSAC threshold, pixels at the matching scale.
+  double two_view_threshold_px;
+  uint32_t ransac_max_iterations;
+  double ransac_confidence;
+  // Depth-discontinuity rejection of lifted points (relative depth jump within a pixel).
+  double max_depth_jump_ratio;
+  // Grazing-surface rejection of lifted points: minimum |cos(normal, ray)|.
+  double min_view_cos;
+  // Early stop when the pose changes by less than both of these.
+  double stop_translation_m;
+  double stop_rotation_deg;
+  // Not localized when the final heading differs from the prior's by more than this.
+  double max_yaw_jump_deg;
+  // Seed height spread (± metres; 0 keeps the prior's or the map's height).
+  double seed_height_range_m;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -270,6 +270,13 @@ fn config_inputs() {
         ("absurd keypoints", |c| c.max_keypoints = u32::MAX, "max_keypoints"),
         ("unknown matcher", |c| c.fine_matcher = 7, "matcher"),
         ("inf scale", |c| c.fine_scale = f64::INFINITY, "scale"),
+        ("unknown refine matcher", |c| c.refine_matcher = 5, "refine_matcher"),
+        ("unknown seed scoring", |c| c.seed_scoring = -1, "seed_scoring"),
+        ("NaN guided radius", |c| c.guided_radius_frac = f64::NAN, "guided_radius_frac"),
+        ("brighten target out of range", |c| c.brighten_to_mean = 1.5, "brighten"),
+        ("zero RANSAC iterations", |c| c.ransac_max_iterations = 0, "ransac_max_iterations"),
+        ("zero learned keypoints", |c| c.learned_max_keypoints = 0, "learned_max_keypoints"),
+        ("confidence 1", |c| c.ransac_confidence = 1.0, "ransac_confidence"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

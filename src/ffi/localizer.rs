@@ -1,7 +1,7 @@
 //! The localizer through the C ABI.
 
 use super::*;
-use crate::localize::{HeightMode, Localizer, LocalizerConfig, MatcherKind, NotLocalized};
+use crate::localize::{HeightMode, Localizer, LocalizerConfig, MatcherKind, NotLocalized, RefineMatcher, SeedScoring};
 
 /// Profiles of `rl_localizer_config.profile`.
 pub const RL_PROFILE_PHONE: i32 = 0;
@@ -10,6 +10,20 @@ pub const RL_PROFILE_UAV: i32 = 1;
 /// Matchers of `rl_localizer_config.fine_matcher` / `coarse_matcher`.
 pub const RL_MATCHER_MNN: i32 = 0;
 pub const RL_MATCHER_LIGHTERGLUE: i32 = 1;
+
+/// `rl_localizer_config.refine_matcher`: the matcher of the iterations after the first.
+/// Guided mutual nearest neighbours within `guided_radius_frac` of the image side (the default).
+pub const RL_REFINE_GUIDED: i32 = 0;
+/// `fine_matcher` on every iteration (the paper's schedule).
+pub const RL_REFINE_FINE: i32 = 1;
+
+/// `rl_localizer_config.seed_scoring`: how seeds are ranked.
+/// Inliers of a fundamental-matrix RANSAC (the paper).
+pub const RL_SEED_SCORING_FUNDAMENTAL: i32 = 0;
+/// Inliers of an essential-matrix RANSAC.
+pub const RL_SEED_SCORING_ESSENTIAL: i32 = 1;
+/// Inliers of an absolute-pose RANSAC on the matches lifted through the render's depth (the default).
+pub const RL_SEED_SCORING_PNP: i32 = 2;
 
 /// Localizer configuration. Initialise with [`rl_localizer_config_default`], then change fields.
 /// `struct_size` lets the struct grow: a library reading an older, smaller struct uses defaults
@@ -46,6 +60,39 @@ pub struct rl_localizer_config {
     pub rng_seed: u64,
     /// Largest query image accepted (width × height); bigger ones are `RL_ERR_RESOURCE_LIMIT`.
     pub max_image_pixels: u64,
+    // Fields below were added in 0.2.0; a caller compiled against an older header passes a smaller
+    // `struct_size` and gets the profile's defaults for them.
+    /// `RL_REFINE_GUIDED` or `RL_REFINE_FINE`.
+    pub refine_matcher: i32,
+    /// `RL_SEED_SCORING_*`.
+    pub seed_scoring: i32,
+    /// Seeds carried from coarse scoring to a full-resolution check.
+    pub fine_seeds: u32,
+    /// Keypoints per image given to the learned matcher (the strongest).
+    pub learned_max_keypoints: u32,
+    /// Guided-matching radius as a fraction of the larger image side.
+    pub guided_radius_frac: f64,
+    /// Minimum cosine similarity of a guided match.
+    pub guided_min_cosine: f64,
+    /// Queries whose mean level (0–1) is below this are brightened by a gamma (0 disables).
+    pub brighten_below_mean: f64,
+    /// The mean level a dark query is brightened to.
+    pub brighten_to_mean: f64,
+    /// Two-view RANSAC threshold, pixels at the matching scale.
+    pub two_view_threshold_px: f64,
+    pub ransac_max_iterations: u32,
+    pub ransac_confidence: f64,
+    /// Depth-discontinuity rejection of lifted points (relative depth jump within a pixel).
+    pub max_depth_jump_ratio: f64,
+    /// Grazing-surface rejection of lifted points: minimum |cos(normal, ray)|.
+    pub min_view_cos: f64,
+    /// Early stop when the pose changes by less than both of these.
+    pub stop_translation_m: f64,
+    pub stop_rotation_deg: f64,
+    /// Not localized when the final heading differs from the prior's by more than this.
+    pub max_yaw_jump_deg: f64,
+    /// Seed height spread (± metres; 0 keeps the prior's or the map's height).
+    pub seed_height_range_m: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -60,6 +107,38 @@ fn matcher_kind(id: i32) -> FfiResult<MatcherKind> {
         RL_MATCHER_MNN => Ok(MatcherKind::Mnn),
         RL_MATCHER_LIGHTERGLUE => Ok(MatcherKind::LighterGlue),
         _ => err(RL_ERR_INVALID_ARGUMENT, format!("unknown matcher {id}")),
+    }
+}
+
+fn refine_id(r: RefineMatcher) -> i32 {
+    match r {
+        RefineMatcher::Guided => RL_REFINE_GUIDED,
+        RefineMatcher::Fine => RL_REFINE_FINE,
+    }
+}
+
+fn refine_kind(id: i32) -> FfiResult<RefineMatcher> {
+    match id {
+        RL_REFINE_GUIDED => Ok(RefineMatcher::Guided),
+        RL_REFINE_FINE => Ok(RefineMatcher::Fine),
+        _ => err(RL_ERR_INVALID_ARGUMENT, format!("unknown refine_matcher {id}")),
+    }
+}
+
+fn scoring_id(s: SeedScoring) -> i32 {
+    match s {
+        SeedScoring::Fundamental => RL_SEED_SCORING_FUNDAMENTAL,
+        SeedScoring::Essential => RL_SEED_SCORING_ESSENTIAL,
+        SeedScoring::Pnp => RL_SEED_SCORING_PNP,
+    }
+}
+
+fn scoring_kind(id: i32) -> FfiResult<SeedScoring> {
+    match id {
+        RL_SEED_SCORING_FUNDAMENTAL => Ok(SeedScoring::Fundamental),
+        RL_SEED_SCORING_ESSENTIAL => Ok(SeedScoring::Essential),
+        RL_SEED_SCORING_PNP => Ok(SeedScoring::Pnp),
+        _ => err(RL_ERR_INVALID_ARGUMENT, format!("unknown seed_scoring {id}")),
     }
 }
 
@@ -91,6 +170,23 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         threads: c.threads as u32,
         rng_seed: c.rng_seed,
         max_image_pixels: c.max_image_pixels as u64,
+        refine_matcher: refine_id(c.refine_matcher),
+        seed_scoring: scoring_id(c.seed_scoring),
+        fine_seeds: c.fine_seeds as u32,
+        learned_max_keypoints: c.learned_max_keypoints as u32,
+        guided_radius_frac: c.guided_radius_frac,
+        guided_min_cosine: c.guided_min_cosine,
+        brighten_below_mean: c.brighten_below_mean,
+        brighten_to_mean: c.brighten_to_mean,
+        two_view_threshold_px: c.two_view_threshold_px,
+        ransac_max_iterations: c.ransac_max_iterations as u32,
+        ransac_confidence: c.ransac_confidence,
+        max_depth_jump_ratio: c.max_depth_jump_ratio,
+        min_view_cos: c.min_view_cos,
+        stop_translation_m: c.stop_translation_m,
+        stop_rotation_deg: c.stop_rotation_deg,
+        max_yaw_jump_deg: c.max_yaw_jump_deg,
+        seed_height_range_m: c.seeds.height_range_m,
     }
 }
 
@@ -161,6 +257,23 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.threads = c.threads as usize;
     cfg.rng_seed = c.rng_seed;
     cfg.max_image_pixels = usize::try_from(c.max_image_pixels).unwrap_or(usize::MAX);
+    cfg.refine_matcher = refine_kind(c.refine_matcher)?;
+    cfg.seed_scoring = scoring_kind(c.seed_scoring)?;
+    cfg.fine_seeds = c.fine_seeds as usize;
+    cfg.learned_max_keypoints = c.learned_max_keypoints as usize;
+    cfg.guided_radius_frac = c.guided_radius_frac;
+    cfg.guided_min_cosine = c.guided_min_cosine;
+    cfg.brighten_below_mean = c.brighten_below_mean;
+    cfg.brighten_to_mean = c.brighten_to_mean;
+    cfg.two_view_threshold_px = c.two_view_threshold_px;
+    cfg.ransac_max_iterations = c.ransac_max_iterations as usize;
+    cfg.ransac_confidence = c.ransac_confidence;
+    cfg.max_depth_jump_ratio = c.max_depth_jump_ratio;
+    cfg.min_view_cos = c.min_view_cos;
+    cfg.stop_translation_m = c.stop_translation_m;
+    cfg.stop_rotation_deg = c.stop_rotation_deg;
+    cfg.max_yaw_jump_deg = c.max_yaw_jump_deg;
+    cfg.seeds.height_range_m = c.seed_height_range_m;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -294,4 +407,71 @@ pub unsafe extern "C" fn rl_localize(
         };
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn defaults(profile: i32) -> rl_localizer_config {
+        // SAFETY: an all-zero config is a valid bit pattern (the pointer is NULL).
+        let mut c: rl_localizer_config = unsafe { std::mem::zeroed() };
+        // SAFETY: a full-size struct.
+        assert_eq!(unsafe { rl_localizer_config_default(&mut c, std::mem::size_of::<rl_localizer_config>(), profile) }, RL_OK);
+        c
+    }
+
+    #[test]
+    fn ffi_config_round_trips_every_field() {
+        for (profile, want) in [(RL_PROFILE_PHONE, LocalizerConfig::phone()), (RL_PROFILE_UAV, LocalizerConfig::uav())] {
+            let c = defaults(profile);
+            // SAFETY: a complete struct from the default initialiser.
+            let (got, dir) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
+            assert_eq!(got, want);
+            assert!(dir.is_none());
+        }
+        // Every field added in 0.2 reaches the Rust config.
+        let mut c = defaults(RL_PROFILE_PHONE);
+        c.refine_matcher = RL_REFINE_FINE;
+        c.seed_scoring = RL_SEED_SCORING_ESSENTIAL;
+        c.fine_seeds = 2;
+        c.learned_max_keypoints = 256;
+        c.guided_radius_frac = 0.03;
+        c.guided_min_cosine = 0.6;
+        c.brighten_below_mean = 0.2;
+        c.brighten_to_mean = 0.45;
+        c.two_view_threshold_px = 3.0;
+        c.ransac_max_iterations = 500;
+        c.ransac_confidence = 0.99;
+        c.max_depth_jump_ratio = 0.05;
+        c.min_view_cos = 0.2;
+        c.stop_translation_m = 0.02;
+        c.stop_rotation_deg = 0.1;
+        c.max_yaw_jump_deg = 45.0;
+        c.seed_height_range_m = 1.0;
+        // SAFETY: as above.
+        let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
+        assert_eq!(g.refine_matcher, RefineMatcher::Fine);
+        assert_eq!(g.seed_scoring, SeedScoring::Essential);
+        assert_eq!((g.fine_seeds, g.learned_max_keypoints, g.ransac_max_iterations), (2, 256, 500));
+        assert_eq!((g.guided_radius_frac, g.guided_min_cosine, g.brighten_below_mean, g.brighten_to_mean), (0.03, 0.6, 0.2, 0.45));
+        assert_eq!((g.two_view_threshold_px, g.ransac_confidence, g.max_depth_jump_ratio, g.min_view_cos), (3.0, 0.99, 0.05, 0.2));
+        assert_eq!((g.stop_translation_m, g.stop_rotation_deg, g.max_yaw_jump_deg, g.seeds.height_range_m), (0.02, 0.1, 45.0, 1.0));
+    }
+
+    #[test]
+    fn ffi_config_of_the_older_size_gets_defaults_for_the_new_fields() {
+        // A 0.1 caller's struct ends at `max_image_pixels`; the bytes after it are not its.
+        let old = std::mem::offset_of!(rl_localizer_config, refine_matcher);
+        let mut c = defaults(RL_PROFILE_UAV);
+        c.struct_size = old as u32;
+        c.num_seeds = 9;
+        c.refine_matcher = 99; // beyond the caller's struct: must not be read
+        c.guided_radius_frac = f64::NAN;
+        // SAFETY: the struct is complete; the library reads only `old` bytes of it.
+        let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
+        let mut want = LocalizerConfig::uav();
+        want.seeds.count = 9;
+        assert_eq!(g, want);
+    }
 }

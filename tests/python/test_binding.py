@@ -132,7 +132,10 @@ def test_localizer_localizes_a_cv2_bgr_image_of_the_fountain():
     prior, gt = pose_of(fountain / "priors.txt", name), pose_of(fountain / "gt_poses.txt", name)
     # The fountain's settings (configs/fountain.cfg): the prior's height is good, noise 0.3 m / 20°.
     cfg = rl.LocalizerConfig(rl.LocalizerConfig.PHONE, models_dir=models, height_from_map=0, num_seeds=15, seed_radius_m=0.3,
-                             seed_yaw_range_deg=20.0, max_center_jump_m=1.0)
+                             seed_yaw_range_deg=20.0, max_center_jump_m=1.0, max_yaw_jump_deg=60.0,
+                             stop_translation_m=0.001, stop_rotation_deg=0.05)
+    # The fields added in 0.2.0 carry the profile's defaults.
+    assert (cfg.refine_matcher, cfg.learned_max_keypoints, cfg.guided_radius_frac) == (0, 512, 0.02)
     loc = rl.Localizer(m, cfg)
     bgr = cv2.imread(str(fountain / "queries" / "q0000.jpg"))
     assert bgr is not None and bgr.shape == (480, 640, 3)

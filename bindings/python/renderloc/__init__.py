@@ -63,7 +63,14 @@ class _LocalizerConfig(C.Structure):
                 ("coarse_scale", C.c_double), ("fine_scale", C.c_double), ("coarse_matcher", C.c_int32),
                 ("fine_matcher", C.c_int32), ("max_keypoints", C.c_uint32), ("pnp_threshold_px", C.c_double),
                 ("min_inliers", C.c_uint32), ("min_inlier_ratio", C.c_double), ("max_center_jump_m", C.c_double),
-                ("threads", C.c_uint32), ("rng_seed", C.c_uint64), ("max_image_pixels", C.c_uint64)]
+                ("threads", C.c_uint32), ("rng_seed", C.c_uint64), ("max_image_pixels", C.c_uint64),
+                # added in 0.2
+                ("refine_matcher", C.c_int32), ("seed_scoring", C.c_int32), ("fine_seeds", C.c_uint32),
+                ("learned_max_keypoints", C.c_uint32), ("guided_radius_frac", C.c_double), ("guided_min_cosine", C.c_double),
+                ("brighten_below_mean", C.c_double), ("brighten_to_mean", C.c_double), ("two_view_threshold_px", C.c_double),
+                ("ransac_max_iterations", C.c_uint32), ("ransac_confidence", C.c_double), ("max_depth_jump_ratio", C.c_double),
+                ("min_view_cos", C.c_double), ("stop_translation_m", C.c_double), ("stop_rotation_deg", C.c_double),
+                ("max_yaw_jump_deg", C.c_double), ("seed_height_range_m", C.c_double)]
 
 
 class _Result(C.Structure):
