@@ -311,8 +311,14 @@ def build_backbone(sd) -> onnx.ModelProto:
              epsilon=BN_EPS)
 
     x1 = seq(x, "block1")
-    skip = plain_conv(g.op("AveragePool", x, kernel_shape=[4, 4], strides=[4, 4], pads=[0, 0, 0, 0],
-                           ceil_mode=0, count_include_pad=1), "skip1.1", 1, 24)
+    # skip1: AvgPool 4x4 then a 1x1 conv from 1 channel to 24, i.e. a per-channel scale and shift of one
+    # plane. Written as a broadcast Mul + Add: tract ran the conv as a k = 1 matrix product at ~10x the cost.
+    pooled = g.op("AveragePool", x, kernel_shape=[4, 4], strides=[4, 4], pads=[0, 0, 0, 0],
+                  ceil_mode=0, count_include_pad=1)
+    sw = _expect(_get(sd, "skip1.1.weight"), (24, 1, 1, 1), "skip1.1.weight")
+    sb = _expect(_get(sd, "skip1.1.bias"), (24,), "skip1.1.bias")
+    skip = g.op("Add", g.op("Mul", pooled, g.const("skip1.1.weight", sw.reshape(1, 24, 1, 1))),
+                g.const("skip1.1.bias", sb.reshape(1, 24, 1, 1)))
     x2 = seq(g.op("Add", x1, skip), "block2")
     x3 = seq(x2, "block3")
     x4 = seq(x3, "block4")
@@ -371,9 +377,15 @@ def build_backbone(sd) -> onnx.ModelProto:
     # softmax over the 65 cell channels written out on axis 1 (max, exp, sum: each a pass over contiguous
     # h8 x w8 planes; tract's Softmax on a short last axis was ~3x slower), drop the dustbin, then
     # depth-to-space by explicit reshape / transpose (== xfeat.get_kpts_heatmap: channel c = 8 dy + dx)
-    e = g.op("Exp", g.op("Sub", logits, g.op("ReduceMax", logits, axes=[1], keepdims=1)))
+    # The shift that keeps exp finite is the dustbin logit (channel 64), not the channel maximum:
+    # softmax does not depend on it, and tract's ReduceMax across channels cost as much as a convolution.
+    # The upper clip only matters where a logit exceeds the dustbin's by > 80 (probability 1 to float
+    # precision).
+    c64 = g.const("c.64", [64], np.int64)
+    dust = g.op("Slice", logits, c64, g.const("c.65", [65], np.int64), s1)
+    e = g.op("Exp", g.op("Clip", g.op("Sub", logits, dust), g.const("c.lowest", -3.0e38), g.const("c.80", 80.0)))
     sm = g.op("Div", e, g.op("ReduceSum", e, s1, keepdims=1))
-    sm = g.op("Slice", sm, s0, g.const("c.64", [64], np.int64), s1)
+    sm = g.op("Slice", sm, s0, c64, s1)
     shp = g.op("Shape", sm)
     c88 = g.const("c.8x8", [8, 8], np.int64)
     cells5 = g.op("Reshape", sm, g.op("Concat", g.op("Slice", shp, s0, s1, s0), c88,
