@@ -208,9 +208,9 @@ pub fn run(a: Args) -> Result<()> {
                     }
                     for it in &r.iterations {
                         eprintln!(
-                            "  iter from seed {:2} ({:<11}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {}",
+                            "  iter from seed {:2} ({:<17}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {}",
                             it.from_seed,
-                            it.matcher,
+                            if it.learned_retry { format!("{}+retry", it.matcher) } else { it.matcher.to_string() },
                             it.matches,
                             it.lifted,
                             it.inliers,

@@ -418,10 +418,13 @@ impl Localizer {
                 let mut est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_f, &pnp);
                 st.estimate_ms = ms(t);
                 // A weak result from the learned matcher on its capped keypoints: the same pair
-                // again with all keypoints (hard queries pay for it, easy ones do not).
+                // again with all keypoints (hard queries pay for it, easy ones do not). Not when
+                // the capped run found next to no matches: the images do not overlap, and more
+                // keypoints never made them (full town: every such retry ended with ≤ 2 matches).
                 let weak = est.as_ref().map_or(true, |e| e.num_inliers < cfg.min_inliers);
                 let capped = fq_f.len().max(fr.len()) > cfg.learned_max_keypoints;
-                let retry = weak && capped && !guided && cfg.fine_matcher == MatcherKind::LighterGlue;
+                let overlap = matches.len() >= (cfg.min_inliers / 3).max(4);
+                let retry = weak && capped && overlap && !guided && cfg.fine_matcher == MatcherKind::LighterGlue;
                 if retry {
                     let t = Instant::now();
                     let all = self.run_matcher_capped(cfg.fine_matcher, &fq_f, &fr, usize::MAX)?;
