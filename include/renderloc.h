@@ -208,6 +208,10 @@ typedef struct rl_localizer_config {
   double max_yaw_jump_deg;
   // Seed height spread (± metres; 0 keeps the prior's or the map's height).
   double seed_height_range_m;
+  // Seeds scored more when none reached `min_inliers` (0 disables).
+  uint32_t fallback_seeds;
+  // Factor on the seed radius and yaw range for the fallback seeds.
+  double fallback_expand;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

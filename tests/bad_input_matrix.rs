@@ -277,6 +277,9 @@ fn config_inputs() {
         ("zero RANSAC iterations", |c| c.ransac_max_iterations = 0, "ransac_max_iterations"),
         ("zero learned keypoints", |c| c.learned_max_keypoints = 0, "learned_max_keypoints"),
         ("confidence 1", |c| c.ransac_confidence = 1.0, "ransac_confidence"),
+        ("absurd seed count", |c| c.num_seeds = u32::MAX, "seed counts"),
+        ("absurd fallback seeds", |c| c.fallback_seeds = 1 << 30, "seed counts"),
+        ("fallback shrinking", |c| c.fallback_expand = 0.5, "fallback_expand"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

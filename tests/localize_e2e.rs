@@ -34,6 +34,12 @@ fn tiny_town_queries_localize_within_1m_10deg() {
         let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
         let r = loc.localize(&map, &ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap(), &q.camera, &q.prior).unwrap();
         eprintln!("{}: {:?} inliers {} ({:.0} ms)", q.name, r.outcome.as_ref().map(|_| "localized"), r.inliers, r.times.total_ms);
+        // The fallback round runs exactly when no seed of the first round had support, and
+        // continues the seed numbering.
+        let c = loc.config();
+        let supported = r.seeds.iter().take(c.seeds.count).any(|s| s.inliers >= c.min_inliers);
+        let want = if supported { c.seeds.count } else { c.seeds.count + c.fallback_seeds };
+        assert_eq!(r.seeds.len(), want, "{}: seed rounds", q.name);
         if let Ok(p) = r.outcome {
             results.push((q.name.clone(), p));
         }

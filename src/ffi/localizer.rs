@@ -93,6 +93,10 @@ pub struct rl_localizer_config {
     pub max_yaw_jump_deg: f64,
     /// Seed height spread (± metres; 0 keeps the prior's or the map's height).
     pub seed_height_range_m: f64,
+    /// Seeds scored more when none reached `min_inliers` (0 disables).
+    pub fallback_seeds: u32,
+    /// Factor on the seed radius and yaw range for the fallback seeds.
+    pub fallback_expand: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -187,6 +191,8 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         stop_rotation_deg: c.stop_rotation_deg,
         max_yaw_jump_deg: c.max_yaw_jump_deg,
         seed_height_range_m: c.seeds.height_range_m,
+        fallback_seeds: c.fallback_seeds as u32,
+        fallback_expand: c.fallback_expand,
     }
 }
 
@@ -274,6 +280,8 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.stop_rotation_deg = c.stop_rotation_deg;
     cfg.max_yaw_jump_deg = c.max_yaw_jump_deg;
     cfg.seeds.height_range_m = c.seed_height_range_m;
+    cfg.fallback_seeds = c.fallback_seeds as usize;
+    cfg.fallback_expand = c.fallback_expand;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -449,6 +457,8 @@ mod tests {
         c.stop_rotation_deg = 0.1;
         c.max_yaw_jump_deg = 45.0;
         c.seed_height_range_m = 1.0;
+        c.fallback_seeds = 5;
+        c.fallback_expand = 2.0;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -457,6 +467,7 @@ mod tests {
         assert_eq!((g.guided_radius_frac, g.guided_min_cosine, g.brighten_below_mean, g.brighten_to_mean), (0.03, 0.6, 0.2, 0.45));
         assert_eq!((g.two_view_threshold_px, g.ransac_confidence, g.max_depth_jump_ratio, g.min_view_cos), (3.0, 0.99, 0.05, 0.2));
         assert_eq!((g.stop_translation_m, g.stop_rotation_deg, g.max_yaw_jump_deg, g.seeds.height_range_m), (0.02, 0.1, 45.0, 1.0));
+        assert_eq!((g.fallback_seeds, g.fallback_expand), (5, 2.0));
     }
 
     #[test]

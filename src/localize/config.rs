@@ -95,6 +95,11 @@ pub struct LocalizerConfig {
     pub seed_scoring: SeedScoring,
     /// Seeds carried from coarse scoring to a full-resolution check (best first).
     pub fine_seeds: usize,
+    /// When no seed reaches `min_inliers` in coarse scoring, this many more are scored (the
+    /// seed sequence continued over a range widened by `fallback_expand`); 0 disables.
+    pub fallback_seeds: usize,
+    /// Factor on the seed radius and yaw range for the fallback seeds (≥ 1; yaw capped at 180°).
+    pub fallback_expand: f64,
     /// A query whose mean level (0–1) is below this is brightened by a gamma before matching
     /// (night photos against day textures); 0 disables.
     pub brighten_below_mean: f64,
@@ -136,6 +141,10 @@ pub struct LocalizerConfig {
     pub max_image_pixels: usize,
 }
 
+/// Upper cap of the seed counts: each seed is a render and a matching, so beyond it a typo
+/// would run for hours.
+pub const MAX_SEEDS: usize = 1000;
+
 /// Upper cap of `max_keypoints`: beyond it the matchers' memory grows without a gain.
 pub const MAX_KEYPOINTS_CAP: usize = 16384;
 
@@ -166,6 +175,8 @@ impl LocalizerConfig {
             guided_min_cosine: 0.5,
             seed_scoring: SeedScoring::Pnp,
             fine_seeds: 1,
+            fallback_seeds: 15,
+            fallback_expand: 1.5,
             brighten_below_mean: 0.25,
             brighten_to_mean: 0.5,
             max_keypoints: 1024,
@@ -230,6 +241,15 @@ impl LocalizerConfig {
         }
         if self.fine_seeds == 0 {
             return Err(Error::invalid("fine_seeds must be ≥ 1"));
+        }
+        if self.seeds.count > MAX_SEEDS || self.fallback_seeds > MAX_SEEDS {
+            return Err(Error::invalid(format!(
+                "seed counts must be ≤ {MAX_SEEDS}, got {} and fallback_seeds {}",
+                self.seeds.count, self.fallback_seeds
+            )));
+        }
+        if !(self.fallback_expand >= 1.0 && self.fallback_expand <= 10.0) {
+            return Err(Error::invalid(format!("fallback_expand must be in [1, 10], got {}", self.fallback_expand)));
         }
         if !(8..=MAX_KEYPOINTS_CAP).contains(&self.max_keypoints) {
             return Err(Error::invalid(format!("max_keypoints must be in [8, {MAX_KEYPOINTS_CAP}], got {}", self.max_keypoints)));
@@ -343,6 +363,8 @@ impl LocalizerConfig {
                 }
             }
             "fine_seeds" => self.fine_seeds = u()?,
+            "fallback_seeds" => self.fallback_seeds = u()?,
+            "fallback_expand" => self.fallback_expand = f()?,
             "max_keypoints" => self.max_keypoints = u()?,
             "learned_max_keypoints" => self.learned_max_keypoints = u()?,
             "brighten_below_mean" => self.brighten_below_mean = f()?,

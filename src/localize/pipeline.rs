@@ -12,7 +12,7 @@ use super::config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, See
 use super::imageops::Rgb8;
 use super::lift::{lift_point, LiftStats};
 use super::result::{confidence, IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};
-use super::seeds::{heading_diff_deg, seed_poses};
+use super::seeds::{heading_diff_deg, seed_poses, seed_poses_range};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::estimate::{self, AbsolutePoseOptions, RansacOptions};
@@ -42,7 +42,9 @@ struct Lifted {
 
 /// What the coarse stage hands on: the fine query features, the scored seeds (inliers, seed
 /// index, start pose) and their diagnostics.
+#[derive(Default)]
 struct Coarse {
+    fq_c: Features,
     fq_f: Features,
     starts: Vec<(usize, usize, Pose)>,
     seeds: Vec<SeedDiag>,
@@ -218,34 +220,60 @@ impl Localizer {
         o
     }
 
-    /// Query features, then every seed's render (received from the render thread in seed
-    /// order) matched and scored.
-    fn coarse_stage(
-        &mut self,
-        query: &Rgb8,
-        cam_c: &Camera,
-        cam_f: &Camera,
-        seeds: &[Pose],
-        renders: &std::sync::mpsc::Receiver<(Result<Rendered>, f64)>,
-        cfg: &LocalizerConfig,
-    ) -> Result<Coarse> {
-        let mut out = Coarse { fq_f: Features::default(), starts: Vec::new(), seeds: Vec::new(), times: StageTimes::default() };
-        // Query features at the coarse and fine scales (the same when the scales are equal).
+    /// Query features at the coarse and fine scales (the same when the scales are equal).
+    fn query_features(&mut self, query: &Rgb8, cam_c: &Camera, cam_f: &Camera, out: &mut Coarse) -> Result<()> {
         let t = Instant::now();
         let q_c = query.resized(cam_c.width, cam_c.height);
-        let fq_c = self.extractor.extract(&q_c.view()?)?;
+        out.fq_c = self.extractor.extract(&q_c.view()?)?;
         out.fq_f = if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
-            fq_c.clone()
+            out.fq_c.clone()
         } else {
             let q_f = query.resized(cam_f.width, cam_f.height);
             self.extractor.extract(&q_f.view()?)?
         };
         out.times.extract_ms += ms(t);
-        if fq_c.keypoints.is_empty() || out.fq_f.keypoints.len() < 4 {
-            return Ok(out);
+        Ok(())
+    }
+
+    /// One round of coarse scoring: the query features (first round only, while the renderer
+    /// starts), then every seed's render (received from the render thread in seed order)
+    /// matched and scored. Seeds are numbered from `first` (diagnostics, RANSAC seeds).
+    #[allow(clippy::too_many_arguments)]
+    fn coarse_stage(
+        &mut self,
+        query: Option<(&Rgb8, &Camera)>,
+        cam_c: &Camera,
+        seeds: &[Pose],
+        first: usize,
+        renders: &std::sync::mpsc::Receiver<(Result<Rendered>, f64)>,
+        cfg: &LocalizerConfig,
+        out: &mut Coarse,
+    ) -> Result<()> {
+        if let Some((q, cam_f)) = query {
+            self.query_features(q, cam_c, cam_f, out)?;
         }
+        if out.fq_c.keypoints.is_empty() || out.fq_f.keypoints.len() < 4 {
+            return Ok(());
+        }
+        let fq_c = std::mem::take(&mut out.fq_c);
+        let r = self.score_seeds(&fq_c, cam_c, seeds, first, renders, cfg, out);
+        out.fq_c = fq_c;
+        r
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn score_seeds(
+        &mut self,
+        fq_c: &Features,
+        cam_c: &Camera,
+        seeds: &[Pose],
+        first: usize,
+        renders: &std::sync::mpsc::Receiver<(Result<Rendered>, f64)>,
+        cfg: &LocalizerConfig,
+        out: &mut Coarse,
+    ) -> Result<()> {
         let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
-        for (i, seed) in seeds.iter().enumerate() {
+        for (i, seed) in (first..).zip(seeds) {
             let (r, render_ms) = renders.recv().map_err(|_| Error::invalid("seed renderer stopped"))?;
             let r = r?;
             let t_seed = Instant::now();
@@ -305,7 +333,40 @@ impl Localizer {
                 out.starts.push((inliers, i, start));
             }
         }
-        Ok(out)
+        Ok(())
+    }
+
+    /// Renders `seeds` on a second thread (two in flight) while this one runs
+    /// [`Self::coarse_stage`] on them, so both cores stay busy through the single-threaded parts
+    /// of extraction, matching and RANSAC.
+    #[allow(clippy::too_many_arguments)]
+    fn coarse_round(
+        &mut self,
+        map: &Map,
+        query: Option<(&Rgb8, &Camera)>,
+        cam_c: &Camera,
+        seeds: &[Pose],
+        first: usize,
+        cfg: &LocalizerConfig,
+        out: &mut Coarse,
+    ) -> Result<()> {
+        let threads = cfg.threads;
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(Result<Rendered>, f64)>(2);
+        std::thread::scope(|sc| {
+            let rx = rx;
+            sc.spawn(move || {
+                for s in seeds {
+                    let t = Instant::now();
+                    let r = Self::render(map, cam_c, s, threads);
+                    if tx.send((r, ms(t))).is_err() {
+                        break; // the consumer stopped early (error or nothing to match)
+                    }
+                }
+            });
+            let r = self.coarse_stage(query, cam_c, seeds, first, &rx, cfg, out);
+            drop(rx); // unblocks the renderer if it is still sending
+            r
+        })
     }
 
     /// Localizes one query image with its camera and prior (world-to-camera, map CRS).
@@ -340,26 +401,19 @@ impl Localizer {
         let cam_f = camera.scaled(cfg.fine_scale)?;
         let seeds = seed_poses(&prior, &cfg.seeds);
 
-        // The seed renders do not depend on the matching: a second thread renders them ahead
-        // (two in flight) while this one extracts and matches, so both cores stay busy through
-        // the single-threaded parts of extraction, matching and RANSAC.
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(Result<Rendered>, f64)>(2);
-        let coarse = std::thread::scope(|sc| {
-            let rx = rx;
-            let (seeds_r, cam_r) = (&seeds, &cam_c);
-            sc.spawn(move || {
-                for s in seeds_r {
-                    let t = Instant::now();
-                    let r = Self::render(map, cam_r, s, threads);
-                    if tx.send((r, ms(t))).is_err() {
-                        break; // the consumer stopped early (error or nothing to match)
-                    }
-                }
-            });
-            let out = self.coarse_stage(&query, &cam_c, &cam_f, &seeds, &rx, &cfg);
-            drop(rx); // unblocks the renderer if it is still sending
-            out
-        })?;
+        // The seed renders do not depend on the matching: they run on a second thread ahead.
+        let mut coarse = Coarse::default();
+        self.coarse_round(map, Some((&query, &cam_f)), &cam_c, &seeds, 0, &cfg, &mut coarse)?;
+        // Nothing matched well: the truth is between the seeds or beyond their range. More
+        // seeds, the sequence continued over a wider range (only hard queries pay for them).
+        let supported = coarse.starts.iter().any(|s| s.0 >= cfg.min_inliers);
+        if !supported && cfg.fallback_seeds > 0 && !coarse.fq_c.keypoints.is_empty() && coarse.fq_f.keypoints.len() >= 4 {
+            let mut wide = cfg.seeds.clone();
+            wide.radius_m *= cfg.fallback_expand;
+            wide.yaw_range_deg = (wide.yaw_range_deg * cfg.fallback_expand).min(180.0);
+            let more = seed_poses_range(&prior, &wide, seeds.len(), cfg.fallback_seeds);
+            self.coarse_round(map, None, &cam_c, &more, seeds.len(), &cfg, &mut coarse)?;
+        }
         times.add_stages(&coarse.times);
         let fq_f = coarse.fq_f;
         let mut starts = coarse.starts;

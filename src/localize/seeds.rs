@@ -11,13 +11,23 @@ use nalgebra::{UnitQuaternion, Vector3};
 /// The k seed poses (seed 0 = `prior`). Yaw turns the camera about world +Z through its centre;
 /// pitch turns it about its own x axis.
 pub fn seed_poses(prior: &Pose, cfg: &SeedConfig) -> Vec<Pose> {
+    seed_poses_range(prior, cfg, 0, cfg.count)
+}
+
+/// Seeds `first .. first + count` of the sequence of [`seed_poses`] (index 0 is the prior): a
+/// later range continues the same low-discrepancy pattern, filling the gaps between the
+/// earlier seeds instead of repeating them.
+pub fn seed_poses_range(prior: &Pose, cfg: &SeedConfig, first: usize, count: usize) -> Vec<Pose> {
     // φ₃: the real root of x⁴ = x + 1 (the generalised golden ratio for 3-D).
     let phi3 = 1.220_744_084_605_759_5_f64;
     let a = [1.0 / phi3, 1.0 / (phi3 * phi3), 1.0 / (phi3 * phi3 * phi3)];
     let c0 = prior.center();
-    let mut out = Vec::with_capacity(cfg.count);
-    out.push(*prior);
-    for i in 1..cfg.count {
+    let mut out = Vec::with_capacity(count);
+    for i in first..first + count {
+        if i == 0 {
+            out.push(*prior);
+            continue;
+        }
         let u = |k: usize| (0.5 + a[k] * i as f64).fract();
         let r = cfg.radius_m * u(0).sqrt();
         let theta = std::f64::consts::TAU * u(1);
@@ -77,5 +87,9 @@ mod tests {
             assert!((p.forward().z - prior.forward().z).abs() < 1e-9);
         }
         assert!(max_yaw > 40.0, "seeds should span the yaw range, max {max_yaw}");
+        // A later range continues the sequence: the first 15 of 30 are the same 15.
+        let all = seed_poses_range(&prior, &cfg, 0, 30);
+        assert_eq!(&all[..15], &s[..]);
+        assert_eq!(seed_poses_range(&prior, &cfg, 15, 15), all[15..].to_vec());
     }
 }

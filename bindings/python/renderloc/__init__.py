@@ -70,7 +70,8 @@ class _LocalizerConfig(C.Structure):
                 ("brighten_below_mean", C.c_double), ("brighten_to_mean", C.c_double), ("two_view_threshold_px", C.c_double),
                 ("ransac_max_iterations", C.c_uint32), ("ransac_confidence", C.c_double), ("max_depth_jump_ratio", C.c_double),
                 ("min_view_cos", C.c_double), ("stop_translation_m", C.c_double), ("stop_rotation_deg", C.c_double),
-                ("max_yaw_jump_deg", C.c_double), ("seed_height_range_m", C.c_double)]
+                ("max_yaw_jump_deg", C.c_double), ("seed_height_range_m", C.c_double), ("fallback_seeds", C.c_uint32),
+                ("fallback_expand", C.c_double)]
 
 
 class _Result(C.Structure):
