@@ -46,7 +46,7 @@ struct Lifted {
 struct Coarse {
     fq_c: Features,
     fq_f: Features,
-    starts: Vec<(usize, usize, Pose)>,
+    starts: Vec<(usize, usize, Pose, Pose)>,
     seeds: Vec<SeedDiag>,
     times: StageTimes,
 }
@@ -330,7 +330,7 @@ impl Localizer {
             out.times.add_stages(&st);
             out.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: st.total_ms, times: st });
             if inliers > 0 {
-                out.starts.push((inliers, i, start));
+                out.starts.push((inliers, i, start, *seed));
             }
         }
         Ok(())
@@ -442,11 +442,15 @@ impl Localizer {
         // Fine refinement from each selected seed.
         let fine_thr = cfg.pnp_threshold_px * cfg.fine_scale;
         let mut tracks: Vec<Track> = Vec::new();
-        for &(_, seed_idx, start) in &starts {
+        for &(_, seed_idx, start, seed_pose) in &starts {
             let mut pose = start;
             let mut best: Option<Track> = None;
             let mut prev_inliers = 0usize;
-            for it in 0..cfg.iterations.max(1) {
+            // The coarse estimate of a weakly supported seed can be metres off; when the first
+            // iteration from it finds no support, that iteration runs again from the seed itself.
+            let mut restart = (start != seed_pose).then_some(seed_pose);
+            let mut it = 0;
+            while it < cfg.iterations.max(1) {
                 let t_it = Instant::now();
                 let mut st = StageTimes::default();
                 let t = Instant::now();
@@ -510,6 +514,12 @@ impl Localizer {
                         learned_retry: retry,
                         ..IterDiag::default()
                     });
+                    if it == 0 {
+                        if let Some(p) = restart.take() {
+                            pose = p;
+                            continue;
+                        }
+                    }
                     break;
                 };
                 let delta_m = est.pose.center_dist_to(&pose);
@@ -535,11 +545,18 @@ impl Localizer {
                 if best.as_ref().map_or(true, |b| est.num_inliers >= b.inliers) {
                     best = Some(Track { seed: seed_idx, pose: est.pose, inliers: est.num_inliers, ratio, x2d, x3d });
                 }
+                if it == 0 && est.num_inliers < cfg.min_inliers {
+                    if let Some(p) = restart.take() {
+                        pose = p;
+                        continue;
+                    }
+                }
                 pose = est.pose;
                 prev_inliers = est.num_inliers;
                 if delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
                     break;
                 }
+                it += 1;
             }
             if let Some(b) = best {
                 tracks.push(b);
