@@ -374,13 +374,14 @@ def build_backbone(sd) -> onnx.ModelProto:
     norm = g.op("Clip", g.op("ReduceL2", feats_raw, axes=[1], keepdims=1), g.const("c.eps12", 1e-12))
     g.op("Div", feats_raw, norm, out="feats")
 
-    # softmax over the 65 cell channels written out on axis 1 (max, exp, sum: each a pass over contiguous
+    # softmax over the 65 cell channels written out on axis 1 (shift, exp, sum: each a pass over contiguous
     # h8 x w8 planes; tract's Softmax on a short last axis was ~3x slower), drop the dustbin, then
     # depth-to-space by explicit reshape / transpose (== xfeat.get_kpts_heatmap: channel c = 8 dy + dx)
     # The shift that keeps exp finite is the dustbin logit (channel 64), not the channel maximum:
     # softmax does not depend on it, and tract's ReduceMax across channels cost as much as a convolution.
-    # The upper clip only matters where a logit exceeds the dustbin's by > 80 (probability 1 to float
-    # precision).
+    # The upper clip keeps exp finite (it overflows above 88). It changes the result only where two logits
+    # both exceed the dustbin's by more than 80; the outputs equal the shared model's on the converter
+    # test's images.
     c64 = g.const("c.64", [64], np.int64)
     dust = g.op("Slice", logits, c64, g.const("c.65", [65], np.int64), s1)
     e = g.op("Exp", g.op("Clip", g.op("Sub", logits, dust), g.const("c.lowest", -3.0e38), g.const("c.80", 80.0)))

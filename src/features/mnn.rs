@@ -74,10 +74,10 @@ pub(crate) fn similarity(a: &[f32], b: &[f32], d: usize, out: &mut [f32]) {
             return;
         }
     }
-    similarity_blocks::<4, 16, false>(a, &bt, n, d, out)
+    similarity_portable(a, &bt, n, d, out)
 }
 
-/// 8 rows × 32 columns per block in 16 zmm accumulators; edges go to the portable blocks.
+/// 8 rows × 32 columns per block in 16 zmm accumulators; the edges as plain dot products.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn similarity_avx512(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32]) {
@@ -87,7 +87,7 @@ unsafe fn similarity_avx512(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut
     let m = a.len() / d;
     let (m_full, n_full) = (m / R * R, n / W * W);
     // The bounds the unchecked loads below rely on.
-    if bt.len() < n * d || out.len() < m * n || a.len() < m * d {
+    if bt.len() < n * d || out.len() < m * n {
         return;
     }
     let (ap, bp, op) = (a.as_ptr(), bt.as_ptr(), out.as_mut_ptr());
@@ -138,40 +138,32 @@ fn edge_columns(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32], rows
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn similarity_avx2(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32]) {
-    similarity_blocks::<4, 16, false>(a, bt, n, d, out)
+    similarity_portable(a, bt, n, d, out)
 }
 
-/// The kernel over `bt` (d × n, `b` transposed), in blocks of R rows × W columns. `FMA` uses
-/// `mul_add`, which is one instruction only where the caller enabled the `fma` feature.
+/// The kernel over `bt` (d × n, `b` transposed), in 4 × 16 blocks.
 #[inline(always)]
-fn similarity_blocks<const R: usize, const W: usize, const FMA: bool>(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32]) {
+fn similarity_portable(a: &[f32], bt: &[f32], n: usize, d: usize, out: &mut [f32]) {
+    const R: usize = 4;
+    const W: usize = 16;
     let m = a.len() / d;
-    let mut at = vec![0f32; R * d];
     let mut i0 = 0;
     while i0 < m {
         let rows = R.min(m - i0);
-        if rows == R {
-            // The block's rows interleaved (`at[k·R + r]`): the inner loop reads them without
-            // bounds checks.
-            for k in 0..d {
-                for r in 0..R {
-                    at[k * R + r] = a[(i0 + r) * d + k];
-                }
-            }
-        }
         let mut j0 = 0;
         while j0 < n {
             let w = W.min(n - j0);
             let mut acc = [[0f32; W]; R];
             if rows == R && w == W {
-                for (k, av) in at.chunks_exact(R).enumerate() {
+                for k in 0..d {
                     let bv: &[f32; W] = match bt[k * n + j0..k * n + j0 + W].try_into() {
                         Ok(v) => v,
                         Err(_) => return,
                     };
-                    for (accr, &av) in acc.iter_mut().zip(av) {
+                    for (r, accr) in acc.iter_mut().enumerate() {
+                        let av = a[(i0 + r) * d + k];
                         for l in 0..W {
-                            accr[l] = if FMA { av.mul_add(bv[l], accr[l]) } else { accr[l] + av * bv[l] };
+                            accr[l] += av * bv[l];
                         }
                     }
                 }
@@ -181,7 +173,7 @@ fn similarity_blocks<const R: usize, const W: usize, const FMA: bool>(a: &[f32],
                     for (r, accr) in acc.iter_mut().enumerate().take(rows) {
                         let av = a[(i0 + r) * d + k];
                         for l in 0..w {
-                            accr[l] = if FMA { av.mul_add(bv[l], accr[l]) } else { accr[l] + av * bv[l] };
+                            accr[l] += av * bv[l];
                         }
                     }
                 }

@@ -40,8 +40,9 @@ struct Lifted {
     stats: LiftStats,
 }
 
-/// What the coarse stage hands on: the fine query features, the scored seeds (inliers, seed
-/// index, start pose) and their diagnostics.
+/// What the coarse rounds hand on: the query features at both scales, the scored seeds
+/// (inliers, seed index, start pose from the seed's PnP, the seed's own pose) and their
+/// diagnostics.
 #[derive(Default)]
 struct Coarse {
     fq_c: Features,
@@ -49,6 +50,13 @@ struct Coarse {
     starts: Vec<(usize, usize, Pose, Pose)>,
     seeds: Vec<SeedDiag>,
     times: StageTimes,
+}
+
+impl Coarse {
+    /// Whether the query gave features to score seeds with (a blank image does not).
+    fn has_query_features(&self) -> bool {
+        !self.fq_c.keypoints.is_empty() && self.fq_f.keypoints.len() >= 4
+    }
 }
 
 /// What one seed's fine refinement reached.
@@ -252,26 +260,11 @@ impl Localizer {
         if let Some((q, cam_f)) = query {
             self.query_features(q, cam_c, cam_f, out)?;
         }
-        if out.fq_c.keypoints.is_empty() || out.fq_f.keypoints.len() < 4 {
+        if !out.has_query_features() {
             return Ok(());
         }
-        let fq_c = std::mem::take(&mut out.fq_c);
-        let r = self.score_seeds(&fq_c, cam_c, seeds, first, renders, cfg, out);
-        out.fq_c = fq_c;
-        r
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn score_seeds(
-        &mut self,
-        fq_c: &Features,
-        cam_c: &Camera,
-        seeds: &[Pose],
-        first: usize,
-        renders: &std::sync::mpsc::Receiver<(Result<Rendered>, f64)>,
-        cfg: &LocalizerConfig,
-        out: &mut Coarse,
-    ) -> Result<()> {
+        // Borrowed apart from the fields the loop fills.
+        let fq_c = &out.fq_c;
         let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
         for (i, seed) in (first..).zip(seeds) {
             let (r, render_ms) = renders.recv().map_err(|_| Error::invalid("seed renderer stopped"))?;
@@ -407,7 +400,7 @@ impl Localizer {
         // Nothing matched well: the truth is between the seeds or beyond their range. More
         // seeds, the sequence continued over a wider range (only hard queries pay for them).
         let supported = coarse.starts.iter().any(|s| s.0 >= cfg.min_inliers);
-        if !supported && cfg.fallback_seeds > 0 && !coarse.fq_c.keypoints.is_empty() && coarse.fq_f.keypoints.len() >= 4 {
+        if !supported && cfg.fallback_seeds > 0 && coarse.has_query_features() {
             let mut wide = cfg.seeds.clone();
             wide.radius_m *= cfg.fallback_expand;
             wide.yaw_range_deg = (wide.yaw_range_deg * cfg.fallback_expand).min(180.0);
@@ -477,8 +470,8 @@ impl Localizer {
                 st.estimate_ms = ms(t);
                 // A weak result from the learned matcher on its capped keypoints: the same pair
                 // again with all keypoints (hard queries pay for it, easy ones do not). Not when
-                // the capped run found next to no matches: the images do not overlap, and more
-                // keypoints never made them (full town: every such retry ended with ≤ 2 matches).
+                // the capped run found next to no matches: the images hardly overlap (full town:
+                // 23 → 8 retries with this gate, the same recall).
                 let weak = est.as_ref().map_or(true, |e| e.num_inliers < cfg.min_inliers);
                 let capped = fq_f.len().max(fr.len()) > cfg.learned_max_keypoints;
                 let overlap = matches.len() >= (cfg.min_inliers / 3).max(4);
