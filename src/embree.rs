@@ -678,6 +678,8 @@ pub trait Packet: Default + Send {
     fn lane(&self, i: usize) -> RayHit;
     /// The rays and hits as arrays (lanes beyond `WIDTH` zero, `hits` bit `i` = lane `i` hit).
     fn soa(&self) -> PacketHits;
+    /// [`Packet::soa`] into `s` (lanes beyond `WIDTH` left as they are).
+    fn soa_into(&self, s: &mut PacketHits);
 }
 
 /// A traced packet's rays and hits, structure of arrays, padded to 16 lanes so code over it can
@@ -730,6 +732,12 @@ macro_rules! packet_trait {
             #[inline(always)]
             fn soa(&self) -> PacketHits {
                 let mut s = PacketHits::default();
+                self.soa_into(&mut s);
+                s
+            }
+            #[inline(always)]
+            fn soa_into(&self, s: &mut PacketHits) {
+                s.hits = 0;
                 for i in 0..$n {
                     s.hits |= (self.hit(i) as u32) << i;
                 }
@@ -744,7 +752,6 @@ macro_rules! packet_trait {
                 s.dir_x[..$n].copy_from_slice(&r.dir_x);
                 s.dir_y[..$n].copy_from_slice(&r.dir_y);
                 s.dir_z[..$n].copy_from_slice(&r.dir_z);
-                s
             }
         }
     };

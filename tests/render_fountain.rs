@@ -90,7 +90,7 @@ fn fountain_render_matches_photos_and_sensor_depth() {
     assert_eq!(map.stats().triangles, 557_035);
     let poses = poses();
     let cams = cameras();
-    let req = RenderRequest { threads: 2, ..RenderRequest::default() };
+    let req = RenderRequest { threads: 2, tri_ids: true, ..RenderRequest::default() };
     let mut gt_nccs = Vec::new();
     let mut depth_medians = Vec::new();
     let mut margins = Vec::new();

@@ -112,7 +112,7 @@ fn cam() -> Camera {
 }
 
 fn req_all() -> RenderRequest {
-    RenderRequest { xyz: true, normals: true, threads: 2, ..RenderRequest::default() }
+    RenderRequest { xyz: true, normals: true, threads: 2, tri_ids: true, ..RenderRequest::default() }
 }
 
 /// Compares every pixel's depth with the analytic scene; returns (#compared, max |error|,
@@ -213,10 +213,31 @@ fn texture_and_material_colours_at_known_pixels() {
     let px = camera.project(&pose.transform(&Vector3::new(1.75, 1.5, 1.5))).unwrap();
     assert_eq!(color_at(&px), BOX_RGB);
     // Outside the plane: the background.
-    let bg = RenderRequest { background: [1, 2, 3], ..RenderRequest::default() };
+    let bg = RenderRequest { background: [1, 2, 3], tri_ids: true, ..RenderRequest::default() };
     let r2 = map.render(&camera, &pose, &bg).unwrap();
     assert_eq!(&r2.color[..3], &[1, 2, 3]);
     assert!(r2.depth[0].is_nan() && r2.tri_ids[0] == u32::MAX);
+}
+
+/// Triangle ids only when asked for (or when depth is off); the hit mask and coverage are the
+/// same either way.
+#[test]
+fn tri_ids_are_optional_and_the_mask_does_not_depend_on_them() {
+    let map = Map::from_mesh(scene(Vector3::zeros(), Vector3::zeros()), &MapOptions::default()).unwrap();
+    let pose = look_at(Vector3::new(-6.0, -9.0, 4.0), Vector3::new(1.5, 1.5, 0.5));
+    let with = map.render(&cam(), &pose, &RenderRequest { tri_ids: true, ..RenderRequest::default() }).unwrap();
+    let without = map.render(&cam(), &pose, &RenderRequest::default()).unwrap();
+    let color_only = map.render(&cam(), &pose, &RenderRequest { depth: false, ..RenderRequest::default() }).unwrap();
+    assert!(without.tri_ids.is_empty());
+    assert_eq!(with.tri_ids.len(), with.depth.len());
+    assert_eq!(color_only.tri_ids, with.tri_ids);
+    assert_eq!(with.color, without.color);
+    assert!(with.depth.iter().zip(&without.depth).all(|(x, y)| x.to_bits() == y.to_bits()));
+    let m = with.mask();
+    assert!(m.iter().any(|&h| h) && m.iter().any(|&h| !h));
+    assert_eq!(m, without.mask());
+    assert_eq!(m, color_only.mask());
+    assert_eq!(with.coverage(), without.coverage());
 }
 
 #[test]
@@ -374,7 +395,7 @@ fn scaled_render_uses_the_scaled_camera() {
 fn bad_input_is_an_error_not_a_panic() {
     let map = Map::from_mesh(scene(Vector3::zeros(), Vector3::zeros()), &MapOptions::default()).unwrap();
     let pose = look_at(Vector3::new(0.0, 0.0, 10.0), Vector3::zeros());
-    let req = RenderRequest::default();
+    let req = RenderRequest { tri_ids: true, ..RenderRequest::default() };
     // NaN pose (built directly, bypassing the validating constructors).
     let nan_pose = Pose { q: pose.q, t: Vector3::new(f64::NAN, 0.0, 0.0) };
     assert!(matches!(map.render(&cam(), &nan_pose, &req), Err(Error::InvalidArgument(_))));
@@ -455,7 +476,7 @@ fn packet_widths_agree() {
     let m16 = Map::from_mesh(mesh(), &MapOptions { packet: PacketWidth::W16, ..MapOptions::default() }).unwrap();
     let pose = look_at(Vector3::new(-6.0, -9.0, 4.0), Vector3::new(1.5, 1.5, 0.5));
     let camera = Camera::pinhole(161, 119, 100.0, 100.0, 80.5, 59.5).unwrap();
-    for req in [RenderRequest::default(), req_all(), RenderRequest { trilinear: true, background: [9, 8, 7], ..req_all() }] {
+    for req in [RenderRequest { tri_ids: true, ..RenderRequest::default() }, req_all(), RenderRequest { trilinear: true, background: [9, 8, 7], ..req_all() }] {
         let a = m8.render(&camera, &pose, &req).unwrap();
         let b = m16.render(&camera, &pose, &req).unwrap();
         assert_eq!(a.color, b.color);

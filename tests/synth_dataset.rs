@@ -131,6 +131,7 @@ fn gt_poses_project_building_corners_onto_the_rendered_building() {
                 &RenderRequest {
                     color: false,
                     depth: true,
+                    tri_ids: true,
                     ..Default::default()
                 },
             )

@@ -16,6 +16,9 @@ pub(crate) struct LaneGeometry<'a> {
     pub dot: &'a [f32; 16],
 }
 
+/// Per lane the UVs of its triangle's corners: `[a.u, a.v, b.u, b.v, c.u, c.v]`.
+pub(crate) type Corners = [[f32; 16]; 6];
+
 /// A texture and the mesh's UV tables, for lanes that all sample it.
 #[derive(Clone, Copy)]
 pub(crate) struct TexLanes<'a> {
@@ -65,35 +68,59 @@ impl TexLanes<'_> {
 
     /// Packed texture colours of all 16 lanes into `out` (lanes without a hit compute garbage
     /// from clamped indices, for the caller to ignore). `avx2` must come from [`Self::avx2_ok`].
-    #[inline(always)]
+    /// The renderer runs the same steps a tile at a time (fetch, taps, samples).
+    #[cfg(test)]
     pub fn shade(&self, g: &LaneGeometry<'_>, avx2: bool, out: &mut [u32; 16]) {
+        let mut c = [[0f32; 16]; 6];
+        self.fetch(g.s, &mut c);
+        self.shade_fetched(g, &c, avx2, out)
+    }
+
+    /// The UVs of every lane's triangle corners (indices clamped, so idle lanes read valid
+    /// memory). Kept apart from the maths so that a caller can fetch a whole tile's packets
+    /// first: their independent loads then overlap instead of each packet waiting on its own.
+    #[inline(always)]
+    pub fn fetch(&self, s: &PacketHits, c: &mut Corners) {
+        let (Some(lt), Some(lu)) = (self.tris.len().checked_sub(1), self.uvs.len().checked_sub(1)) else {
+            *c = [[0.0; 16]; 6];
+            return;
+        };
+        for k in 0..16 {
+            let tc = self.tris[(s.prim_id[k] as usize).min(lt)];
+            for j in 0..3 {
+                let p = self.uvs[(tc[j] as usize).min(lu)];
+                c[2 * j][k] = p[0];
+                c[2 * j + 1][k] = p[1];
+            }
+        }
+    }
+
+    /// [`Self::shade`] from corners already fetched by [`Self::fetch`].
+    #[inline(always)]
+    pub fn shade_fetched(&self, g: &LaneGeometry<'_>, c: &Corners, avx2: bool, out: &mut [u32; 16]) {
         if self.tris.is_empty() || self.uvs.is_empty() || self.chain.texels.is_empty() {
             *out = [0; 16];
             return;
         }
         #[cfg(target_arch = "x86_64")]
         if avx2 {
-            // SAFETY: `avx2_ok` checked the CPU and the index ranges; the tables are non-empty.
-            unsafe { self.shade_avx2(g, out) };
+            // SAFETY: `avx2_ok` checked the CPU and the index ranges; the texels are non-empty.
+            unsafe { self.shade_avx2(g, c, out) };
             return;
         }
         let _ = avx2;
-        self.shade_portable(g, out)
+        self.shade_portable(g, c, out)
     }
 
     /// The reference version.
     #[inline(always)]
-    fn shade_portable(&self, g: &LaneGeometry<'_>, out: &mut [u32; 16]) {
+    fn shade_portable(&self, g: &LaneGeometry<'_>, c: &Corners, out: &mut [u32; 16]) {
         let s = g.s;
-        let (lt, lu) = (self.tris.len() - 1, self.uvs.len() - 1);
         let (mut tu, mut tv, mut lod) = ([0f32; 16], [0f32; 16], [0f32; 16]);
         for k in 0..16 {
-            let tc = self.tris[(s.prim_id[k] as usize).min(lt)];
-            let a = self.uvs[(tc[0] as usize).min(lu)];
-            let b = self.uvs[(tc[1] as usize).min(lu)];
-            let c = self.uvs[(tc[2] as usize).min(lu)];
-            let e1 = [b[0] - a[0], b[1] - a[1]];
-            let e2 = [c[0] - a[0], c[1] - a[1]];
+            let a = [c[0][k], c[1][k]];
+            let e1 = [c[2][k] - a[0], c[3][k] - a[1]];
+            let e2 = [c[4][k] - a[0], c[5][k] - a[1]];
             tu[k] = a[0] + s.u[k] * e1[0] + s.v[k] * e2[0];
             tv[k] = a[1] + s.u[k] * e1[1] + s.v[k] * e2[1];
             // log2 of the texels per pixel: ½·log2(texel area / world area of the triangle ×
@@ -109,48 +136,13 @@ impl TexLanes<'_> {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn shade_avx2(&self, g: &LaneGeometry<'_>, out: &mut [u32; 16]) {
+    unsafe fn shade_avx2(&self, g: &LaneGeometry<'_>, c: &Corners, out: &mut [u32; 16]) {
         use std::arch::x86_64::*;
-        let s = g.s;
         let ch = self.chain;
         let last = _mm256_set1_epi32((ch.texels.len() - 1) as i32);
-        let top = _mm256_set1_ps((ch.levels.len().max(1) - 1) as f32);
-        let zero = _mm256_setzero_ps();
-        // UVs: triangle → its three UV indices → the UVs, by scalar loads (measured faster than
-        // nine gathers), indices clamped like the portable version so idle lanes read valid
-        // memory.
-        let (lt, lu) = (self.tris.len() - 1, self.uvs.len() - 1);
-        let mut c = [[0f32; 16]; 6];
-        for k in 0..16 {
-            let tc = *self.tris.get_unchecked((s.prim_id[k] as usize).min(lt));
-            for j in 0..3 {
-                let p = *self.uvs.get_unchecked((tc[j] as usize).min(lu));
-                c[2 * j][k] = p[0];
-                c[2 * j + 1][k] = p[1];
-            }
-        }
         for h in 0..2 {
             let o = 8 * h;
-            let (ax, ay) = (ld(&c[0], o), ld(&c[1], o));
-            let (bx, by) = (ld(&c[2], o), ld(&c[3], o));
-            let (cx, cy) = (ld(&c[4], o), ld(&c[5], o));
-            let (e1x, e1y) = (_mm256_sub_ps(bx, ax), _mm256_sub_ps(by, ay));
-            let (e2x, e2y) = (_mm256_sub_ps(cx, ax), _mm256_sub_ps(cy, ay));
-            let (u, v) = (ld(&s.u, o), ld(&s.v, o));
-            let tu = _mm256_add_ps(_mm256_add_ps(ax, _mm256_mul_ps(u, e1x)), _mm256_mul_ps(v, e2x));
-            let tv = _mm256_add_ps(_mm256_add_ps(ay, _mm256_mul_ps(u, e1y)), _mm256_mul_ps(v, e2y));
-            let lod = if self.mipmaps {
-                let cross = _mm256_sub_ps(_mm256_mul_ps(e1x, e2y), _mm256_mul_ps(e1y, e2x));
-                let uv_area = _mm256_mul_ps(abs_ps(cross), _mm256_set1_ps(self.texels));
-                let foot = _mm256_mul_ps(ld(&s.t, o), ld(g.angle, o));
-                let proj = _mm256_max_ps(abs_ps(ld(g.dot, o)), _mm256_mul_ps(_mm256_set1_ps(1e-3), ld(g.len, o)));
-                let q = _mm256_div_ps(_mm256_mul_ps(_mm256_mul_ps(uv_area, foot), foot), proj);
-                _mm256_mul_ps(_mm256_set1_ps(0.5), log2_ps(q))
-            } else {
-                zero
-            };
-            // Level: max(lod, 0) maps NaN to 0 (maxps returns its second operand on NaN).
-            let l = _mm256_min_ps(_mm256_max_ps(lod, zero), top);
+            let (tu, tv, l) = self.uv_level_avx2(g, c, o);
             let res = if self.trilinear {
                 let lo = _mm256_cvttps_epi32(l);
                 let f = _mm256_cvttps_epi32(_mm256_mul_ps(_mm256_sub_ps(l, _mm256_cvtepi32_ps(lo)), _mm256_set1_ps(256.0)));
@@ -165,7 +157,110 @@ impl TexLanes<'_> {
             _mm256_storeu_si256(out.as_mut_ptr().add(o) as *mut __m256i, res);
         }
     }
+
+    /// Texture coordinates and the (fractional) level, clamped to the chain, of lanes `o..o + 8`.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn uv_level_avx2(&self, g: &LaneGeometry<'_>, c: &Corners, o: usize) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+        use std::arch::x86_64::*;
+        let s = g.s;
+        let top = _mm256_set1_ps((self.chain.levels.len().max(1) - 1) as f32);
+        let zero = _mm256_setzero_ps();
+        let (ax, ay) = (ld(&c[0], o), ld(&c[1], o));
+        let (bx, by) = (ld(&c[2], o), ld(&c[3], o));
+        let (cx, cy) = (ld(&c[4], o), ld(&c[5], o));
+        let (e1x, e1y) = (_mm256_sub_ps(bx, ax), _mm256_sub_ps(by, ay));
+        let (e2x, e2y) = (_mm256_sub_ps(cx, ax), _mm256_sub_ps(cy, ay));
+        let (u, v) = (ld(&s.u, o), ld(&s.v, o));
+        let tu = _mm256_add_ps(_mm256_add_ps(ax, _mm256_mul_ps(u, e1x)), _mm256_mul_ps(v, e2x));
+        let tv = _mm256_add_ps(_mm256_add_ps(ay, _mm256_mul_ps(u, e1y)), _mm256_mul_ps(v, e2y));
+        let lod = if self.mipmaps {
+            let cross = _mm256_sub_ps(_mm256_mul_ps(e1x, e2y), _mm256_mul_ps(e1y, e2x));
+            let uv_area = _mm256_mul_ps(abs_ps(cross), _mm256_set1_ps(self.texels));
+            let foot = _mm256_mul_ps(ld(&s.t, o), ld(g.angle, o));
+            let proj = _mm256_max_ps(abs_ps(ld(g.dot, o)), _mm256_mul_ps(_mm256_set1_ps(1e-3), ld(g.len, o)));
+            let q = _mm256_div_ps(_mm256_mul_ps(_mm256_mul_ps(uv_area, foot), foot), proj);
+            _mm256_mul_ps(_mm256_set1_ps(0.5), log2_ps(q))
+        } else {
+            zero
+        };
+        // Level: max(lod, 0) maps NaN to 0 (maxps returns its second operand on NaN).
+        (tu, tv, _mm256_min_ps(_mm256_max_ps(lod, zero), top))
+    }
+
+    /// Whether [`Self::taps`] applies: AVX2 (`avx2` from [`Self::avx2_ok`]), non-empty tables,
+    /// nearest-level sampling.
+    pub fn tappable(&self, avx2: bool) -> bool {
+        avx2 && !self.trilinear && !self.tris.is_empty() && !self.uvs.is_empty() && !self.chain.texels.is_empty()
+    }
+
+    /// The texels [`Self::shade_fetched`] would read, with their weights, and a prefetch of
+    /// their rows: computed for a whole tile before any is sampled, so the texel reads of many
+    /// packets are in flight at once. Only when [`Self::tappable`].
+    #[inline(always)]
+    pub fn taps(&self, g: &LaneGeometry<'_>, c: &Corners, taps: &mut Taps) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `tappable` checked AVX2 (through `avx2_ok`) and non-empty tables.
+        unsafe {
+            self.taps_lanes(g, c, taps)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (g, c, taps);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn taps_lanes(&self, g: &LaneGeometry<'_>, c: &Corners, taps: &mut Taps) {
+        use std::arch::x86_64::*;
+        let ch = self.chain;
+        let last = _mm256_set1_epi32((ch.texels.len() - 1) as i32);
+        for h in 0..2 {
+            let o = 8 * h;
+            let (tu, tv, l) = self.uv_level_avx2(g, c, o);
+            let li = _mm256_cvttps_epi32(_mm256_add_ps(l, _mm256_set1_ps(0.5)));
+            let t = taps_avx2(ch, li, tu, tv, last);
+            for (j, v) in t.iter().enumerate() {
+                _mm256_storeu_si256(taps.0[j].as_mut_ptr().add(o) as *mut __m256i, *v);
+            }
+        }
+        let base = ch.texels.as_ptr();
+        for k in 0..16 {
+            // Rows y0 and y1 (x1 is almost always on x0's line).
+            _mm_prefetch::<_MM_HINT_T0>(base.add(taps.0[0][k] as usize) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(base.add(taps.0[2][k] as usize) as *const i8);
+        }
+    }
+
+    /// The packed colours of taps from [`Self::taps`].
+    #[inline(always)]
+    pub fn sample_taps(&self, taps: &Taps, out: &mut [u32; 16]) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as in `taps`; every index was clamped to the texels.
+        unsafe {
+            self.sample_taps_avx2(taps, out)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (taps, out);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sample_taps_avx2(&self, taps: &Taps, out: &mut [u32; 16]) {
+        use std::arch::x86_64::*;
+        for h in 0..2 {
+            let o = 8 * h;
+            let mut t = [_mm256_setzero_si256(); 6];
+            for (j, v) in t.iter_mut().enumerate() {
+                *v = _mm256_loadu_si256(taps.0[j].as_ptr().add(o) as *const __m256i);
+            }
+            _mm256_storeu_si256(out.as_mut_ptr().add(o) as *mut __m256i, blend_avx2(self.chain, &t));
+        }
+    }
 }
+
+/// One packet's bilinear taps: four texel indices and the x and y fractions per lane.
+#[derive(Clone, Copy, Default)]
+pub(crate) struct Taps(pub [[i32; 16]; 6]);
 
 /// 8 lanes of `a` from lane `o`.
 #[cfg(target_arch = "x86_64")]
@@ -232,6 +327,20 @@ unsafe fn bilinear_avx2(
     v: std::arch::x86_64::__m256,
     last: std::arch::x86_64::__m256i,
 ) -> std::arch::x86_64::__m256i {
+    blend_avx2(ch, &taps_avx2(ch, level, u, v, last))
+}
+
+/// Where [`bilinear_avx2`] reads: the four texel indices (clamped to `last`) and the x and y
+/// fractions in 1/256.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn taps_avx2(
+    ch: &MipChain,
+    level: std::arch::x86_64::__m256i,
+    u: std::arch::x86_64::__m256,
+    v: std::arch::x86_64::__m256,
+    last: std::arch::x86_64::__m256i,
+) -> [std::arch::x86_64::__m256i; 6] {
     use std::arch::x86_64::*;
     // Level sizes by shifts (level l of a w × h chain is max(w >> l, 1) × max(h >> l, 1), as the
     // tables hold), offsets from the table.
@@ -270,14 +379,26 @@ unsafe fn bilinear_avx2(
     let y1 = _mm256_sub_epi32(y1, _mm256_andnot_si256(_mm256_cmpgt_epi32(h, y1), h));
     let r0 = _mm256_add_epi32(off, _mm256_mullo_epi32(y0, w));
     let r1 = _mm256_add_epi32(off, _mm256_mullo_epi32(y1, w));
+    [
+        _mm256_min_epu32(_mm256_add_epi32(r0, x0), last),
+        _mm256_min_epu32(_mm256_add_epi32(r0, x1), last),
+        _mm256_min_epu32(_mm256_add_epi32(r1, x0), last),
+        _mm256_min_epu32(_mm256_add_epi32(r1, x1), last),
+        fx,
+        fy,
+    ]
+}
+
+/// The bilinear blend of the four texels at `taps` (from [`taps_avx2`]).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn blend_avx2(ch: &MipChain, taps: &[std::arch::x86_64::__m256i; 6]) -> std::arch::x86_64::__m256i {
     let t = ch.texels.as_ptr() as *const i32;
-    let p00 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r0, x0), last));
-    let p01 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r0, x1), last));
-    let p10 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r1, x0), last));
-    let p11 = gather(t, _mm256_min_epu32(_mm256_add_epi32(r1, x1), last));
-    let top = lerp_avx2(p00, p01, fx);
-    let bot = lerp_avx2(p10, p11, fx);
-    lerp_avx2(top, bot, fy)
+    let (p00, p01) = (gather(t, taps[0]), gather(t, taps[1]));
+    let (p10, p11) = (gather(t, taps[2]), gather(t, taps[3]));
+    let top = lerp_avx2(p00, p01, taps[4]);
+    let bot = lerp_avx2(p10, p11, taps[4]);
+    lerp_avx2(top, bot, taps[5])
 }
 
 #[cfg(test)]
@@ -312,6 +433,7 @@ mod tests {
         let uvs: Vec<[f32; 2]> = (0..50).map(|_| [(rnd() % 3000) as f32 / 1000.0 - 1.0, (rnd() % 3000) as f32 / 1000.0 - 1.0]).collect();
         let tris: Vec<[u32; 3]> = (0..40).map(|_| [(rnd() % 50) as u32, (rnd() % 50) as u32, (rnd() % 55) as u32]).collect();
         let mut checked = 0;
+        let mut tapped = 0;
         for mipmaps in [false, true] {
             for trilinear in [false, true] {
                 let tl = TexLanes { chain: &chain, texels: (n * n) as f32, tris: &tris, uvs: &uvs, mipmaps, trilinear };
@@ -333,16 +455,27 @@ mod tests {
                     }
                     let g = LaneGeometry { s: &s, angle: &angle, len: &len, dot: &dot };
                     let (mut a, mut b) = ([0u32; 16], [0u32; 16]);
-                    tl.shade_portable(&g, &mut a);
+                    let mut c = [[0f32; 16]; 6];
+                    tl.fetch(&s, &mut c);
+                    tl.shade_portable(&g, &c, &mut a);
                     tl.shade(&g, true, &mut b);
                     assert_eq!(a, b, "mipmaps {mipmaps} trilinear {trilinear}");
+                    // The renderer's staged path: taps first, samples later.
+                    if tl.tappable(true) {
+                        let mut taps = Taps::default();
+                        let mut d = [0u32; 16];
+                        tl.taps(&g, &c, &mut taps);
+                        tl.sample_taps(&taps, &mut d);
+                        assert_eq!(a, d, "taps, mipmaps {mipmaps}");
+                        tapped += 1;
+                    }
                     checked += 1;
                 }
             }
         }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
-            assert_eq!(checked, 1200);
+            assert_eq!((checked, tapped), (1200, 600));
         }
     }
 }

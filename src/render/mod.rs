@@ -41,6 +41,9 @@ pub struct RenderRequest {
     pub trilinear: bool,
     /// Colour where nothing is hit.
     pub background: [u8; 3],
+    /// The triangle index of every pixel (`Rendered::tri_ids`). Also filled without this when
+    /// depth is off, so that the hit mask is always known.
+    pub tri_ids: bool,
 }
 
 impl Default for RenderRequest {
@@ -55,6 +58,7 @@ impl Default for RenderRequest {
             mipmaps: true,
             trilinear: false,
             background: [0, 0, 0],
+            tri_ids: false,
         }
     }
 }
@@ -69,8 +73,8 @@ impl RenderRequest {
     }
 }
 
-/// A rendered view. Pixel buffers are row-major, `width * height` long (empty when not requested,
-/// except `tri_ids`, which is always filled).
+/// A rendered view. Pixel buffers are row-major, `width * height` long, and empty when not
+/// requested (`tri_ids` is filled when requested or when depth is not).
 #[derive(Clone, Debug)]
 pub struct Rendered {
     /// The camera actually rendered (scaled by `RenderRequest::scale`).
@@ -102,13 +106,19 @@ impl Rendered {
         Some(px.y as usize * self.width as usize + px.x as usize)
     }
 
-    /// Hit mask: true where a triangle was hit.
+    /// Hit mask: true where a triangle was hit (from the triangle ids, or the depth without them).
     pub fn mask(&self) -> Vec<bool> {
+        if self.tri_ids.is_empty() {
+            return self.depth.iter().map(|d| !d.is_nan()).collect();
+        }
         self.tri_ids.iter().map(|&t| t != u32::MAX).collect()
     }
 
     /// Fraction of pixels that hit the map.
     pub fn coverage(&self) -> f64 {
+        if self.tri_ids.is_empty() {
+            return self.depth.iter().filter(|d| !d.is_nan()).count() as f64 / self.depth.len().max(1) as f64;
+        }
         let n = self.tri_ids.len().max(1);
         self.tri_ids.iter().filter(|&&t| t != u32::MAX).count() as f64 / n as f64
     }

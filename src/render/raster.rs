@@ -3,7 +3,7 @@
 //! `threads` scoped workers, then shaded a packet at a time (texture lanes in `lanes`).
 
 use super::map::Map;
-use super::lanes::{fast_log2, LaneGeometry, TexLanes};
+use super::lanes::{fast_log2, LaneGeometry, Taps, TexLanes};
 use super::texture::{pack, unpack, MipChain};
 use super::{RenderRequest, Rendered};
 use crate::camera::Camera;
@@ -124,14 +124,26 @@ fn worker_count(threads: usize, tiles: usize) -> usize {
     n.clamp(1, tiles.max(1))
 }
 
-/// Traces every pixel in packets and calls `f(packet, pixel index per lane)` after each trace;
-/// every pixel of the image is in exactly one call (lanes outside the image are `NO_PIXEL`,
-/// pixels without a ray are lanes that did not hit). Returns the sum of `f`'s results.
-fn run_tiles<P, F>(scene: &crate::embree::Scene, table: &RayTable, frame: &Frame, threads: usize, f: F) -> u64
-where
-    P: Packet,
-    F: Fn(&P, &[u32; 16]) -> u64 + Sync,
-{
+/// Most packets in a tile (8-wide packets).
+const MAX_PACKETS: usize = TILE * TILE / 8;
+
+/// What the tile loop does with traced packets: `packet` after each trace (every pixel of the
+/// image is in exactly one call; lanes outside the image are `NO_PIXEL`, pixels without a ray
+/// are lanes that did not hit), `end_tile` after each tile. `Local` is per worker.
+trait Sink<P: Packet>: Sync {
+    type Local;
+    fn local(&self) -> Self::Local;
+    /// `scale` and `angle`: per lane the bearing's z and the pixel's angular size (0 without a ray).
+    fn packet(&self, local: &mut Self::Local, p: &P, idx: &[u32; 16], scale: &[f32; 16], angle: &[f32; 16]);
+    fn end_tile(&self, local: &mut Self::Local);
+    /// Before a tile's packets: the pixel rectangle `[x0, x1) × [y0, y1)`.
+    fn begin_tile(&self, _x0: usize, _y0: usize, _x1: usize, _y1: usize) {}
+    fn finish(&self, local: Self::Local) -> u64;
+}
+
+/// Traces every pixel in packets over tiles and hands them to `sink`; returns the sum of the
+/// workers' `finish`.
+fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTable, frame: &Frame, threads: usize, sink: &S) -> u64 {
     let (w, h) = (frame.w, frame.h);
     let tiles_x = w.div_ceil(TILE);
     let tiles = tiles_x * h.div_ceil(TILE);
@@ -140,8 +152,9 @@ where
     let bh = P::WIDTH / bw;
     let work = || -> u64 {
         let mut p = P::default();
+        let mut local = sink.local();
         let mut idx = [NO_PIXEL; 16];
-        let mut acc = 0u64;
+        let (mut scale, mut angle) = ([0f32; 16], [0f32; 16]);
         loop {
             let t = next.fetch_add(1, Ordering::Relaxed);
             if t >= tiles {
@@ -149,18 +162,21 @@ where
             }
             let tx0 = (t % tiles_x) * TILE;
             let ty0 = (t / tiles_x) * TILE;
+            sink.begin_tile(tx0, ty0, (tx0 + TILE).min(w), (ty0 + TILE).min(h));
             for by in (ty0..(ty0 + TILE).min(h)).step_by(bh) {
                 for bx in (tx0..(tx0 + TILE).min(w)).step_by(bw) {
                     let mut any = false;
                     for lane in 0..P::WIDTH {
                         let x = bx + lane % bw;
                         let y = by + lane / bw;
+                        (scale[lane], angle[lane]) = (0.0, 0.0);
                         if x < w && y < h {
                             let i = y * w + x;
                             idx[lane] = i as u32;
                             let d = &table.dirs[i];
                             if !d[0].is_nan() {
                                 p.set(lane, frame.org, frame.world_dir(d), 0.0, f32::INFINITY);
+                                (scale[lane], angle[lane]) = (d[2], d[3]);
                                 any = true;
                                 continue;
                             }
@@ -172,12 +188,13 @@ where
                     if any {
                         p.trace(scene, true);
                     }
-                    // Also without a ray: `f` writes every pixel of the image once, misses included.
-                    acc += f(&p, &idx);
+                    // Also without a ray: the sink writes every pixel of the image once, misses included.
+                    sink.packet(&mut local, &p, &idx, &scale, &angle);
                 }
             }
+            sink.end_tile(&mut local);
         }
-        acc
+        sink.finish(local)
     };
     let n = worker_count(threads, tiles);
     if n == 1 {
@@ -201,6 +218,25 @@ struct Out {
 unsafe impl Sync for Out {}
 unsafe impl Send for Out {}
 
+/// Prefetches the cache lines of `base[a..=b]` (nothing for a null base). Only an address
+/// hint: nothing is read.
+#[inline(always)]
+fn prefetch_range<T>(base: *mut T, a: usize, b: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if !base.is_null() {
+        let first = (base as usize + a * std::mem::size_of::<T>()) & !63;
+        let last = base as usize + b * std::mem::size_of::<T>() + std::mem::size_of::<T>() - 1;
+        let mut p = first;
+        while p <= last {
+            // SAFETY: prefetch never faults, whatever the address.
+            unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8) };
+            p += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (base, a, b);
+}
+
 fn ptr_or_null<T>(v: &mut [T]) -> *mut T {
     if v.is_empty() {
         std::ptr::null_mut()
@@ -218,16 +254,15 @@ pub(crate) fn render(map: &Map, table: &RayTable, pose: &Pose, req: &RenderReque
     let mut depth = if req.depth { vec![0f32; n] } else { Vec::new() };
     let mut xyz = if req.xyz { vec![[0f32; 3]; n] } else { Vec::new() };
     let mut normals = if req.normals { vec![[0f32; 3]; n] } else { Vec::new() };
-    let mut tri = vec![0u32; n];
+    let mut tri = if req.tri_ids || !req.depth { vec![0u32; n] } else { Vec::new() };
     let out = Out {
         color: ptr_or_null(&mut color),
         depth: ptr_or_null(&mut depth),
         xyz: ptr_or_null(&mut xyz),
         normals: ptr_or_null(&mut normals),
-        tri: tri.as_mut_ptr(),
+        tri: ptr_or_null(&mut tri),
     };
     let ctx = ShadeCtx {
-        table,
         frame: &frame,
         out,
         shader: Shader::new(map, req),
@@ -236,9 +271,9 @@ pub(crate) fn render(map: &Map, table: &RayTable, pose: &Pose, req: &RenderReque
         avx2: std::arch::is_x86_feature_detected!("avx2"),
     };
     if map.packet == 16 {
-        run_tiles::<Packet16, _>(&map.scene, table, &frame, req.threads, |p, idx| ctx.shade(p, idx));
+        run_tiles::<Packet16, _>(&map.scene, table, &frame, req.threads, &ctx);
     } else {
-        run_tiles::<Packet8, _>(&map.scene, table, &frame, req.threads, |p, idx| ctx.shade(p, idx));
+        run_tiles::<Packet8, _>(&map.scene, table, &frame, req.threads, &ctx);
     }
     Ok(Rendered {
         camera: table.camera.clone(),
@@ -254,21 +289,48 @@ pub(crate) fn render(map: &Map, table: &RayTable, pose: &Pose, req: &RenderReque
     })
 }
 
-/// The raw-ray baseline: the same rays and packets, hits only counted.
-pub(crate) fn trace_only(map: &Map, table: &RayTable, pose: &Pose, threads: usize) -> u64 {
-    let frame = Frame::new(map, table, pose);
-    fn count<P: Packet>(p: &P, idx: &[u32; 16]) -> u64 {
-        (0..P::WIDTH).filter(|&l| idx[l] != NO_PIXEL && p.lane_hit(l)).count() as u64
+/// The raw-ray baseline's sink: hits only counted.
+struct CountHits;
+
+impl<P: Packet> Sink<P> for CountHits {
+    type Local = u64;
+    fn local(&self) -> u64 {
+        0
     }
-    if map.packet == 16 {
-        run_tiles::<Packet16, _>(&map.scene, table, &frame, threads, count::<Packet16>)
-    } else {
-        run_tiles::<Packet8, _>(&map.scene, table, &frame, threads, count::<Packet8>)
+    #[inline(always)]
+    fn packet(&self, n: &mut u64, p: &P, idx: &[u32; 16], _: &[f32; 16], _: &[f32; 16]) {
+        *n += (0..P::WIDTH).filter(|&l| idx[l] != NO_PIXEL && p.lane_hit(l)).count() as u64;
+    }
+    fn end_tile(&self, _: &mut u64) {}
+    fn finish(&self, n: u64) -> u64 {
+        n
     }
 }
 
+/// The raw-ray baseline: the same rays and packets, hits only counted.
+pub(crate) fn trace_only(map: &Map, table: &RayTable, pose: &Pose, threads: usize) -> u64 {
+    let frame = Frame::new(map, table, pose);
+    if map.packet == 16 {
+        run_tiles::<Packet16, _>(&map.scene, table, &frame, threads, &CountHits)
+    } else {
+        run_tiles::<Packet8, _>(&map.scene, table, &frame, threads, &CountHits)
+    }
+}
+
+/// One tile's traced packets, kept until the tile is done so that shading runs over all of
+/// them in stages: each stage's memory reads (triangle UVs, then texels) are independent
+/// across the tile's packets and overlap, where shading each packet right after its trace
+/// waited on every read in turn.
+struct TileHits {
+    n: usize,
+    width: usize,
+    hits: [PacketHits; MAX_PACKETS],
+    idx: [[u32; 16]; MAX_PACKETS],
+    scale: [[f32; 16]; MAX_PACKETS],
+    angle: [[f32; 16]; MAX_PACKETS],
+}
+
 struct ShadeCtx<'a> {
-    table: &'a RayTable,
     frame: &'a Frame,
     out: Out,
     shader: Shader<'a>,
@@ -277,86 +339,143 @@ struct ShadeCtx<'a> {
     avx2: bool,
 }
 
+impl<P: Packet> Sink<P> for ShadeCtx<'_> {
+    type Local = Box<TileHits>;
+    fn local(&self) -> Box<TileHits> {
+        Box::new(TileHits {
+            n: 0,
+            width: P::WIDTH,
+            hits: [PacketHits::default(); MAX_PACKETS],
+            idx: [[NO_PIXEL; 16]; MAX_PACKETS],
+            scale: [[0.0; 16]; MAX_PACKETS],
+            angle: [[0.0; 16]; MAX_PACKETS],
+        })
+    }
+    #[inline(always)]
+    fn packet(&self, t: &mut Box<TileHits>, p: &P, idx: &[u32; 16], scale: &[f32; 16], angle: &[f32; 16]) {
+        if t.n == MAX_PACKETS {
+            // Not reached (a tile has at most MAX_PACKETS packets); shade early rather than drop.
+            self.shade(t);
+            t.n = 0;
+        }
+        let k = t.n;
+        p.soa_into(&mut t.hits[k]);
+        t.idx[k] = *idx;
+        t.scale[k] = *scale;
+        t.angle[k] = *angle;
+        t.n += 1;
+    }
+    fn end_tile(&self, t: &mut Box<TileHits>) {
+        self.shade(t);
+        t.n = 0;
+    }
+    /// Prefetches the tile's output lines: they are written only after the whole tile is
+    /// traced, by which time they are in cache, where the stores would otherwise miss and fill
+    /// the store buffer.
+    #[inline(always)]
+    fn begin_tile(&self, x0: usize, y0: usize, x1: usize, y1: usize) {
+        let w = self.frame.w;
+        for y in y0..y1 {
+            let (a, b) = (y * w + x0, y * w + x1 - 1);
+            prefetch_range(self.out.tri, a, b);
+            prefetch_range(self.out.depth, a, b);
+            prefetch_range(self.out.color, a, b);
+        }
+    }
+    fn finish(&self, _: Box<TileHits>) -> u64 {
+        0
+    }
+}
+
 impl ShadeCtx<'_> {
     #[inline]
-    fn shade<P: Packet>(&self, p: &P, idx: &[u32; 16]) -> u64 {
+    fn shade(&self, t: &TileHits) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: AVX2 was detected when the context was made.
-            return unsafe { self.shade_avx2(p, idx) };
+            return unsafe { self.shade_avx2(t) };
         }
-        self.shade_lanes(p, idx)
+        self.shade_tile(t)
     }
 
     /// The same loops compiled for AVX2 (8-wide vectors over the 16 lanes).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn shade_avx2<P: Packet>(&self, p: &P, idx: &[u32; 16]) -> u64 {
-        self.shade_lanes(p, idx)
+    unsafe fn shade_avx2(&self, t: &TileHits) {
+        self.shade_tile(t)
     }
 
     #[inline(always)]
-    fn shade_lanes<P: Packet>(&self, p: &P, idx: &[u32; 16]) -> u64 {
+    fn shade_tile(&self, t: &TileHits) {
+        let n = t.n.min(MAX_PACKETS);
+        let mut rgb = [[0u32; 16]; MAX_PACKETS];
+        let mut len = [[0f32; 16]; MAX_PACKETS];
+        let mut dot = [[0f32; 16]; MAX_PACKETS];
+        for k in 0..n {
+            let s = &t.hits[k];
+            // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over all lanes.
+            for l in 0..16 {
+                len[k][l] = (s.ng_x[l] * s.ng_x[l] + s.ng_y[l] * s.ng_y[l] + s.ng_z[l] * s.ng_z[l]).sqrt().max(f32::MIN_POSITIVE);
+                dot[k][l] = s.ng_x[l] * s.dir_x[l] + s.ng_y[l] * s.dir_y[l] + s.ng_z[l] * s.dir_z[l];
+            }
+        }
+        if !self.out.color.is_null() {
+            self.shader.color_tile(t, n, &len, &dot, &mut rgb);
+        }
+        for k in 0..n {
+            self.write_packet(t.width, &t.hits[k], &t.idx[k], &t.scale[k], &len[k], &dot[k], &rgb[k]);
+        }
+    }
+
+    /// Writes one packet's pixels (every lane with a pixel, misses included).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn write_packet(&self, width: usize, s: &PacketHits, idx: &[u32; 16], scale: &[f32; 16], len: &[f32; 16], dot: &[f32; 16], rgb: &[u32; 16]) {
         let out = &self.out;
         let org = self.frame.org;
-        let s = p.soa();
-        // Lanes that hit a pixel of the image; their pixel's angular size for the mip level.
+        // Lanes that hit a pixel of the image.
         let mut mask = 0u32;
-        let mut angle = [0f32; 16];
-        let mut depth_scale = [0f32; 16];
-        for (lane, &pi) in idx.iter().enumerate().take(P::WIDTH) {
-            if pi == NO_PIXEL || s.hits >> lane & 1 == 0 {
-                continue;
-            }
-            if let Some(d) = self.table.dirs.get(pi as usize) {
-                mask |= 1 << lane;
-                depth_scale[lane] = d[2];
-                angle[lane] = d[3];
-            }
-        }
-        // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over all lanes.
-        let mut len = [0f32; 16];
-        let mut dot = [0f32; 16];
-        for k in 0..16 {
-            len[k] = (s.ng_x[k] * s.ng_x[k] + s.ng_y[k] * s.ng_y[k] + s.ng_z[k] * s.ng_z[k]).sqrt().max(f32::MIN_POSITIVE);
-            dot[k] = s.ng_x[k] * s.dir_x[k] + s.ng_y[k] * s.dir_y[k] + s.ng_z[k] * s.dir_z[k];
-        }
-        let mut rgb = [0u32; 16];
-        if !out.color.is_null() {
-            self.shader.color_packet(&s, mask, &angle, &len, &dot, &mut rgb);
+        for (lane, &pi) in idx.iter().enumerate().take(width) {
+            mask |= ((pi != NO_PIXEL) as u32 & (s.hits >> lane & 1)) << lane;
         }
         // Whole rows of 4 pixels (all but the image's right edge when its width is not a
         // multiple of 4) and no per-pixel vectors: lanes into arrays, then one copy per row.
-        let rows = P::WIDTH / 4;
+        let rows = width / 4;
         if out.xyz.is_null() && out.normals.is_null() && (0..rows).all(|r| idx[4 * r + 3] != NO_PIXEL) {
-            let mut tri = [u32::MAX; 16];
-            let mut depth = [f32::NAN; 16];
-            let mut color = [self.background; 16];
+            // Branch-free selects (the lanes of a packet rarely differ, but a mispredicted
+            // per-lane branch costs more than the whole select).
+            let (mut tri, mut depth, mut col) = ([0u32; 16], [0f32; 16], [0u32; 16]);
+            let bg = pack(self.background);
             for k in 0..16 {
-                if mask >> k & 1 != 0 {
-                    tri[k] = s.prim_id[k];
-                    depth[k] = s.t[k] * depth_scale[k];
-                    color[k] = unpack(rgb[k]);
-                }
+                let hit = mask >> k & 1 != 0;
+                tri[k] = if hit { s.prim_id[k] } else { u32::MAX };
+                depth[k] = if hit { s.t[k] * scale[k] } else { f32::NAN };
+                col[k] = if hit { rgb[k] } else { bg };
             }
             for r in 0..rows {
                 let (i, k) = (idx[4 * r] as usize, 4 * r);
                 // SAFETY: lanes 4r..4r+4 are the consecutive pixels i..i+4 of one image row
                 // (run_tiles builds 4-wide rows, and the last one is in the image), written by
-                // this lane group only (see `Out`).
+                // this lane group only (see `Out`); the colour row is 12 bytes from pixel i.
                 unsafe {
-                    std::ptr::copy_nonoverlapping(tri.as_ptr().add(k), out.tri.add(i), 4);
+                    if !out.tri.is_null() {
+                        std::ptr::copy_nonoverlapping(tri.as_ptr().add(k), out.tri.add(i), 4);
+                    }
                     if !out.depth.is_null() {
                         std::ptr::copy_nonoverlapping(depth.as_ptr().add(k), out.depth.add(i), 4);
                     }
                     if !out.color.is_null() {
-                        std::ptr::copy_nonoverlapping(color.as_ptr().add(k), out.color.add(i), 4);
+                        // Four packed texels (top byte zero) as 12 RGB bytes: 8 + 4.
+                        let c = [col[k] as u64, col[k + 1] as u64, col[k + 2] as u64, col[k + 3] as u64];
+                        let p = out.color.add(i) as *mut u8;
+                        (p as *mut u64).write_unaligned((c[0] | c[1] << 24 | c[2] << 48).to_le());
+                        (p.add(8) as *mut u32).write_unaligned(((c[2] >> 16 | c[3] << 8) as u32).to_le());
                     }
                 }
             }
-            return 0;
+            return;
         }
-        for (lane, &pi) in idx.iter().enumerate().take(P::WIDTH) {
+        for (lane, &pi) in idx.iter().enumerate().take(width) {
             if pi == NO_PIXEL {
                 continue;
             }
@@ -365,7 +484,9 @@ impl ShadeCtx<'_> {
             // pixel is written by one lane of one tile only (see `Out`).
             unsafe {
                 if mask >> lane & 1 == 0 {
-                    *out.tri.add(i) = u32::MAX;
+                    if !out.tri.is_null() {
+                        *out.tri.add(i) = u32::MAX;
+                    }
                     if !out.depth.is_null() {
                         *out.depth.add(i) = f32::NAN;
                     }
@@ -381,9 +502,11 @@ impl ShadeCtx<'_> {
                     continue;
                 }
                 let t = s.t[lane];
-                *out.tri.add(i) = s.prim_id[lane];
+                if !out.tri.is_null() {
+                    *out.tri.add(i) = s.prim_id[lane];
+                }
                 if !out.depth.is_null() {
-                    *out.depth.add(i) = t * depth_scale[lane];
+                    *out.depth.add(i) = t * scale[lane];
                 }
                 if !out.xyz.is_null() {
                     *out.xyz.add(i) = [org[0] + t * s.dir_x[lane], org[1] + t * s.dir_y[lane], org[2] + t * s.dir_z[lane]];
@@ -397,7 +520,6 @@ impl ShadeCtx<'_> {
                 }
             }
         }
-        0
     }
 }
 
@@ -478,30 +600,64 @@ impl<'a> Shader<'a> {
         self.mat_tex.get(mat? as usize).copied().flatten()
     }
 
-    /// Packed colours of the lanes in `mask` into `rgb`. With one texture for all lanes the UVs
-    /// and mip levels are computed as arrays (independent loads overlap, the maths vectorises);
-    /// otherwise lane by lane.
+    /// Packed colours of the hit lanes of a tile's packets into `rgb`. Packets whose lanes share
+    /// one texture (the common case) fetch their corner UVs for the whole tile first, then
+    /// compute UVs and mip levels as arrays and sample; others go lane by lane.
     #[inline(always)]
-    fn color_packet(&self, s: &PacketHits, mask: u32, angle: &[f32; 16], len: &[f32; 16], dot: &[f32; 16], rgb: &mut [u32; 16]) {
-        let Some(tex) = self.shared_texture(s, mask) else {
-            let mut m = mask;
-            while m != 0 {
-                let lane = m.trailing_zeros() as usize;
-                m &= m - 1;
-                let hit = RayHit { t: s.t[lane], u: s.u[lane], v: s.v[lane], prim_id: s.prim_id[lane], ng: [0.0; 3] };
-                rgb[lane] = self.color(&hit, angle[lane], dot[lane].abs().max(1e-3 * len[lane]));
+    fn color_tile(&self, t: &TileHits, n: usize, len: &[[f32; 16]; MAX_PACKETS], dot: &[[f32; 16]; MAX_PACKETS], rgb: &mut [[u32; 16]; MAX_PACKETS]) {
+        let mut tex: [Option<Tex<'a>>; MAX_PACKETS] = [None; MAX_PACKETS];
+        let mut corners = [[[0f32; 16]; 6]; MAX_PACKETS];
+        for k in 0..n {
+            let s = &t.hits[k];
+            tex[k] = self.shared_texture(s, s.hits);
+            if let Some(x) = tex[k] {
+                self.lanes(x).fetch(s, &mut corners[k]);
             }
-            return;
-        };
-        let lanes = TexLanes {
+        }
+        // Texel addresses and their prefetch for the whole tile, then the samples.
+        let mut taps = [Taps::default(); MAX_PACKETS];
+        let mut tapped = [false; MAX_PACKETS];
+        for k in 0..n {
+            if let Some(x) = tex[k] {
+                let lanes = self.lanes(x);
+                if lanes.tappable(x.avx2) {
+                    let g = LaneGeometry { s: &t.hits[k], angle: &t.angle[k], len: &len[k], dot: &dot[k] };
+                    lanes.taps(&g, &corners[k], &mut taps[k]);
+                    tapped[k] = true;
+                }
+            }
+        }
+        for k in 0..n {
+            let s = &t.hits[k];
+            let Some(x) = tex[k] else {
+                let mut m = s.hits;
+                while m != 0 {
+                    let lane = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    let hit = RayHit { t: s.t[lane], u: s.u[lane], v: s.v[lane], prim_id: s.prim_id[lane], ng: [0.0; 3] };
+                    rgb[k][lane] = self.color(&hit, t.angle[k][lane], dot[k][lane].abs().max(1e-3 * len[k][lane]));
+                }
+                continue;
+            };
+            if tapped[k] {
+                self.lanes(x).sample_taps(&taps[k], &mut rgb[k]);
+            } else {
+                let g = LaneGeometry { s, angle: &t.angle[k], len: &len[k], dot: &dot[k] };
+                self.lanes(x).shade_fetched(&g, &corners[k], x.avx2, &mut rgb[k]);
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn lanes(&self, tex: Tex<'a>) -> TexLanes<'a> {
+        TexLanes {
             chain: tex.chain,
             texels: tex.texels,
             tris: &self.mesh.tri_texcoords,
             uvs: &self.mesh.texcoords,
             mipmaps: self.mipmaps,
             trilinear: self.trilinear,
-        };
-        lanes.shade(&LaneGeometry { s, angle, len, dot }, tex.avx2, rgb);
+        }
     }
 
     /// Packed colour of `hit`; `pixel_angle` is the pixel's angular size (radians) and `proj` the

@@ -121,6 +121,7 @@ fn check_view(map: &Map, town: &Town, cam: &Camera, pose: &Pose) -> Result<ViewC
         depth: true,
         scale: 0.125,
         threads: 1,
+        tri_ids: true,
         ..Default::default()
     };
     let r = map.render(cam, pose, &req)?;
