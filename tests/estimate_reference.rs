@@ -190,58 +190,25 @@ fn two_view_agrees_with_opencv() {
         eprintln!("   |F − F_cv| = {d:.2e}");
 
         let cam = Camera::pinhole(1024, 768, f, f, cx, cy).unwrap();
-        let er = estimate_essential(&x0, &x1, &cam, &cam, &opts).unwrap();
-        let rel = er.relative_pose.unwrap();
-        if std::env::var_os("DBG").is_some() {
-            for (lo, sprt) in [(false, true), (true, false), (false, false)] {
-                let o2 = RansacOptions {
-                    lo,
-                    sprt,
-                    ..opts.clone()
-                };
-                let e2 = estimate_essential(&x0, &x1, &cam, &cam, &o2).unwrap();
-                let p2 = e2.relative_pose.unwrap();
-                eprintln!(
-                    "  dbg lo {lo} sprt {sprt}: t {:.3} inl {} stats {:?}",
-                    p2.t.normalize().dot(&t_true).acos().to_degrees(),
-                    e2.num_inliers,
-                    e2.stats
-                );
-            }
-            eprintln!("  dbg main: inl {} {:?}", er.num_inliers, er.stats);
+        let ang = |a: &Matrix3<f64>, b: &Matrix3<f64>| UnitQuaternion::from_matrix(&(a.transpose() * b)).angle().to_degrees();
+        let t_err = |t: &Vector3<f64>| t.normalize().dot(&t_true).clamp(-1.0, 1.0).acos().to_degrees();
+        let (e_cv, t_ang_cv) = (ang(&r_cv, &r_true), t_err(&t_cv));
+        // Several seeds: a search that reaches the right basin only for a lucky seed fails here.
+        for seed in 0..5 {
+            let er = estimate_essential(&x0, &x1, &cam, &cam, &RansacOptions { seed, ..opts.clone() }).unwrap();
+            let rel = er.relative_pose.unwrap();
+            let (e_ours, t_ang) = (ang(&rel.rotation(), &r_true), t_err(&rel.t));
+            let inl = agreement(&er.inliers, &truth);
+            eprintln!(
+                "E {count} seed {seed}: rot err ours {e_ours:.3}° cv {e_cv:.3}°, t err ours {t_ang:.3}° cv {t_ang_cv:.3}°, inliers ours∩cv {:.3}, ours∩truth {inl:.3}, {:.1} ms",
+                agreement(&er.inliers, &me),
+                er.stats.time_ms
+            );
+            // Close to the truth and at least as close as OpenCV's RANSAC + recoverPose.
+            assert!(e_ours < 0.5 && e_ours <= e_cv + 0.1, "E {count} seed {seed}: rotation {e_ours}° (cv {e_cv}°)");
+            assert!(t_ang < 2.0 && t_ang <= t_ang_cv + 0.5, "E {count} seed {seed}: translation direction {t_ang}° (cv {t_ang_cv}°)");
+            assert!(inl > 0.8, "E {count} seed {seed}: inliers vs truth {inl}");
         }
-        let r_ours = rel.rotation();
-        let ang = |a: &Matrix3<f64>, b: &Matrix3<f64>| {
-            UnitQuaternion::from_matrix(&(a.transpose() * b))
-                .angle()
-                .to_degrees()
-        };
-        let t_ang = rel
-            .t
-            .normalize()
-            .dot(&t_true)
-            .clamp(-1.0, 1.0)
-            .acos()
-            .to_degrees();
-        let t_ang_cv = t_cv
-            .normalize()
-            .dot(&t_true)
-            .clamp(-1.0, 1.0)
-            .acos()
-            .to_degrees();
-        let (e_ours, e_cv) = (ang(&r_ours, &r_true), ang(&r_cv, &r_true));
-        eprintln!("E {count}: rot err ours {e_ours:.3}° cv {e_cv:.3}° (ours vs cv {:.3}°), t err ours {t_ang:.3}° cv {t_ang_cv:.3}°, inliers ours∩cv {:.3}", ang(&r_ours, &r_cv), agreement(&er.inliers, &me));
-        // Close to the truth and to OpenCV's RANSAC + recoverPose. Known gap: on the 60 %-outlier
-        // set our LO stays in a wrong basin (5.8° translation direction vs OpenCV's 1.2°, 8°
-        // before the LO on the essential manifold), hence the loose bounds on the last problem.
-        let (rb, tb) = if count < 2 { (0.5, 3.0) } else { (1.0, 10.0) };
-        assert!(e_ours < rb && e_ours <= e_cv + rb, "E {count}: rotation");
-        assert!(t_ang < tb, "E {count}: translation direction");
-        assert!(
-            agreement(&er.inliers, &truth) > 0.8,
-            "E {count}: inliers vs truth {}",
-            agreement(&er.inliers, &truth)
-        );
         count += 1;
     }
     assert_eq!(count, 3);

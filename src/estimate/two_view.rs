@@ -68,6 +68,8 @@ const LO_REPEATS: usize = 5;
 // an all-inlier draw likelier when the pool is still contaminated),
 const LO_INNER_SAMPLES: usize = 10;
 const LO_SAMPLE_SIZE: usize = 10;
+/// Five-point samples of the inner RANSAC of LO for E.
+const LO_INNER_MINIMAL_SAMPLES: usize = 20;
 // and iteratively reweighted rounds with the threshold shrinking from this multiple.
 const LO_ROUNDS: usize = 6;
 const LO_THRESHOLD_MULT: f64 = 2.0;
@@ -415,8 +417,9 @@ impl TwoViewEstimator<'_> {
         };
         let iters = if final_pass { 30 } else { 10 };
         let linear = self.refine_linear(model, final_pass);
+        let inner = if final_pass { None } else { self.inner_minimal_essential(model) };
         let mut best: Option<(f64, Matrix3<f64>)> = None;
-        for start in std::iter::once(*model).chain(linear) {
+        for start in std::iter::once(*model).chain(linear).chain(inner) {
             self.idx.clear();
             for i in 0..self.x0.len() {
                 if sampson_sq(&start, &self.x0[i], &self.x1[i]) < self.th_sq {
@@ -439,6 +442,45 @@ impl TwoViewEstimator<'_> {
         }
         best.map(|b| b.1)
             .filter(|e| e.iter().all(|v| v.is_finite()))
+    }
+
+    /// The inner RANSAC of LO for E (Chum, Matas & Kittler, "Locally Optimized RANSAC", 2003):
+    /// five-point samples drawn from the inliers of `model`, scored on all correspondences.
+    /// Nearly every such sample is all-inlier, so this explores in a few dozen samples what the
+    /// outer loop reaches only by luck: on a narrow view the cost has a long flat valley (the
+    /// rotation–translation ambiguity) with more than one basin, and the LMs from `model` and its
+    /// linear fit stay in the basin they start in. Returns the best model when it beats `model`.
+    fn inner_minimal_essential(&mut self, model: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        let mut pool = std::mem::take(&mut self.pool);
+        pool.clear();
+        pool.extend((0..self.x0.len()).filter(|&i| sampson_sq(model, &self.x0[i], &self.x1[i]) < self.th_sq));
+        let mut best: Option<(Matrix3<f64>, f64)> = None;
+        if pool.len() >= 2 * 5 {
+            let mut best_sc = self.score(model);
+            let mut sample = [0usize; 5];
+            let mut cands = std::mem::take(&mut self.cands);
+            for _ in 0..LO_INNER_MINIMAL_SAMPLES {
+                for k in 0..5 {
+                    let j = k + self.rng.below(pool.len() - k);
+                    pool.swap(k, j);
+                    sample[k] = pool[k];
+                }
+                let a: [Vector2<f64>; 5] = std::array::from_fn(|k| self.x0[sample[k]]);
+                let b: [Vector2<f64>; 5] = std::array::from_fn(|k| self.x1[sample[k]]);
+                cands.clear();
+                essential_5pt(&a, &b, &mut cands);
+                for e in &cands {
+                    let sc = self.score(e);
+                    if sc < best_sc {
+                        best_sc = sc;
+                        best = Some((*e, sc));
+                    }
+                }
+            }
+            self.cands = cands;
+        }
+        self.pool = pool;
+        best.map(|b| b.0)
     }
 
     /// MSAC score of `f` on every correspondence (in the score order: a sum does not care).
