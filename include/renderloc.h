@@ -21,9 +21,9 @@
 #include <stdint.h>
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
-#define RL_VERSION_MINOR 2
+#define RL_VERSION_MINOR 3
 #define RL_VERSION_PATCH 0
-#define RL_VERSION_STRING "0.2.0"
+#define RL_VERSION_STRING "0.3.0"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -212,6 +212,8 @@ typedef struct rl_localizer_config {
   uint32_t fallback_seeds;
   // Factor on the seed radius and yaw range for the fallback seeds.
   double fallback_expand;
+  // Coarse scoring stops at the first seed with at least this many inliers (0 scores all).
+  uint32_t seed_stop_inliers;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -28,22 +28,37 @@ fn tiny_town_queries_localize_within_1m_10deg() {
     let map = Map::load(&out.join("map/town.obj"), &MapOptions::default()).unwrap();
     let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &models()).unwrap();
     let mut results = Vec::new();
+    let mut stopped = 0;
     for q in &ds.queries {
         let cfg = if q.name.starts_with("uav") { LocalizerConfig::uav() } else { LocalizerConfig::phone() };
         loc.set_config(cfg).unwrap();
         let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
         let r = loc.localize(&map, &ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap(), &q.camera, &q.prior).unwrap();
         eprintln!("{}: {:?} inliers {} ({:.0} ms)", q.name, r.outcome.as_ref().map(|_| "localized"), r.inliers, r.times.total_ms);
-        // The fallback round runs exactly when no seed of the first round had support, and
-        // continues the seed numbering.
-        let c = loc.config();
-        let supported = r.seeds.iter().take(c.seeds.count).any(|s| s.inliers >= c.min_inliers);
-        let want = if supported { c.seeds.count } else { c.seeds.count + c.fallback_seeds };
+        // A round of seeds ends at its first seed with `seed_stop_inliers`; the fallback round
+        // runs exactly when no seed of the first round had support, and continues the numbering.
+        let c = loc.config().clone();
+        let round_len = |seeds: &[renderloc::localize::SeedDiag], n: usize| {
+            seeds.iter().take(n).position(|s| s.inliers >= c.seed_stop_inliers).map_or(n, |k| k + 1)
+        };
+        let first = round_len(&r.seeds, c.seeds.count);
+        let supported = r.seeds.iter().take(first).any(|s| s.inliers >= c.min_inliers);
+        let want = if supported { first } else { first + round_len(&r.seeds[first.min(r.seeds.len())..], c.fallback_seeds) };
         assert_eq!(r.seeds.len(), want, "{}: seed rounds", q.name);
+        if first < c.seeds.count {
+            stopped += 1;
+            // Without the early stop every seed is scored, and the best of them is at least as good.
+            let all = LocalizerConfig { seed_stop_inliers: 0, ..c.clone() };
+            loc.set_config(all).unwrap();
+            let r0 = loc.localize(&map, &ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap(), &q.camera, &q.prior).unwrap();
+            assert_eq!(r0.seeds.len(), c.seeds.count, "{}: seed_stop_inliers = 0 scores all seeds", q.name);
+            assert_eq!(r0.seeds[..first].iter().map(|s| s.inliers).collect::<Vec<_>>(), r.seeds.iter().map(|s| s.inliers).collect::<Vec<_>>());
+        }
         if let Ok(p) = r.outcome {
             results.push((q.name.clone(), p));
         }
     }
+    assert!(stopped > 0, "no query stopped its seed round early");
     let th = [Threshold { meters: 1.0, degrees: 10.0 }];
     let g = evaluate(&results, &ds.gt, &th);
     eprintln!("{}", renderloc::eval::format_table(&g, &th));

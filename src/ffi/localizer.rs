@@ -97,6 +97,9 @@ pub struct rl_localizer_config {
     pub fallback_seeds: u32,
     /// Factor on the seed radius and yaw range for the fallback seeds.
     pub fallback_expand: f64,
+    // Added in 0.3.0.
+    /// Coarse scoring stops at the first seed with at least this many inliers (0 scores all).
+    pub seed_stop_inliers: u32,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -193,6 +196,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         seed_height_range_m: c.seeds.height_range_m,
         fallback_seeds: c.fallback_seeds as u32,
         fallback_expand: c.fallback_expand,
+        seed_stop_inliers: c.seed_stop_inliers as u32,
     }
 }
 
@@ -282,6 +286,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.seeds.height_range_m = c.seed_height_range_m;
     cfg.fallback_seeds = c.fallback_seeds as usize;
     cfg.fallback_expand = c.fallback_expand;
+    cfg.seed_stop_inliers = c.seed_stop_inliers as usize;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -459,6 +464,7 @@ mod tests {
         c.seed_height_range_m = 1.0;
         c.fallback_seeds = 5;
         c.fallback_expand = 2.0;
+        c.seed_stop_inliers = 45;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -467,7 +473,7 @@ mod tests {
         assert_eq!((g.guided_radius_frac, g.guided_min_cosine, g.brighten_below_mean, g.brighten_to_mean), (0.03, 0.6, 0.2, 0.45));
         assert_eq!((g.two_view_threshold_px, g.ransac_confidence, g.max_depth_jump_ratio, g.min_view_cos), (3.0, 0.99, 0.05, 0.2));
         assert_eq!((g.stop_translation_m, g.stop_rotation_deg, g.max_yaw_jump_deg, g.seeds.height_range_m), (0.02, 0.1, 45.0, 1.0));
-        assert_eq!((g.fallback_seeds, g.fallback_expand), (5, 2.0));
+        assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers), (5, 2.0, 45));
     }
 
     #[test]

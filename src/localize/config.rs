@@ -100,6 +100,11 @@ pub struct LocalizerConfig {
     pub fallback_seeds: usize,
     /// Factor on the seed radius and yaw range for the fallback seeds (≥ 1; yaw capped at 180°).
     pub fallback_expand: f64,
+    /// Coarse scoring stops at the first seed with at least this many inliers (later seeds are
+    /// neither rendered nor matched): such a seed already overlaps the query well, and the
+    /// refinement from it does not need a better one. 0 scores all k seeds, as the paper does.
+    /// Must be 0 or ≥ `min_inliers`.
+    pub seed_stop_inliers: usize,
     /// A query whose mean level (0–1) is below this is brightened by a gamma before matching
     /// (night photos against day textures); 0 disables.
     pub brighten_below_mean: f64,
@@ -177,6 +182,7 @@ impl LocalizerConfig {
             fine_seeds: 1,
             fallback_seeds: 15,
             fallback_expand: 1.5,
+            seed_stop_inliers: 60,
             brighten_below_mean: 0.25,
             brighten_to_mean: 0.5,
             max_keypoints: 1024,
@@ -246,6 +252,12 @@ impl LocalizerConfig {
             return Err(Error::invalid(format!(
                 "seed counts must be ≤ {MAX_SEEDS}, got {} and fallback_seeds {}",
                 self.seeds.count, self.fallback_seeds
+            )));
+        }
+        if self.seed_stop_inliers != 0 && self.seed_stop_inliers < self.min_inliers {
+            return Err(Error::invalid(format!(
+                "seed_stop_inliers must be 0 or ≥ min_inliers ({}), got {}",
+                self.min_inliers, self.seed_stop_inliers
             )));
         }
         if !(self.fallback_expand >= 1.0 && self.fallback_expand <= 10.0) {
@@ -365,6 +377,7 @@ impl LocalizerConfig {
             "fine_seeds" => self.fine_seeds = u()?,
             "fallback_seeds" => self.fallback_seeds = u()?,
             "fallback_expand" => self.fallback_expand = f()?,
+            "seed_stop_inliers" => self.seed_stop_inliers = u()?,
             "max_keypoints" => self.max_keypoints = u()?,
             "learned_max_keypoints" => self.learned_max_keypoints = u()?,
             "brighten_below_mean" => self.brighten_below_mean = f()?,

@@ -325,6 +325,10 @@ impl Localizer {
             if inliers > 0 {
                 out.starts.push((inliers, i, start, *seed));
             }
+            // Dropping the receiver on return stops the renderer after its queued renders.
+            if cfg.seed_stop_inliers > 0 && inliers >= cfg.seed_stop_inliers {
+                break;
+            }
         }
         Ok(())
     }

@@ -134,8 +134,9 @@ def test_localizer_localizes_a_cv2_bgr_image_of_the_fountain():
     cfg = rl.LocalizerConfig(rl.LocalizerConfig.PHONE, models_dir=models, height_from_map=0, num_seeds=15, seed_radius_m=0.3,
                              seed_yaw_range_deg=20.0, max_center_jump_m=1.0, max_yaw_jump_deg=60.0,
                              stop_translation_m=0.001, stop_rotation_deg=0.05)
-    # The fields added in 0.2.0 carry the profile's defaults.
+    # The fields added in 0.2.0 and 0.3.0 carry the profile's defaults.
     assert (cfg.refine_matcher, cfg.learned_max_keypoints, cfg.guided_radius_frac) == (0, 512, 0.02)
+    assert cfg.seed_stop_inliers == 60
     loc = rl.Localizer(m, cfg)
     bgr = cv2.imread(str(fountain / "queries" / "q0000.jpg"))
     assert bgr is not None and bgr.shape == (480, 640, 3)
