@@ -280,6 +280,7 @@ fn config_inputs() {
         ("absurd seed count", |c| c.num_seeds = u32::MAX, "seed counts"),
         ("absurd fallback seeds", |c| c.fallback_seeds = 1 << 30, "seed counts"),
         ("fallback shrinking", |c| c.fallback_expand = 0.5, "fallback_expand"),
+        ("seed stop below min_inliers", |c| c.seed_stop_inliers = 5, "seed_stop_inliers"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);
