@@ -63,6 +63,8 @@ pub fn run(a: Args) -> Result<()> {
     // Stand-alone stage replays use their own model instances (same files, same options).
     let mut xfeat = XFeat::new(&dir.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: loc.config().max_keypoints, ..XFeatOptions::default() })?;
     let mut lg = LighterGlue::new(&dir.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default())?;
+    // Prepared up front, as the localizer's own instance is.
+    lg.prepare_shape(loc.config().learned_max_keypoints, loc.config().learned_max_keypoints)?;
     let mut mnn = MutualNearest::default();
 
     let (mut tot, mut ren, mut ext, mut mat, mut est, mut alone, mut ratios) = (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
@@ -130,7 +132,7 @@ pub fn run(a: Args) -> Result<()> {
                 "lighterglue" | "lighterglue+retry" => {
                     let cap = cfg.learned_max_keypoints;
                     if fq.len().min(cap) == cap && f.len().min(cap) == cap {
-                        lg.prepare_shape(cap, cap)?; // as the localizer does (outside the timing on later queries)
+                        lg.prepare_shape(cap, cap)?; // a no-op unless a query's config changed the size
                     }
                     let m = lg.match_pair(&fq.strongest(cap).0, &f.strongest(cap).0)?;
                     if *matcher == "lighterglue+retry" {

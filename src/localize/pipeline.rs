@@ -83,14 +83,20 @@ fn keep_keypoints(e: &mut dyn Extractor, k: usize) -> Result<()> {
 
 impl Localizer {
     /// A localizer from an extractor and, optionally, a learned matcher (needed when a stage's
-    /// matcher is [`MatcherKind::LighterGlue`]).
-    pub fn new(config: LocalizerConfig, mut extractor: Box<dyn Extractor>, learned: Option<Box<dyn Matcher>>) -> Result<Self> {
+    /// matcher is [`MatcherKind::LighterGlue`]). Also optimises the learned matcher's plan for
+    /// pairs of `learned_max_keypoints` (~0.5 s), so the first localization does not pay for it.
+    pub fn new(config: LocalizerConfig, mut extractor: Box<dyn Extractor>, mut learned: Option<Box<dyn Matcher>>) -> Result<Self> {
         config.validate()?;
         let needs_learned = config.fine_matcher == MatcherKind::LighterGlue || config.coarse_matcher == MatcherKind::LighterGlue;
         if needs_learned && learned.is_none() {
             return Err(Error::invalid("the configuration uses LighterGlue but no learned matcher was given"));
         }
         keep_keypoints(extractor.as_mut(), config.max_keypoints)?;
+        // The learned matcher's plan for its usual pair size is optimised here (~0.5 s) rather
+        // than inside the first localization, whose latency would otherwise carry it.
+        if let Some(m) = learned.as_mut() {
+            m.prepare_shape(config.learned_max_keypoints, config.learned_max_keypoints)?;
+        }
         Ok(Localizer { config, extractor, mnn: MutualNearest::default(), learned })
     }
 
