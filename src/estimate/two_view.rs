@@ -454,33 +454,26 @@ impl TwoViewEstimator<'_> {
         let mut pool = std::mem::take(&mut self.pool);
         pool.clear();
         pool.extend((0..self.x0.len()).filter(|&i| sampson_sq(model, &self.x0[i], &self.x1[i]) < self.th_sq));
-        let mut best: Option<(Matrix3<f64>, f64)> = None;
+        let mut best = None;
         if pool.len() >= 2 * 5 {
             let mut best_sc = self.score(model);
             let mut sample = [0usize; 5];
-            let mut cands = std::mem::take(&mut self.cands);
+            let mut models = Vec::with_capacity(10);
             for _ in 0..LO_INNER_MINIMAL_SAMPLES {
-                for k in 0..5 {
-                    let j = k + self.rng.below(pool.len() - k);
-                    pool.swap(k, j);
-                    sample[k] = pool[k];
-                }
-                let a: [Vector2<f64>; 5] = std::array::from_fn(|k| self.x0[sample[k]]);
-                let b: [Vector2<f64>; 5] = std::array::from_fn(|k| self.x1[sample[k]]);
-                cands.clear();
-                essential_5pt(&a, &b, &mut cands);
-                for e in &cands {
+                draw_from_pool(&mut self.rng, &mut pool, &mut sample);
+                models.clear();
+                self.minimal_solve(&sample, &mut models);
+                for e in &models {
                     let sc = self.score(e);
                     if sc < best_sc {
                         best_sc = sc;
-                        best = Some((*e, sc));
+                        best = Some(*e);
                     }
                 }
             }
-            self.cands = cands;
         }
         self.pool = pool;
-        best.map(|b| b.0)
+        best
     }
 
     /// MSAC score of `f` on every correspondence (in the score order: a sum does not care).
@@ -550,12 +543,7 @@ impl TwoViewEstimator<'_> {
             sample.clear();
             sample.resize(ss, 0);
             for _ in 0..LO_INNER_SAMPLES {
-                // Partial Fisher–Yates on the pool: `ss` distinct inliers.
-                for k in 0..ss {
-                    let j = k + self.rng.below(pool.len() - k);
-                    pool.swap(k, j);
-                    sample[k] = pool[k];
-                }
+                draw_from_pool(&mut self.rng, &mut pool, &mut sample);
                 let Some(fh) = eight_point_raw(&self.n0, &self.n1, &sample, None) else {
                     continue;
                 };
@@ -649,6 +637,15 @@ impl TwoViewEstimator<'_> {
         } else {
             None
         }
+    }
+}
+
+/// `sample.len()` distinct entries of `pool` (a partial Fisher–Yates shuffle of its front).
+fn draw_from_pool(rng: &mut SplitMix64, pool: &mut [usize], sample: &mut [usize]) {
+    for k in 0..sample.len() {
+        let j = k + rng.below(pool.len() - k);
+        pool.swap(k, j);
+        sample[k] = pool[k];
     }
 }
 

@@ -190,15 +190,20 @@ impl TexLanes<'_> {
 
     /// Whether [`Self::taps`] applies: AVX2 (`avx2` from [`Self::avx2_ok`]), non-empty tables,
     /// nearest-level sampling.
-    pub fn tappable(&self, avx2: bool) -> bool {
-        avx2 && !self.trilinear && !self.tris.is_empty() && !self.uvs.is_empty() && !self.chain.texels.is_empty()
+    fn tappable(&self, avx2: bool) -> bool {
+        cfg!(target_arch = "x86_64") && avx2 && !self.trilinear && !self.tris.is_empty() && !self.uvs.is_empty() && !self.chain.texels.is_empty()
     }
 
     /// The texels [`Self::shade_fetched`] would read, with their weights, and a prefetch of
     /// their rows: computed for a whole tile before any is sampled, so the texel reads of many
-    /// packets are in flight at once. Only when [`Self::tappable`].
+    /// packets are in flight at once. `avx2` must come from [`Self::avx2_ok`]. Returns false
+    /// (and leaves `taps` alone) where this path does not apply — no AVX2, trilinear
+    /// sampling, empty tables: then [`Self::shade_fetched`] is the way.
     #[inline(always)]
-    pub fn taps(&self, g: &LaneGeometry<'_>, c: &Corners, taps: &mut Taps) {
+    pub fn taps(&self, g: &LaneGeometry<'_>, c: &Corners, avx2: bool, taps: &mut Taps) -> bool {
+        if !self.tappable(avx2) {
+            return false;
+        }
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `tappable` checked AVX2 (through `avx2_ok`) and non-empty tables.
         unsafe {
@@ -206,6 +211,7 @@ impl TexLanes<'_> {
         };
         #[cfg(not(target_arch = "x86_64"))]
         let _ = (g, c, taps);
+        true
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -231,14 +237,15 @@ impl TexLanes<'_> {
         }
     }
 
-    /// The packed colours of taps from [`Self::taps`].
+    /// The packed colours of `taps`.
+    ///
+    /// # Safety
+    /// `taps` must have been filled by a call of [`Self::taps`] on these lanes that returned
+    /// true: that call checked AVX2 and clamped every index to the texels.
     #[inline(always)]
-    pub fn sample_taps(&self, taps: &Taps, out: &mut [u32; 16]) {
+    pub unsafe fn sample_taps(&self, taps: &Taps, out: &mut [u32; 16]) {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: as in `taps`; every index was clamped to the texels.
-        unsafe {
-            self.sample_taps_avx2(taps, out)
-        };
+        self.sample_taps_avx2(taps, out);
         #[cfg(not(target_arch = "x86_64"))]
         let _ = (taps, out);
     }
@@ -461,11 +468,11 @@ mod tests {
                     tl.shade(&g, true, &mut b);
                     assert_eq!(a, b, "mipmaps {mipmaps} trilinear {trilinear}");
                     // The renderer's staged path: taps first, samples later.
-                    if tl.tappable(true) {
-                        let mut taps = Taps::default();
+                    let mut taps = Taps::default();
+                    if tl.taps(&g, &c, true, &mut taps) {
                         let mut d = [0u32; 16];
-                        tl.taps(&g, &c, &mut taps);
-                        tl.sample_taps(&taps, &mut d);
+                        // SAFETY: `taps` returned true for these lanes.
+                        unsafe { tl.sample_taps(&taps, &mut d) };
                         assert_eq!(a, d, "taps, mipmaps {mipmaps}");
                         tapped += 1;
                     }

@@ -108,19 +108,19 @@ impl Rendered {
 
     /// Hit mask: true where a triangle was hit (from the triangle ids, or the depth without them).
     pub fn mask(&self) -> Vec<bool> {
-        if self.tri_ids.is_empty() {
-            return self.depth.iter().map(|d| !d.is_nan()).collect();
-        }
-        self.tri_ids.iter().map(|&t| t != u32::MAX).collect()
+        self.hits().collect()
     }
 
     /// Fraction of pixels that hit the map.
     pub fn coverage(&self) -> f64 {
-        if self.tri_ids.is_empty() {
-            return self.depth.iter().filter(|d| !d.is_nan()).count() as f64 / self.depth.len().max(1) as f64;
-        }
-        let n = self.tri_ids.len().max(1);
-        self.tri_ids.iter().filter(|&&t| t != u32::MAX).count() as f64 / n as f64
+        let n = self.tri_ids.len().max(self.depth.len()).max(1);
+        self.hits().filter(|&h| h).count() as f64 / n as f64
+    }
+
+    /// Per pixel whether it hit: from the triangle ids when rendered, else from the depth.
+    fn hits(&self) -> impl Iterator<Item = bool> + '_ {
+        let depth: &[f32] = if self.tri_ids.is_empty() { &self.depth } else { &[] };
+        self.tri_ids.iter().map(|&t| t != u32::MAX).chain(depth.iter().map(|d| !d.is_nan()))
     }
 
     /// Depth of the nearest pixel to `px` (COLMAP convention); `None` outside or without a hit or

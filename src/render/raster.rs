@@ -1,6 +1,7 @@
 //! The tile loop: primary rays from a per-camera ray table, traced in Embree packets (4×4 pixel
 //! blocks for 16-wide, 4×2 for 8-wide) over 16×16 tiles handed out by an atomic counter to
-//! `threads` scoped workers, then shaded a packet at a time (texture lanes in `lanes`).
+//! `threads` scoped workers; each tile is traced whole, then shaded in stages over its packets
+//! (texture lanes in `lanes`).
 
 use super::map::Map;
 use super::lanes::{fast_log2, LaneGeometry, Taps, TexLanes};
@@ -619,12 +620,8 @@ impl<'a> Shader<'a> {
         let mut tapped = [false; MAX_PACKETS];
         for k in 0..n {
             if let Some(x) = tex[k] {
-                let lanes = self.lanes(x);
-                if lanes.tappable(x.avx2) {
-                    let g = LaneGeometry { s: &t.hits[k], angle: &t.angle[k], len: &len[k], dot: &dot[k] };
-                    lanes.taps(&g, &corners[k], &mut taps[k]);
-                    tapped[k] = true;
-                }
+                let g = LaneGeometry { s: &t.hits[k], angle: &t.angle[k], len: &len[k], dot: &dot[k] };
+                tapped[k] = self.lanes(x).taps(&g, &corners[k], x.avx2, &mut taps[k]);
             }
         }
         for k in 0..n {
@@ -640,7 +637,8 @@ impl<'a> Shader<'a> {
                 continue;
             };
             if tapped[k] {
-                self.lanes(x).sample_taps(&taps[k], &mut rgb[k]);
+                // SAFETY: `taps` returned true for this packet's lanes.
+                unsafe { self.lanes(x).sample_taps(&taps[k], &mut rgb[k]) };
             } else {
                 let g = LaneGeometry { s, angle: &t.angle[k], len: &len[k], dot: &dot[k] };
                 self.lanes(x).shade_fetched(&g, &corners[k], x.avx2, &mut rgb[k]);
