@@ -683,3 +683,113 @@ mod tests {
         .is_err());
     }
 }
+
+/// Polish by EM on a two-part model of the residuals: inliers Gaussian with spread σ (2-D), outliers
+/// uniform over the image (`area`, normalised units²). Each round weighs every point by its
+/// posterior inlier probability, re-estimates σ (at most half the inlier `threshold`, so that wide,
+/// structured outliers cannot widen the inlier model) and the inlier share, and
+/// takes Gauss–Newton steps on the weighted squares: with Gaussian noise this converges to the
+/// maximum-likelihood pose, and it keeps the inliers a hard threshold cuts off (13 % of them at a
+/// threshold of 2σ), where a robust loss also down-weights the good ones. Starts from σ and the
+/// share of the current inliers. The result is kept only when it loses at most 1 % of the inliers
+/// (it must not trade support for likelihood) and is finite; then the mask and counts are updated.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn polish_mixture(
+    model: &mut PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    inliers: &mut [bool],
+    stats: &mut super::ransac::RansacStats,
+    area: f64,
+    threshold: f64,
+    rounds: usize,
+) {
+    let n = xs.len();
+    let th_sq = threshold * threshold;
+    let max_sigma = 0.5 * threshold;
+    let mut sw = 0.0;
+    let mut sws = 0.0;
+    for i in 0..n {
+        if inliers[i] {
+            let s = reprojection_sq(model, &xw[i], &xs[i]);
+            if s.is_finite() {
+                sw += 1.0;
+                sws += s;
+            }
+        }
+    }
+    if sw < 6.0 || !(sws > 0.0) || !(area > 0.0) || !(max_sigma > 0.0) {
+        return;
+    }
+    let max_var = max_sigma * max_sigma;
+    let mut var = (sws / (2.0 * sw)).min(max_var);
+    let mut gamma = (sw / n as f64).clamp(1e-3, 1.0 - 1e-3);
+    let mut w = vec![0.0; n];
+    let mut pose = *model;
+    for _ in 0..rounds {
+        // E step: posterior inlier probabilities.
+        let a = gamma / (2.0 * std::f64::consts::PI * var);
+        let b = (1.0 - gamma) / area;
+        let (mut sw, mut sws) = (0.0, 0.0);
+        for i in 0..n {
+            let s = reprojection_sq(&pose, &xw[i], &xs[i]);
+            w[i] = if s.is_finite() {
+                let g = a * (-0.5 * s / var).exp();
+                sws += g / (g + b) * s;
+                g / (g + b)
+            } else {
+                0.0
+            };
+            sw += w[i];
+        }
+        if sw < 6.0 {
+            return;
+        }
+        // M step: spread and share, then the pose by weighted Gauss–Newton.
+        var = (sws / (2.0 * sw)).clamp(1e-24, max_var);
+        gamma = (sw / n as f64).clamp(1e-3, 1.0 - 1e-3);
+        for _ in 0..3 {
+            let mut h = Matrix6::zeros();
+            let mut g = Vector6::zeros();
+            for i in 0..n {
+                if w[i] < 1e-6 {
+                    continue;
+                }
+                let Some((r, j)) = residual_jacobian(&pose, &xw[i], &xs[i]) else {
+                    continue;
+                };
+                let jt = j.transpose();
+                h += (jt * j) * w[i];
+                g += jt * r * w[i];
+            }
+            let Some(ch) = h.cholesky() else {
+                return;
+            };
+            let d = ch.solve(&(-g));
+            if !d.iter().all(|v| v.is_finite()) {
+                return;
+            }
+            pose = PoseRt {
+                r: Rotation3::from_scaled_axis(Vector3::new(d[0], d[1], d[2])).into_inner() * pose.r,
+                t: pose.t + Vector3::new(d[3], d[4], d[5]),
+            };
+            if d.amax() < 1e-12 {
+                break;
+            }
+        }
+    }
+    let pose = PoseRt { r: orthonormalise(&pose.r), t: pose.t };
+    if !(pose.r.iter().all(|v| v.is_finite()) && pose.t.iter().all(|v| v.is_finite())) {
+        return;
+    }
+    let cnt = (0..n).filter(|&i| reprojection_sq(&pose, &xw[i], &xs[i]) < th_sq).count();
+    if (cnt as f64) < 0.99 * stats.num_inliers as f64 {
+        return;
+    }
+    *model = pose;
+    for (i, flag) in inliers.iter_mut().enumerate() {
+        *flag = reprojection_sq(model, &xw[i], &xs[i]) < th_sq;
+    }
+    stats.num_inliers = cnt;
+    stats.inlier_ratio = cnt as f64 / n as f64;
+}

@@ -231,6 +231,10 @@ impl Localizer {
             seed,
             ..RansacOptions::default()
         };
+        // The maximum-likelihood polish assumes Gaussian inliers and uniform outliers; render-lifted
+        // matches are neither. On the full town it moved results both ways (one night phone query
+        // became a 4.5 m false positive), so the localizer keeps the robust-loss refinement alone.
+        o.mixture_rounds = 0;
         o
     }
 
