@@ -54,6 +54,12 @@ fn tiny_town_queries_localize_within_1m_10deg() {
             assert_eq!(r0.seeds.len(), c.seeds.count, "{}: seed_stop_inliers = 0 scores all seeds", q.name);
             assert_eq!(r0.seeds[..first].iter().map(|s| s.inliers).collect::<Vec<_>>(), r.seeds.iter().map(|s| s.inliers).collect::<Vec<_>>());
         }
+        // One thread (seeds scored one at a time) and the parallel seed workers give the same result.
+        let one = LocalizerConfig { threads: 1, ..c.clone() };
+        loc.set_config(one).unwrap();
+        let r1 = loc.localize(&map, &ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap(), &q.camera, &q.prior).unwrap();
+        assert_eq!(r1.seeds.iter().map(|s| (s.keypoints, s.matches, s.inliers)).collect::<Vec<_>>(), r.seeds.iter().map(|s| (s.keypoints, s.matches, s.inliers)).collect::<Vec<_>>(), "{}: seeds with one thread", q.name);
+        assert_eq!(r1.outcome, r.outcome, "{}: result with one thread", q.name);
         if let Ok(p) = r.outcome {
             results.push((q.name.clone(), p));
         }

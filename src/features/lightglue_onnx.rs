@@ -61,7 +61,7 @@ pub struct OnnxExtractor {
     max_image_side: u32,
     max_keypoints: usize,
     exec: multithread::Executor,
-    cache: Vec<((usize, usize), Plan)>,
+    cache: runtime::PlanCache,
 }
 
 impl std::fmt::Debug for OnnxExtractor {
@@ -125,13 +125,13 @@ impl OnnxExtractor {
             max_image_side,
             max_keypoints,
             exec: runtime::executor(threads)?,
-            cache: vec![],
+            cache: runtime::PlanCache::default(),
         })
     }
 
     fn plan(&mut self, c: usize, w: usize, h: usize) -> Result<Plan> {
-        if let Some(i) = self.cache.iter().position(|(k, _)| *k == (h, w)) {
-            return Ok(self.cache[i].1.clone());
+        if let Some(p) = self.cache.get((h, w)) {
+            return Ok(p);
         }
         let what = format!("{} at {w}×{h}", self.path.display());
         let m = self
@@ -140,8 +140,7 @@ impl OnnxExtractor {
             .with_input_fact(0, f32::fact([1, c, h, w]).into())
             .map_err(|e| runtime::model_err(&what, e))?;
         let p = runtime::optimise(&what, m)?;
-        self.cache.insert(0, ((h, w), p.clone()));
-        self.cache.truncate(4);
+        self.cache.insert((h, w), p.clone(), 4);
         Ok(p)
     }
 }
@@ -154,6 +153,24 @@ fn as_f32(what: &str, v: &TValue) -> Result<Vec<f32>> {
 }
 
 impl Extractor for OnnxExtractor {
+    fn fork(&self, threads: usize) -> Result<Option<Box<dyn Extractor>>> {
+        if threads == 0 {
+            return Err(Error::invalid("threads must be > 0"));
+        }
+        Ok(Some(Box::new(OnnxExtractor {
+            path: self.path.clone(),
+            model: self.model.clone(),
+            planes: self.planes,
+            fixed: self.fixed,
+            outputs: self.outputs,
+            unit: self.unit,
+            max_image_side: self.max_image_side,
+            max_keypoints: self.max_keypoints,
+            exec: runtime::executor(threads)?,
+            cache: self.cache.clone(),
+        })))
+    }
+
     fn set_max_keypoints(&mut self, k: usize) -> Result<()> {
         if k == 0 {
             return Err(Error::invalid("max_keypoints must be > 0"));

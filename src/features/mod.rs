@@ -222,6 +222,15 @@ pub trait Extractor: Send {
         let _ = k;
         Err(Error::Unsupported("this extractor has a fixed keypoint count".into()))
     }
+
+    /// A sibling that shares this extractor's loaded model and the plans optimised so far, keeps
+    /// its options, and runs on `threads` threads: several images can then be extracted at once
+    /// (two single-threaded extractions outrun one on two threads for small images). Its output
+    /// for an image is the same as this one's. `Ok(None)`: this extractor cannot fork.
+    fn fork(&self, threads: usize) -> Result<Option<Box<dyn Extractor>>> {
+        let _ = threads;
+        Ok(None)
+    }
 }
 
 /// Matches the features of two images.

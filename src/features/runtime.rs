@@ -12,6 +12,36 @@ use tract_onnx::tract_hir::infer::Factoid;
 /// An optimised, runnable tract plan.
 pub(crate) type Plan = Arc<TypedRunnableModel>;
 
+/// Plans optimised per input size (height, width), most recently used first, shared by an
+/// extractor and its forks so that a size is optimised once for all of them.
+#[derive(Clone, Default)]
+pub(crate) struct PlanCache(Arc<Mutex<Vec<((usize, usize), Plan)>>>);
+
+impl PlanCache {
+    fn entries(&self) -> std::sync::MutexGuard<'_, Vec<((usize, usize), Plan)>> {
+        // A poisoned lock only means a panic elsewhere while holding it; the list stays valid.
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The plan for `key`, moved to the front.
+    pub(crate) fn get(&self, key: (usize, usize)) -> Option<Plan> {
+        let mut g = self.entries();
+        let i = g.iter().position(|(k, _)| *k == key)?;
+        let e = g.remove(i);
+        let p = e.1.clone();
+        g.insert(0, e);
+        Some(p)
+    }
+
+    /// Adds `plan` for `key` in front, keeping at most `cap` sizes.
+    pub(crate) fn insert(&self, key: (usize, usize), plan: Plan, cap: usize) {
+        let mut g = self.entries();
+        g.retain(|(k, _)| *k != key);
+        g.insert(0, (key, plan));
+        g.truncate(cap.max(1));
+    }
+}
+
 /// Runs `f`, turning a panic inside tract into `Error::Model`.
 pub(crate) fn no_panic<T>(what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
     match catch_unwind(AssertUnwindSafe(f)) {

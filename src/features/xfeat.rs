@@ -111,7 +111,7 @@ pub struct XFeat {
     outputs: [usize; 4],
     opts: XFeatOptions,
     exec: multithread::Executor,
-    cache: Vec<((usize, usize), Plan)>,
+    cache: runtime::PlanCache,
     stats: XFeatStats,
 }
 
@@ -168,7 +168,7 @@ impl XFeat {
             outputs,
             opts,
             exec,
-            cache: vec![],
+            cache: runtime::PlanCache::default(),
             stats: XFeatStats::default(),
         })
     }
@@ -194,10 +194,7 @@ impl XFeat {
 
     /// The plan for an input of `width × height`, optimised on first use and cached.
     fn plan(&mut self, width: usize, height: usize) -> Result<Plan> {
-        if let Some(i) = self.cache.iter().position(|(k, _)| *k == (height, width)) {
-            let e = self.cache.remove(i);
-            let p = e.1.clone();
-            self.cache.insert(0, e);
+        if let Some(p) = self.cache.get((height, width)) {
             self.stats.optimise_ms = 0.0;
             return Ok(p);
         }
@@ -219,8 +216,7 @@ impl XFeat {
             .map_err(|e| runtime::model_err(&what, e))?;
         let p = runtime::optimise(&what, m)?;
         self.stats.optimise_ms = t.elapsed().as_secs_f64() * 1e3;
-        self.cache.insert(0, ((height, width), p.clone()));
-        self.cache.truncate(self.opts.max_cached_resolutions);
+        self.cache.insert((height, width), p.clone(), self.opts.max_cached_resolutions);
         Ok(p)
     }
 
@@ -390,6 +386,21 @@ pub(crate) fn sparse_from_backbone(
 impl Extractor for XFeat {
     fn set_max_keypoints(&mut self, k: usize) -> Result<()> {
         XFeat::set_max_keypoints(self, k)
+    }
+
+    fn fork(&self, threads: usize) -> Result<Option<Box<dyn Extractor>>> {
+        let opts = XFeatOptions { threads, ..self.opts.clone() };
+        opts.validate()?;
+        Ok(Some(Box::new(XFeat {
+            path: self.path.clone(),
+            model: self.model.clone(),
+            fixed: self.fixed,
+            outputs: self.outputs,
+            exec: runtime::executor(threads)?,
+            opts,
+            cache: self.cache.clone(),
+            stats: XFeatStats::default(),
+        })))
     }
 
     fn extract(&mut self, image: &ImageView) -> Result<Features> {

@@ -29,9 +29,14 @@ use std::time::Instant;
 pub struct Localizer {
     config: LocalizerConfig,
     extractor: Box<dyn Extractor>,
+    /// Single-threaded forks of `extractor` for the parallel coarse round (made on first use).
+    workers: Vec<Box<dyn Extractor>>,
     mnn: MutualNearest,
     learned: Option<Box<dyn Matcher>>,
 }
+
+/// The most seed workers of a coarse round (one per core up to this).
+const MAX_SEED_WORKERS: usize = 4;
 
 /// 2-D–3-D correspondences of one render, with the match index each came from.
 struct Lifted {
@@ -97,7 +102,7 @@ impl Localizer {
         if let Some(m) = learned.as_mut() {
             m.prepare_shape(config.learned_max_keypoints, config.learned_max_keypoints)?;
         }
-        Ok(Localizer { config, extractor, mnn: MutualNearest::default(), learned })
+        Ok(Localizer { config, extractor, workers: Vec::new(), mnn: MutualNearest::default(), learned })
     }
 
     /// A localizer with XFeat and LighterGlue loaded from `dir` (`xfeat_backbone.onnx`,
@@ -134,6 +139,7 @@ impl Localizer {
         }
         if config.max_keypoints != self.config.max_keypoints {
             keep_keypoints(self.extractor.as_mut(), config.max_keypoints)?;
+            self.workers.clear(); // forked with the old count
         }
         self.config = config;
         Ok(())
@@ -253,9 +259,86 @@ impl Localizer {
         Ok(())
     }
 
-    /// One round of coarse scoring: the query features (first round only, while the renderer
-    /// starts), then every seed's render (received from the render thread in seed order)
-    /// matched and scored. Seeds are numbered from `first` (diagnostics, RANSAC seeds).
+    /// Scores one seed from its render and the render's features: the coarse matcher, then the
+    /// seed scoring rule. Returns (matches, inliers, start pose) and fills the match / estimate
+    /// times of `st`.
+    #[allow(clippy::too_many_arguments)]
+    fn score_seed(
+        &mut self,
+        fq_c: &Features,
+        fr: &Features,
+        r: &Rendered,
+        cam_c: &Camera,
+        seed: &Pose,
+        i: usize,
+        cfg: &LocalizerConfig,
+        st: &mut StageTimes,
+    ) -> Result<(usize, usize, Pose)> {
+        let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
+        let t = Instant::now();
+        let matches = self.run_matcher(cfg.coarse_matcher, fq_c, fr)?;
+        st.match_ms = ms(t);
+        let t = Instant::now();
+        let mut start = *seed;
+        let inliers = match cfg.seed_scoring {
+            SeedScoring::Pnp => {
+                let l = self.lift(fq_c, fr, &matches, r, seed);
+                match estimate::estimate_absolute_pose(&l.x2d, &l.x3d, cam_c, &self.pnp_options(coarse_thr, cfg.rng_seed.wrapping_add(i as u64))) {
+                    Ok(res) => {
+                        if res.num_inliers >= cfg.min_inliers.min(12) {
+                            start = res.pose;
+                        }
+                        res.num_inliers
+                    }
+                    Err(_) => 0,
+                }
+            }
+            SeedScoring::Essential | SeedScoring::Fundamental => {
+                let (xq, xr): (Vec<_>, Vec<_>) = matches
+                    .iter()
+                    .filter_map(|m| {
+                        let q = fq_c.keypoints.get(m.i0 as usize)?;
+                        let k = fr.keypoints.get(m.i1 as usize)?;
+                        Some((Vector2::new(q[0] as f64, q[1] as f64), Vector2::new(k[0] as f64, k[1] as f64)))
+                    })
+                    .unzip();
+                let ro = RansacOptions {
+                    threshold_px: cfg.two_view_threshold_px,
+                    max_iterations: cfg.ransac_max_iterations,
+                    confidence: cfg.ransac_confidence,
+                    seed: cfg.rng_seed.wrapping_add(i as u64),
+                    ..RansacOptions::default()
+                };
+                let res = if cfg.seed_scoring == SeedScoring::Essential {
+                    estimate::estimate_essential(&xq, &xr, cam_c, &r.camera, &ro)
+                } else {
+                    estimate::estimate_fundamental(&xq, &xr, &ro)
+                };
+                res.map(|r| r.num_inliers).unwrap_or(0)
+            }
+        };
+        st.estimate_ms = ms(t);
+        Ok((matches.len(), inliers, start))
+    }
+
+    /// Records a scored seed; true when it ends the round (the early stop).
+    fn record_seed(out: &mut Coarse, cfg: &LocalizerConfig, i: usize, seed: &Pose, keypoints: usize, scored: (usize, usize, Pose), st: StageTimes) -> bool {
+        let (matches, inliers, start) = scored;
+        out.times.add_stages(&st);
+        out.seeds.push(SeedDiag { pose: *seed, keypoints, matches, inliers, time_ms: st.total_ms, times: st });
+        if inliers > 0 {
+            out.starts.push((inliers, i, start, *seed));
+        }
+        cfg.seed_stop_inliers > 0 && inliers >= cfg.seed_stop_inliers
+    }
+
+    fn render_features(extractor: &mut dyn Extractor, r: &Rendered) -> Result<Features> {
+        extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)
+    }
+
+    /// One round of coarse scoring, one seed at a time: the query features (first round only,
+    /// while the renderer starts), then every seed's render (received from the render thread in
+    /// seed order) matched and scored. Seeds are numbered from `first` (diagnostics, RANSAC seeds).
     #[allow(clippy::too_many_arguments)]
     fn coarse_stage(
         &mut self,
@@ -273,81 +356,35 @@ impl Localizer {
         if !out.has_query_features() {
             return Ok(());
         }
-        // Borrowed apart from the fields the loop fills.
-        let fq_c = &out.fq_c;
-        let coarse_thr = (cfg.pnp_threshold_px * cfg.coarse_scale).max(1.5);
-        for (i, seed) in (first..).zip(seeds) {
-            let (r, render_ms) = renders.recv().map_err(|_| Error::invalid("seed renderer stopped"))?;
-            let r = r?;
-            let t_seed = Instant::now();
-            let mut st = StageTimes::default();
-            st.render_ms = render_ms;
-            let t = Instant::now();
-            let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
-            st.extract_ms = ms(t);
-            let t = Instant::now();
-            let matches = self.run_matcher(cfg.coarse_matcher, &fq_c, &fr)?;
-            st.match_ms = ms(t);
-            let t = Instant::now();
-            let mut start = *seed;
-            let inliers = match cfg.seed_scoring {
-                SeedScoring::Pnp => {
-                    let l = self.lift(&fq_c, &fr, &matches, &r, seed);
-                    match estimate::estimate_absolute_pose(&l.x2d, &l.x3d, cam_c, &self.pnp_options(coarse_thr, cfg.rng_seed.wrapping_add(i as u64))) {
-                        Ok(res) => {
-                            if res.num_inliers >= cfg.min_inliers.min(12) {
-                                start = res.pose;
-                            }
-                            res.num_inliers
-                        }
-                        Err(_) => 0,
-                    }
+        let fq_c = std::mem::take(&mut out.fq_c);
+        let r = (|| {
+            for (i, seed) in (first..).zip(seeds) {
+                let (r, render_ms) = renders.recv().map_err(|_| Error::invalid("seed renderer stopped"))?;
+                let r = r?;
+                let t_seed = Instant::now();
+                let mut st = StageTimes { render_ms, ..StageTimes::default() };
+                let t = Instant::now();
+                let fr = Self::render_features(self.extractor.as_mut(), &r)?;
+                st.extract_ms = ms(t);
+                let scored = self.score_seed(&fq_c, &fr, &r, cam_c, seed, i, cfg, &mut st)?;
+                // the render overlapped the previous seed's work: its own time, not the wait
+                st.total_ms = ms(t_seed) + render_ms;
+                // Dropping the receiver on return stops the renderer after its queued renders.
+                if Self::record_seed(out, cfg, i, seed, fr.keypoints.len(), scored, st) {
+                    break;
                 }
-                SeedScoring::Essential | SeedScoring::Fundamental => {
-                    let (xq, xr): (Vec<_>, Vec<_>) = matches
-                        .iter()
-                        .filter_map(|m| {
-                            let q = fq_c.keypoints.get(m.i0 as usize)?;
-                            let k = fr.keypoints.get(m.i1 as usize)?;
-                            Some((Vector2::new(q[0] as f64, q[1] as f64), Vector2::new(k[0] as f64, k[1] as f64)))
-                        })
-                        .unzip();
-                    let ro = RansacOptions {
-                        threshold_px: cfg.two_view_threshold_px,
-                        max_iterations: cfg.ransac_max_iterations,
-                        confidence: cfg.ransac_confidence,
-                        seed: cfg.rng_seed.wrapping_add(i as u64),
-                        ..RansacOptions::default()
-                    };
-                    let res = if cfg.seed_scoring == SeedScoring::Essential {
-                        estimate::estimate_essential(&xq, &xr, cam_c, &r.camera, &ro)
-                    } else {
-                        estimate::estimate_fundamental(&xq, &xr, &ro)
-                    };
-                    res.map(|r| r.num_inliers).unwrap_or(0)
-                }
-            };
-            st.estimate_ms = ms(t);
-            // the render overlapped the previous seed's work: its own time, not the wait
-            st.total_ms = ms(t_seed) + render_ms;
-            out.times.add_stages(&st);
-            out.seeds.push(SeedDiag { pose: *seed, keypoints: fr.keypoints.len(), matches: matches.len(), inliers, time_ms: st.total_ms, times: st });
-            if inliers > 0 {
-                out.starts.push((inliers, i, start, *seed));
             }
-            // Dropping the receiver on return stops the renderer after its queued renders.
-            if cfg.seed_stop_inliers > 0 && inliers >= cfg.seed_stop_inliers {
-                break;
-            }
-        }
-        Ok(())
+            Ok(())
+        })();
+        out.fq_c = fq_c;
+        r
     }
 
     /// Renders `seeds` on a second thread (two in flight) while this one runs
     /// [`Self::coarse_stage`] on them, so both cores stay busy through the single-threaded parts
     /// of extraction, matching and RANSAC.
     #[allow(clippy::too_many_arguments)]
-    fn coarse_round(
+    fn coarse_round_sequential(
         &mut self,
         map: &Map,
         query: Option<(&Rgb8, &Camera)>,
@@ -372,6 +409,157 @@ impl Localizer {
             });
             let r = self.coarse_stage(query, cam_c, seeds, first, &rx, cfg, out);
             drop(rx); // unblocks the renderer if it is still sending
+            r
+        })
+    }
+
+    /// Single-threaded extractors for the seed workers, forked from the main one on first use;
+    /// empty when the extractor cannot fork, one core is all there is, or the coarse matcher is
+    /// the learned one (a single model instance).
+    fn seed_workers(&mut self, cfg: &LocalizerConfig) -> Result<Vec<Box<dyn Extractor>>> {
+        let cores = if cfg.threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { cfg.threads };
+        let n = cores.min(MAX_SEED_WORKERS);
+        if n < 2 || cfg.coarse_matcher != MatcherKind::Mnn {
+            return Ok(Vec::new());
+        }
+        if self.workers.len() != n {
+            self.workers.clear();
+            for _ in 0..n {
+                match self.extractor.fork(1)? {
+                    Some(e) => self.workers.push(e),
+                    None => {
+                        self.workers.clear();
+                        break;
+                    }
+                }
+            }
+        }
+        Ok(std::mem::take(&mut self.workers))
+    }
+
+    /// One round of coarse scoring (see [`Self::coarse_stage`]). With two or more cores and an
+    /// extractor that forks, each core renders and extracts whole seeds on one thread (for
+    /// renders at the coarse scale, two single-threaded extractions outrun one on two threads
+    /// by ~1.7×) while this thread extracts the query and then matches and scores the seeds in
+    /// seed order, so the results and the early stop are those of the one-at-a-time round.
+    #[allow(clippy::too_many_arguments)]
+    fn coarse_round(
+        &mut self,
+        map: &Map,
+        query: Option<(&Rgb8, &Camera)>,
+        cam_c: &Camera,
+        seeds: &[Pose],
+        first: usize,
+        cfg: &LocalizerConfig,
+        out: &mut Coarse,
+    ) -> Result<()> {
+        // The coarse query features first: a new image size optimises its plan here, and the
+        // forked workers then share it.
+        let mut fine_query = None;
+        if let Some((q, cam_f)) = query {
+            let t = Instant::now();
+            let q_c = q.resized(cam_c.width, cam_c.height);
+            out.fq_c = self.extractor.extract(&q_c.view()?)?;
+            out.times.extract_ms += ms(t);
+            if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
+                out.fq_f = out.fq_c.clone();
+            } else {
+                fine_query = Some((q, cam_f));
+            }
+        }
+        let mut workers = self.seed_workers(cfg)?;
+        if workers.is_empty() {
+            if let Some((q, cam_f)) = fine_query {
+                let t = Instant::now();
+                out.fq_f = self.extractor.extract(&q.resized(cam_f.width, cam_f.height).view()?)?;
+                out.times.extract_ms += ms(t);
+            }
+            return self.coarse_round_sequential(map, None, cam_c, seeds, first, cfg, out);
+        }
+        let r = self.coarse_round_parallel(map, fine_query, cam_c, seeds, first, cfg, out, &mut workers);
+        self.workers = workers;
+        r
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn coarse_round_parallel(
+        &mut self,
+        map: &Map,
+        fine_query: Option<(&Rgb8, &Camera)>,
+        cam_c: &Camera,
+        seeds: &[Pose],
+        first: usize,
+        cfg: &LocalizerConfig,
+        out: &mut Coarse,
+        workers: &mut [Box<dyn Extractor>],
+    ) -> Result<()> {
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        type Job = (usize, Result<(Rendered, Features)>, f64, f64);
+        let scoring = !out.fq_c.keypoints.is_empty();
+        let next = AtomicUsize::new(0);
+        let stop = AtomicBool::new(!scoring);
+        let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        std::thread::scope(|sc| {
+            for w in workers.iter_mut() {
+                let (tx, next, stop) = (tx.clone(), &next, &stop);
+                sc.spawn(move || loop {
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(seed) = seeds.get(k) else { break };
+                    let t = Instant::now();
+                    let r = Self::render(map, cam_c, seed, 1);
+                    let render_ms = ms(t);
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let t = Instant::now();
+                    let job = r.and_then(|r| Self::render_features(w.as_mut(), &r).map(|f| (r, f)));
+                    if tx.send((k, job, render_ms, ms(t))).is_err() {
+                        break;
+                    }
+                });
+            }
+            drop(tx);
+            let r = (|| {
+                // The fine query features while the workers start on the seeds.
+                if let Some((q, cam_f)) = fine_query {
+                    let t = Instant::now();
+                    out.fq_f = self.extractor.extract(&q.resized(cam_f.width, cam_f.height).view()?)?;
+                    out.times.extract_ms += ms(t);
+                }
+                if !out.has_query_features() {
+                    return Ok(());
+                }
+                let fq_c = std::mem::take(&mut out.fq_c);
+                let r = (|| {
+                    let mut pending: std::collections::BTreeMap<usize, Job> = std::collections::BTreeMap::new();
+                    for (k, seed) in seeds.iter().enumerate() {
+                        let (_, job, render_ms, extract_ms) = loop {
+                            if let Some(j) = pending.remove(&k) {
+                                break j;
+                            }
+                            let j = rx.recv().map_err(|_| Error::invalid("seed workers stopped"))?;
+                            pending.insert(j.0, j);
+                        };
+                        let (r, fr) = job?;
+                        let t = Instant::now();
+                        let mut st = StageTimes { render_ms, extract_ms, ..StageTimes::default() };
+                        let i = first + k;
+                        let scored = self.score_seed(&fq_c, &fr, &r, cam_c, seed, i, cfg, &mut st)?;
+                        st.total_ms = render_ms + extract_ms + ms(t);
+                        if Self::record_seed(out, cfg, i, seed, fr.keypoints.len(), scored, st) {
+                            break;
+                        }
+                    }
+                    Ok(())
+                })();
+                out.fq_c = fq_c;
+                r
+            })();
+            // Whatever ended the round, the workers start no further seed.
+            stop.store(true, Ordering::Relaxed);
             r
         })
     }
