@@ -377,7 +377,8 @@ rl_status rl_camera_project(const struct rl_camera *camera, const struct rl_pose
 rl_status rl_ransac_config_default(struct rl_ransac_config *config);
 
 // Absolute pose from `n` 2D-3D correspondences (`points2d` n×2 pixels, COLMAP convention;
-// `points3d` n×3 world) with LO-RANSAC (P3P + non-minimal refinement). Outputs: `pose`
+// `points3d` n×3 world) with LO-RANSAC (P3P + non-minimal refinement), a robust refinement on
+// the inliers and a maximum-likelihood polish (Gaussian inliers, uniform outliers). Outputs: `pose`
 // (required), `inlier_mask` (n bytes, optional), `stats` (optional); written only on success.
 rl_status rl_estimate_absolute_pose(const double *points2d, const double *points3d, size_t n, const struct rl_camera *camera, const struct rl_ransac_config *config, struct rl_pose *pose_out, uint8_t *inlier_mask, struct rl_ransac_stats *stats);
 
