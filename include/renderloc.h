@@ -172,7 +172,7 @@ typedef struct rl_localizer_config {
   uint32_t min_inliers;
   double min_inlier_ratio;
   double max_center_jump_m;
-  // Render threads (0: all cores).
+  // Render threads (0: all cores); with two or more, also the seeds scored at once (up to 4).
   uint32_t threads;
   uint64_t rng_seed;
   // Largest query image accepted (width × height); bigger ones are `RL_ERR_RESOURCE_LIMIT`.

@@ -55,7 +55,7 @@ pub struct rl_localizer_config {
     pub min_inliers: u32,
     pub min_inlier_ratio: f64,
     pub max_center_jump_m: f64,
-    /// Render threads (0: all cores).
+    /// Render threads (0: all cores); with two or more, also the seeds scored at once (up to 4).
     pub threads: u32,
     pub rng_seed: u64,
     /// Largest query image accepted (width × height); bigger ones are `RL_ERR_RESOURCE_LIMIT`.

@@ -140,7 +140,8 @@ pub struct LocalizerConfig {
     pub max_yaw_jump_deg: f64,
     /// Seed for every random choice (RANSAC), so results are reproducible.
     pub rng_seed: u64,
-    /// Threads for rendering (0: all cores).
+    /// Threads for rendering (0: all cores). With two or more, the coarse round also scores that
+    /// many seeds at once (up to 4), each rendered and extracted on one thread.
     pub threads: usize,
     /// Largest query image accepted (width × height); bigger ones are `Error::ResourceLimit`.
     pub max_image_pixels: usize,

@@ -244,21 +244,6 @@ impl Localizer {
         o
     }
 
-    /// Query features at the coarse and fine scales (the same when the scales are equal).
-    fn query_features(&mut self, query: &Rgb8, cam_c: &Camera, cam_f: &Camera, out: &mut Coarse) -> Result<()> {
-        let t = Instant::now();
-        let q_c = query.resized(cam_c.width, cam_c.height);
-        out.fq_c = self.extractor.extract(&q_c.view()?)?;
-        out.fq_f = if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
-            out.fq_c.clone()
-        } else {
-            let q_f = query.resized(cam_f.width, cam_f.height);
-            self.extractor.extract(&q_f.view()?)?
-        };
-        out.times.extract_ms += ms(t);
-        Ok(())
-    }
-
     /// Scores one seed from its render and the render's features: the coarse matcher, then the
     /// seed scoring rule. Returns (matches, inliers, start pose) and fills the match / estimate
     /// times of `st`.
@@ -336,13 +321,11 @@ impl Localizer {
         extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)
     }
 
-    /// One round of coarse scoring, one seed at a time: the query features (first round only,
-    /// while the renderer starts), then every seed's render (received from the render thread in
-    /// seed order) matched and scored. Seeds are numbered from `first` (diagnostics, RANSAC seeds).
-    #[allow(clippy::too_many_arguments)]
+    /// One round of coarse scoring, one seed at a time: every seed's render (received from the
+    /// render thread in seed order) matched against the query features and scored. Seeds are
+    /// numbered from `first` (diagnostics, RANSAC seeds).
     fn coarse_stage(
         &mut self,
-        query: Option<(&Rgb8, &Camera)>,
         cam_c: &Camera,
         seeds: &[Pose],
         first: usize,
@@ -350,9 +333,6 @@ impl Localizer {
         cfg: &LocalizerConfig,
         out: &mut Coarse,
     ) -> Result<()> {
-        if let Some((q, cam_f)) = query {
-            self.query_features(q, cam_c, cam_f, out)?;
-        }
         if !out.has_query_features() {
             return Ok(());
         }
@@ -387,7 +367,6 @@ impl Localizer {
     fn coarse_round_sequential(
         &mut self,
         map: &Map,
-        query: Option<(&Rgb8, &Camera)>,
         cam_c: &Camera,
         seeds: &[Pose],
         first: usize,
@@ -407,7 +386,7 @@ impl Localizer {
                     }
                 }
             });
-            let r = self.coarse_stage(query, cam_c, seeds, first, &rx, cfg, out);
+            let r = self.coarse_stage(cam_c, seeds, first, &rx, cfg, out);
             drop(rx); // unblocks the renderer if it is still sending
             r
         })
@@ -474,7 +453,7 @@ impl Localizer {
                 out.fq_f = self.extractor.extract(&q.resized(cam_f.width, cam_f.height).view()?)?;
                 out.times.extract_ms += ms(t);
             }
-            return self.coarse_round_sequential(map, None, cam_c, seeds, first, cfg, out);
+            return self.coarse_round_sequential(map, cam_c, seeds, first, cfg, out);
         }
         let r = self.coarse_round_parallel(map, fine_query, cam_c, seeds, first, cfg, out, &mut workers);
         self.workers = workers;
