@@ -242,6 +242,9 @@ def _expect(arr: np.ndarray, shape, key: str) -> np.ndarray:
 # XFeat backbone
 # --------------------------------------------------------------------------------------------------------------
 
+# The most inputs per output point (channels x taps) tract's direct spatial convolution takes.
+DIRECT_CONV_MAX_K = 64
+
 # (block, index, in, out, kernel, stride) of every BasicLayer (Conv -> BatchNorm(affine=False) -> ReLU)
 _BASIC = {
     "block1": [(1, 4, 3, 1), (4, 8, 3, 2), (8, 8, 3, 1), (8, 24, 3, 2)],
@@ -281,11 +284,27 @@ def build_backbone(sd) -> onnx.ModelProto:
     g = _Graph()
 
     def conv(x, w, b, k, s, name):
+        p = k // 2
+        attrs = dict(kernel_shape=[k, k], strides=[s, s], pads=[p, p, p, p], dilations=[1, 1], group=1)
+        cin = w.shape[1]
+        if k > 1 and DIRECT_CONV_MAX_K < cin * k * k <= 2 * DIRECT_CONV_MAX_K and cin % 2 == 0:
+            # tract runs a convolution with at most 64 inputs per output point as a direct spatial
+            # convolution, larger ones as im2col + a matrix product, which for 8 output channels at
+            # 240x320 (block1.2) or 24 at 120x160 (block1.3) uses narrow kernels. Two halves over the
+            # input channels, added, take the direct path (same sum, in two parts).
+            h = cin // 2
+            parts = []
+            for i, (lo, hi) in enumerate([(0, h), (h, cin)]):
+                xs = g.op("Slice", x, g.const(f"{name}.in{i}.start", [lo], np.int64),
+                          g.const(f"{name}.in{i}.end", [hi], np.int64), g.const(f"{name}.in{i}.axis", [1], np.int64))
+                ins = [xs, g.const(f"{name}.weight{i}", w[:, lo:hi])]
+                if i == 1 and b is not None:
+                    ins.append(g.const(f"{name}.bias", b))
+                parts.append(g.op("Conv", *ins, **attrs))
+            return g.op("Add", *parts)
         wn = g.const(f"{name}.weight", w)
         ins = [x, wn] + ([g.const(f"{name}.bias", b)] if b is not None else [])
-        p = k // 2
-        return g.op("Conv", *ins, kernel_shape=[k, k], strides=[s, s], pads=[p, p, p, p], dilations=[1, 1],
-                    group=1)
+        return g.op("Conv", *ins, **attrs)
 
     def basic(x, block, i, cin, cout, k, s):
         key = f"{block}.{i}.layer"
