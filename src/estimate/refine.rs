@@ -307,15 +307,21 @@ pub(crate) fn polish_on_inliers(
     let c = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis);
     if c.num_used >= min_used {
         *model = c.pose;
-        let mut cnt = 0;
-        for (i, flag) in inliers.iter_mut().enumerate() {
-            *flag = reprojection_sq(model, &xw[i], &xs[i]) < th_sq;
-            cnt += *flag as usize;
-        }
+        let cnt = mark_inliers(model, xs, xw, th_sq, inliers);
         stats.num_inliers = cnt;
         stats.inlier_ratio = cnt as f64 / xs.len() as f64;
     }
     stats.refinements += 1;
+}
+
+/// Sets `mask[i]` to whether point `i` reprojects within `th_sq` under `model`; returns the count.
+fn mark_inliers(model: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], th_sq: f64, mask: &mut [bool]) -> usize {
+    let mut cnt = 0;
+    for (i, flag) in mask.iter_mut().enumerate() {
+        *flag = reprojection_sq(model, &xw[i], &xs[i]) < th_sq;
+        cnt += *flag as usize;
+    }
+    cnt
 }
 
 /// [`refine_core`] with an optional rotation axis `yaw_axis` (unit, camera frame): when given,
@@ -735,12 +741,14 @@ pub(crate) fn polish_mixture(
             let s = reprojection_sq(&pose, &xw[i], &xs[i]);
             w[i] = if s.is_finite() {
                 let g = a * (-0.5 * s / var).exp();
-                sws += g / (g + b) * s;
                 g / (g + b)
             } else {
                 0.0
             };
             sw += w[i];
+            if w[i] > 0.0 {
+                sws += w[i] * s;
+            }
         }
         if sw < 6.0 {
             return;
@@ -782,14 +790,13 @@ pub(crate) fn polish_mixture(
     if !(pose.r.iter().all(|v| v.is_finite()) && pose.t.iter().all(|v| v.is_finite())) {
         return;
     }
-    let cnt = (0..n).filter(|&i| reprojection_sq(&pose, &xw[i], &xs[i]) < th_sq).count();
+    let mut mask = vec![false; n];
+    let cnt = mark_inliers(&pose, xs, xw, th_sq, &mut mask);
     if (cnt as f64) < 0.99 * stats.num_inliers as f64 {
         return;
     }
     *model = pose;
-    for (i, flag) in inliers.iter_mut().enumerate() {
-        *flag = reprojection_sq(model, &xw[i], &xs[i]) < th_sq;
-    }
+    inliers.copy_from_slice(&mask);
     stats.num_inliers = cnt;
     stats.inlier_ratio = cnt as f64 / n as f64;
 }

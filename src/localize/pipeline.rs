@@ -244,6 +244,14 @@ impl Localizer {
         o
     }
 
+    /// The query's features at the size of `cam` (timed into `times.extract_ms`).
+    fn query_features(&mut self, query: &Rgb8, cam: &Camera, times: &mut StageTimes) -> Result<Features> {
+        let t = Instant::now();
+        let f = self.extractor.extract(&query.resized(cam.width, cam.height).view()?)?;
+        times.extract_ms += ms(t);
+        Ok(f)
+    }
+
     /// Scores one seed from its render and the render's features: the coarse matcher, then the
     /// seed scoring rule. Returns (matches, inliers, start pose) and fills the match / estimate
     /// times of `st`.
@@ -436,10 +444,7 @@ impl Localizer {
         // forked workers then share it.
         let mut fine_query = None;
         if let Some((q, cam_f)) = query {
-            let t = Instant::now();
-            let q_c = q.resized(cam_c.width, cam_c.height);
-            out.fq_c = self.extractor.extract(&q_c.view()?)?;
-            out.times.extract_ms += ms(t);
+            out.fq_c = self.query_features(q, cam_c, &mut out.times)?;
             if cam_f.width == cam_c.width && cam_f.height == cam_c.height {
                 out.fq_f = out.fq_c.clone();
             } else {
@@ -449,9 +454,7 @@ impl Localizer {
         let mut workers = self.seed_workers(cfg)?;
         if workers.is_empty() {
             if let Some((q, cam_f)) = fine_query {
-                let t = Instant::now();
-                out.fq_f = self.extractor.extract(&q.resized(cam_f.width, cam_f.height).view()?)?;
-                out.times.extract_ms += ms(t);
+                out.fq_f = self.query_features(q, cam_f, &mut out.times)?;
             }
             return self.coarse_round_sequential(map, cam_c, seeds, first, cfg, out);
         }
@@ -504,9 +507,7 @@ impl Localizer {
             let r = (|| {
                 // The fine query features while the workers start on the seeds.
                 if let Some((q, cam_f)) = fine_query {
-                    let t = Instant::now();
-                    out.fq_f = self.extractor.extract(&q.resized(cam_f.width, cam_f.height).view()?)?;
-                    out.times.extract_ms += ms(t);
+                    out.fq_f = self.query_features(q, cam_f, &mut out.times)?;
                 }
                 if !out.has_query_features() {
                     return Ok(());
