@@ -238,7 +238,8 @@ pub fn c_api(data: &[u8]) {
                 let stride_extra = (b.u8() % 8) as usize;
                 let what = b.u8() % 3;
                 let (w, h) = (cam.width as usize, cam.height as usize);
-                if w.saturating_mul(h) > 1 << 16 {
+                // A zero side must not let the other be huge: the buffers below are stride × h.
+                if w.max(1).saturating_mul(h.max(1)) > 1 << 16 {
                     return;
                 }
                 let stride = 3 * w + stride_extra;
