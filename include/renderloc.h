@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 0
-#define RL_VERSION_STRING "0.3.0"
+#define RL_VERSION_PATCH 1
+#define RL_VERSION_STRING "0.3.1"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -214,6 +214,8 @@ typedef struct rl_localizer_config {
   double fallback_expand;
   // Coarse scoring stops at the first seed with at least this many inliers (0 scores all).
   uint32_t seed_stop_inliers;
+  // Gaussian blur σ (pixels) of a query that was brightened, before feature extraction (0 disables).
+  double denoise_dark_sigma_px;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -281,6 +281,8 @@ fn config_inputs() {
         ("absurd fallback seeds", |c| c.fallback_seeds = 1 << 30, "seed counts"),
         ("fallback shrinking", |c| c.fallback_expand = 0.5, "fallback_expand"),
         ("seed stop below min_inliers", |c| c.seed_stop_inliers = 5, "seed_stop_inliers"),
+        ("negative denoise sigma", |c| c.denoise_dark_sigma_px = -1.0, "denoise_dark_sigma_px"),
+        ("NaN denoise sigma", |c| c.denoise_dark_sigma_px = f64::NAN, "denoise_dark_sigma_px"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

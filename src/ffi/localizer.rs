@@ -100,6 +100,9 @@ pub struct rl_localizer_config {
     // Added in 0.3.0.
     /// Coarse scoring stops at the first seed with at least this many inliers (0 scores all).
     pub seed_stop_inliers: u32,
+    // Added in 0.3.1.
+    /// Gaussian blur σ (pixels) of a query that was brightened, before feature extraction (0 disables).
+    pub denoise_dark_sigma_px: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -197,6 +200,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         fallback_seeds: c.fallback_seeds as u32,
         fallback_expand: c.fallback_expand,
         seed_stop_inliers: c.seed_stop_inliers as u32,
+        denoise_dark_sigma_px: c.denoise_dark_sigma_px,
     }
 }
 
@@ -287,6 +291,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.fallback_seeds = c.fallback_seeds as usize;
     cfg.fallback_expand = c.fallback_expand;
     cfg.seed_stop_inliers = c.seed_stop_inliers as usize;
+    cfg.denoise_dark_sigma_px = c.denoise_dark_sigma_px;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -465,6 +470,7 @@ mod tests {
         c.fallback_seeds = 5;
         c.fallback_expand = 2.0;
         c.seed_stop_inliers = 45;
+        c.denoise_dark_sigma_px = 2.5;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -473,7 +479,7 @@ mod tests {
         assert_eq!((g.guided_radius_frac, g.guided_min_cosine, g.brighten_below_mean, g.brighten_to_mean), (0.03, 0.6, 0.2, 0.45));
         assert_eq!((g.two_view_threshold_px, g.ransac_confidence, g.max_depth_jump_ratio, g.min_view_cos), (3.0, 0.99, 0.05, 0.2));
         assert_eq!((g.stop_translation_m, g.stop_rotation_deg, g.max_yaw_jump_deg, g.seeds.height_range_m), (0.02, 0.1, 45.0, 1.0));
-        assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers), (5, 2.0, 45));
+        assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers, g.denoise_dark_sigma_px), (5, 2.0, 45, 2.5));
     }
 
     #[test]

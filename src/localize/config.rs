@@ -110,6 +110,10 @@ pub struct LocalizerConfig {
     pub brighten_below_mean: f64,
     /// The mean level a dark query is brightened to.
     pub brighten_to_mean: f64,
+    /// Gaussian blur (σ, query pixels) of a query that was brightened, before its features are
+    /// extracted: the gamma amplifies a dark photo's sensor noise, on which XFeat finds keypoints
+    /// that match nothing. 0 disables; at most 10.
+    pub denoise_dark_sigma_px: f64,
     /// Keypoints per image.
     pub max_keypoints: usize,
     /// Keypoints per image given to the learned matcher (the strongest): its cost grows with
@@ -186,6 +190,9 @@ impl LocalizerConfig {
             seed_stop_inliers: 60,
             brighten_below_mean: 0.25,
             brighten_to_mean: 0.5,
+            // Phone views of facades a few metres away, where the map's texture is blurrier
+            // than the photo, gain from more smoothing than UAV views (full town: see README).
+            denoise_dark_sigma_px: 1.3,
             max_keypoints: 1024,
             learned_max_keypoints: 512,
             two_view_threshold_px: 2.0,
@@ -211,6 +218,7 @@ impl LocalizerConfig {
         c.seeds.yaw_range_deg = 30.0;
         c.seeds.count = 15;
         c.max_yaw_jump_deg = c.seeds.yaw_range_deg + 30.0;
+        c.denoise_dark_sigma_px = 1.0;
         c
     }
 
@@ -272,6 +280,9 @@ impl LocalizerConfig {
                 "brighten_below_mean must be in [0, 1) and brighten_to_mean in (0, 1), got {} and {}",
                 self.brighten_below_mean, self.brighten_to_mean
             )));
+        }
+        if !(0.0..=10.0).contains(&self.denoise_dark_sigma_px) {
+            return Err(Error::invalid(format!("denoise_dark_sigma_px must be in [0, 10], got {}", self.denoise_dark_sigma_px)));
         }
         if !(8..=MAX_KEYPOINTS_CAP).contains(&self.learned_max_keypoints) {
             return Err(Error::invalid(format!(
@@ -383,6 +394,7 @@ impl LocalizerConfig {
             "learned_max_keypoints" => self.learned_max_keypoints = u()?,
             "brighten_below_mean" => self.brighten_below_mean = f()?,
             "brighten_to_mean" => self.brighten_to_mean = f()?,
+            "denoise_dark_sigma_px" => self.denoise_dark_sigma_px = f()?,
             "two_view_threshold_px" => self.two_view_threshold_px = f()?,
             "pnp_threshold_px" => self.pnp_threshold_px = f()?,
             "ransac_max_iterations" => self.ransac_max_iterations = u()?,

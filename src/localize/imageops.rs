@@ -63,6 +63,53 @@ impl Rgb8 {
         Some(gamma)
     }
 
+    /// Separable Gaussian blur of standard deviation `sigma_px` (kernel ±3σ, edges clamped);
+    /// nothing for σ ≤ 0 or non-finite, or when `data` is not `3 · width · height` bytes.
+    pub fn blur(&mut self, sigma_px: f64) {
+        if !(sigma_px > 0.0 && sigma_px.is_finite()) || self.width == 0 || self.data.len() != 3 * self.width as usize * self.height as usize {
+            return;
+        }
+        let r = (3.0 * sigma_px).ceil().min(64.0) as isize;
+        let mut k: Vec<f32> = (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * sigma_px * sigma_px)).exp() as f32).collect();
+        let sum: f32 = k.iter().sum();
+        k.iter_mut().for_each(|v| *v /= sum);
+        let (w, h) = (self.width as usize, self.height as usize);
+        let (r, row) = (r as usize, 3 * w);
+        // Horizontal: each row padded by clamped edge pixels, then a contiguous sum of shifted
+        // copies (taps 3 apart), which vectorises.
+        let mut tmp = vec![0f32; row * h];
+        let mut pad = vec![0f32; row + 6 * r];
+        for y in 0..h {
+            let src = &self.data[y * row..(y + 1) * row];
+            for (x, px) in pad.chunks_exact_mut(3).enumerate() {
+                let sx = x.saturating_sub(r).min(w - 1);
+                for c in 0..3 {
+                    px[c] = src[3 * sx + c] as f32;
+                }
+            }
+            let out = &mut tmp[y * row..(y + 1) * row];
+            for (j, &kv) in k.iter().enumerate() {
+                for (o, &v) in out.iter_mut().zip(&pad[3 * j..3 * j + row]) {
+                    *o += kv * v;
+                }
+            }
+        }
+        // Vertical: each output row a weighted sum of whole rows (edges clamped).
+        let mut acc = vec![0f32; row];
+        for y in 0..h {
+            acc.iter_mut().for_each(|v| *v = 0.0);
+            for (j, &kv) in k.iter().enumerate() {
+                let sy = (y + j).saturating_sub(r).min(h - 1);
+                for (a, &v) in acc.iter_mut().zip(&tmp[sy * row..(sy + 1) * row]) {
+                    *a += kv * v;
+                }
+            }
+            for (d, &a) in self.data[y * row..(y + 1) * row].iter_mut().zip(&acc) {
+                *d = (a + 0.5).clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+
     /// Rescaled to `width × height`: box filter when shrinking, bilinear when enlarging
     /// (pixel centres aligned in the COLMAP convention).
     pub fn resized(&self, width: u32, height: u32) -> Rgb8 {
@@ -142,6 +189,29 @@ mod tests {
         assert_eq!(bright.data, vec![120; 300]);
         let mut black = Rgb8 { width: 10, height: 10, data: vec![0; 300] };
         assert_eq!(black.brighten_dark(0.25, 0.4), None);
+    }
+
+    #[test]
+    fn blur_keeps_constants_spreads_an_impulse_and_ignores_bad_sigma() {
+        let mut flat = Rgb8 { width: 7, height: 5, data: vec![90; 105] };
+        flat.blur(1.3);
+        assert!(flat.data.iter().all(|&v| v == 90));
+        // A bright pixel in the middle: spread symmetrically, its total kept (to rounding).
+        let mut img = Rgb8 { width: 15, height: 15, data: vec![0; 15 * 15 * 3] };
+        let at = |x: usize, y: usize| (y * 15 + x) * 3;
+        img.data[at(7, 7)] = 255;
+        img.blur(1.0);
+        let d = &img.data;
+        assert!(d[at(7, 7)] < 255 && d[at(7, 7)] > d[at(8, 7)] && d[at(8, 7)] > d[at(9, 7)], "{} {} {}", d[at(7, 7)], d[at(8, 7)], d[at(9, 7)]);
+        assert_eq!((d[at(6, 7)], d[at(7, 6)], d[at(7, 8)]), (d[at(8, 7)], d[at(8, 7)], d[at(8, 7)]));
+        assert_eq!(d[at(7, 7) + 1], 0, "channels stay apart");
+        let total: u32 = (0..225).map(|i| d[3 * i] as u32).sum();
+        assert!((total as i32 - 255).abs() <= 12, "{total}");
+        for s in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let mut im = Rgb8 { width: 3, height: 3, data: (0..27).collect() };
+            im.blur(s);
+            assert_eq!(im.data, (0..27).collect::<Vec<u8>>(), "{s}");
+        }
     }
 
     #[test]

@@ -572,6 +572,9 @@ impl Localizer {
 
         let mut query = Rgb8::from_view(image)?;
         let query_gamma = if cfg.brighten_below_mean > 0.0 { query.brighten_dark(cfg.brighten_below_mean, cfg.brighten_to_mean) } else { None };
+        if query_gamma.is_some() && cfg.denoise_dark_sigma_px > 0.0 {
+            query.blur(cfg.denoise_dark_sigma_px);
+        }
         let cam_c = camera.scaled(cfg.coarse_scale)?;
         let cam_f = camera.scaled(cfg.fine_scale)?;
         let seeds = seed_poses(&prior, &cfg.seeds);

@@ -137,6 +137,7 @@ def test_localizer_localizes_a_cv2_bgr_image_of_the_fountain():
     # The fields added in 0.2.0 and 0.3.0 carry the profile's defaults.
     assert (cfg.refine_matcher, cfg.learned_max_keypoints, cfg.guided_radius_frac) == (0, 512, 0.02)
     assert cfg.seed_stop_inliers == 60
+    assert cfg.denoise_dark_sigma_px == 1.3  # 0.3.1
     loc = rl.Localizer(m, cfg)
     bgr = cv2.imread(str(fountain / "queries" / "q0000.jpg"))
     assert bgr is not None and bgr.shape == (480, 640, 3)

@@ -71,7 +71,8 @@ class _LocalizerConfig(C.Structure):
                 ("ransac_max_iterations", C.c_uint32), ("ransac_confidence", C.c_double), ("max_depth_jump_ratio", C.c_double),
                 ("min_view_cos", C.c_double), ("stop_translation_m", C.c_double), ("stop_rotation_deg", C.c_double),
                 ("max_yaw_jump_deg", C.c_double), ("seed_height_range_m", C.c_double), ("fallback_seeds", C.c_uint32),
-                ("fallback_expand", C.c_double), ("seed_stop_inliers", C.c_uint32)]
+                ("fallback_expand", C.c_double), ("seed_stop_inliers", C.c_uint32),
+                ("denoise_dark_sigma_px", C.c_double)]
 
 
 class _Result(C.Structure):
