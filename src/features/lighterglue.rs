@@ -169,7 +169,9 @@ impl LighterGlue {
     pub fn profile_pair(&mut self, f0: &Features, f1: &Features, reps: usize) -> Result<Vec<(String, String, f64)>> {
         check_pair(f0, f1)?;
         let inputs = self.inputs_of(f0, f1)?;
-        runtime::profile("lighterglue profile", &self.plan, &self.exec, inputs, reps)
+        // The plan `log_assignment` would run: the one shaped for this pair when there is one.
+        let plan = self.shaped.iter().find(|(k, _)| *k == (f0.len(), f1.len())).map_or(&self.plan, |(_, p)| p);
+        runtime::profile("lighterglue profile", plan, &self.exec, inputs, reps)
     }
 
     /// The raw log-assignment (M+1)×(N+1), row-major, for parity checks and benchmarks.
