@@ -7,12 +7,11 @@
 mod common;
 
 use renderloc::eval::dataset::load_rgb8;
-use renderloc::eval::Dataset;
 use renderloc::features::{Extractor, Features, ImageView, Matcher, MutualNearest, PixelFormat, XFeat, XFeatOptions};
 use renderloc::localize::imageops::Rgb8;
 use renderloc::localize::LocalizerConfig;
-use renderloc::render::{Map, MapOptions, RenderRequest};
-use renderloc::synth::dataset::{generate_dataset, SynthOptions};
+use renderloc::render::RenderRequest;
+use renderloc::synth::dataset::SynthOptions;
 use renderloc::synth::town::TownSize;
 
 fn features(x: &mut XFeat, img: &Rgb8) -> Features {
@@ -34,14 +33,10 @@ fn matches(q: &Features, r: &Features) -> (usize, usize) {
 
 #[test]
 fn smoothing_brightened_night_queries_gives_more_correct_matches() {
-    let out = common::scratch("dark_town");
     // Queries 4, 5, 10 and 11 are night photos (the generator cycles through six kinds).
     let opts = SynthOptions { seed: 7, size: TownSize::Small, queries: Some(12), ..SynthOptions::default() };
-    generate_dataset(&out, &opts).expect("synth");
-    let ds = Dataset::load(&out.join("queries"), &out.join("queries_intrinsics.txt"), &out.join("priors.txt"), Some(&out.join("gt_poses.txt"))).unwrap();
-    let map = Map::load(&out.join("map/town.obj"), &MapOptions::default()).unwrap();
-    let model = std::env::var_os("RENDERLOC_MODELS").map(std::path::PathBuf::from).unwrap_or_else(|| common::root().join("build/models"));
-    let mut x = XFeat::new(&model.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: 1024, threads: 2, ..Default::default() }).unwrap();
+    let (ds, map) = common::synth_town("dark_town", &opts);
+    let mut x = XFeat::new(&common::converted_models().join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: 1024, threads: 2, ..Default::default() }).unwrap();
     let (mut plain, mut smoothed) = ((0, 0), (0, 0));
     let mut dark = 0;
     for q in ds.queries.iter().filter(|q| q.name.contains("night")) {

@@ -11,22 +11,12 @@ use renderloc::localize::{Localizer, LocalizerConfig};
 use renderloc::render::{Map, MapOptions};
 use renderloc::synth::dataset::{generate_dataset, SynthOptions};
 use renderloc::synth::town::TownSize;
-use std::path::PathBuf;
-
-fn models() -> PathBuf {
-    let d = std::env::var_os("RENDERLOC_MODELS").map(PathBuf::from).unwrap_or_else(|| common::root().join("build/models"));
-    assert!(d.join("xfeat_backbone.onnx").is_file(), "models not found in {} (run `make models`)", d.display());
-    d
-}
 
 #[test]
 fn tiny_town_queries_localize_within_1m_10deg() {
-    let out = common::scratch("e2e_town");
     let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
-    generate_dataset(&out, &opts).expect("synth");
-    let ds = Dataset::load(&out.join("queries"), &out.join("queries_intrinsics.txt"), &out.join("priors.txt"), Some(&out.join("gt_poses.txt"))).unwrap();
-    let map = Map::load(&out.join("map/town.obj"), &MapOptions::default()).unwrap();
-    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &models()).unwrap();
+    let (ds, map) = common::synth_town("e2e_town", &opts);
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &common::converted_models()).unwrap();
     let mut results = Vec::new();
     let mut stopped = 0;
     for q in &ds.queries {
@@ -79,7 +69,7 @@ fn textureless_query_is_not_localized_and_bad_inputs_are_errors() {
     generate_dataset(&out, &opts).expect("synth");
     let ds = Dataset::load(&out.join("queries"), &out.join("queries_intrinsics.txt"), &out.join("priors.txt"), None).unwrap();
     let map = Map::load(&out.join("map/town.obj"), &MapOptions::default()).unwrap();
-    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &models()).unwrap();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &common::converted_models()).unwrap();
     let q = &ds.queries[0];
     let (w, h) = (q.camera.width, q.camera.height);
     let grey = vec![128u8; (w * h * 3) as usize];

@@ -165,13 +165,16 @@ impl LighterGlue {
         Ok(tv.into_iter().flatten().collect())
     }
 
+    /// The plan for `m × n` keypoints: the one shaped for that size when there is one.
+    fn plan_for(&self, m: usize, n: usize) -> &Plan {
+        self.shaped.iter().find(|(k, _)| *k == (m, n)).map_or(&self.plan, |(_, p)| p)
+    }
+
     /// Per-node network time on one pair, ms per run, slowest first (tuning aid).
     pub fn profile_pair(&mut self, f0: &Features, f1: &Features, reps: usize) -> Result<Vec<(String, String, f64)>> {
         check_pair(f0, f1)?;
         let inputs = self.inputs_of(f0, f1)?;
-        // The plan `log_assignment` would run: the one shaped for this pair when there is one.
-        let plan = self.shaped.iter().find(|(k, _)| *k == (f0.len(), f1.len())).map_or(&self.plan, |(_, p)| p);
-        runtime::profile("lighterglue profile", plan, &self.exec, inputs, reps)
+        runtime::profile("lighterglue profile", self.plan_for(f0.len(), f1.len()), &self.exec, inputs, reps)
     }
 
     /// The raw log-assignment (M+1)×(N+1), row-major, for parity checks and benchmarks.
@@ -199,8 +202,7 @@ impl LighterGlue {
         let inputs = self.inputs_of(f0, f1)?;
         let t = Instant::now();
         let what = self.path.display().to_string();
-        let plan = self.shaped.iter().find(|(k, _)| *k == (m, n)).map_or(&self.plan, |(_, p)| p);
-        let out = runtime::run(&what, plan, &self.exec, inputs)?;
+        let out = runtime::run(&what, self.plan_for(m, n), &self.exec, inputs)?;
         self.stats.network_ms = t.elapsed().as_secs_f64() * 1e3;
         let v = out.get(self.output).ok_or_else(|| Error::Model(format!("{what}: missing output scores")))?;
         let (shape, data) = runtime::floats("scores", v)?;

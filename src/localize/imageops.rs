@@ -69,12 +69,12 @@ impl Rgb8 {
         if !(sigma_px > 0.0 && sigma_px.is_finite()) || self.width == 0 || self.data.len() != 3 * self.width as usize * self.height as usize {
             return;
         }
-        let r = (3.0 * sigma_px).ceil().min(64.0) as isize;
-        let mut k: Vec<f32> = (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * sigma_px * sigma_px)).exp() as f32).collect();
+        let r = (3.0 * sigma_px).ceil().min(64.0) as usize;
+        let mut k: Vec<f32> = (0..=2 * r).map(|i| (-((i as f64 - r as f64).powi(2)) / (2.0 * sigma_px * sigma_px)).exp() as f32).collect();
         let sum: f32 = k.iter().sum();
         k.iter_mut().for_each(|v| *v /= sum);
         let (w, h) = (self.width as usize, self.height as usize);
-        let (r, row) = (r as usize, 3 * w);
+        let row = 3 * w;
         // Horizontal: each row padded by clamped edge pixels, then a contiguous sum of shifted
         // copies (taps 3 apart), which vectorises.
         let mut tmp = vec![0f32; row * h];

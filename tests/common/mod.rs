@@ -46,3 +46,20 @@ pub fn scratch(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("mkdir scratch");
     d
 }
+
+/// The models `make models` converts (`$RENDERLOC_MODELS`, else `build/models`), checked present.
+pub fn converted_models() -> PathBuf {
+    let d = std::env::var_os("RENDERLOC_MODELS").map(PathBuf::from).unwrap_or_else(|| root().join("build/models"));
+    assert!(d.join("xfeat_backbone.onnx").is_file(), "models not found in {} (run `make models`)", d.display());
+    d
+}
+
+/// A synthetic town generated into a scratch directory `name`, with its query lists and its map loaded.
+pub fn synth_town(name: &str, opts: &renderloc::synth::dataset::SynthOptions) -> (renderloc::eval::Dataset, renderloc::render::Map) {
+    let out = scratch(name);
+    renderloc::synth::dataset::generate_dataset(&out, opts).expect("synth");
+    let ds = renderloc::eval::Dataset::load(&out.join("queries"), &out.join("queries_intrinsics.txt"), &out.join("priors.txt"), Some(&out.join("gt_poses.txt")))
+        .expect("dataset lists");
+    let map = renderloc::render::Map::load(&out.join("map/town.obj"), &renderloc::render::MapOptions::default()).expect("map");
+    (ds, map)
+}
