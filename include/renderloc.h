@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 1
-#define RL_VERSION_STRING "0.3.1"
+#define RL_VERSION_PATCH 2
+#define RL_VERSION_STRING "0.3.2"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -216,6 +216,17 @@ typedef struct rl_localizer_config {
   uint32_t seed_stop_inliers;
   // Gaussian blur σ (pixels) of a query that was brightened, before feature extraction (0 disables).
   double denoise_dark_sigma_px;
+  // Phone: radius (metres) over which the ground near the prior is looked for (0: the surface
+  // right under the prior, as the paper does).
+  double ground_radius_m;
+  // Phone: a surface under the prior this far above that ground is an object (tree, car, roof
+  // edge); the phone is placed above the ground and the surface height is tried by more seeds.
+  double object_min_height_m;
+  // Iterations beyond `iterations`, up to this many in all, while the pose still moves by more
+  // than `unconverged_translation_m` or `unconverged_rotation_deg`.
+  uint32_t max_iterations;
+  double unconverged_translation_m;
+  double unconverged_rotation_deg;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -283,6 +283,12 @@ fn config_inputs() {
         ("seed stop below min_inliers", |c| c.seed_stop_inliers = 5, "seed_stop_inliers"),
         ("negative denoise sigma", |c| c.denoise_dark_sigma_px = -1.0, "denoise_dark_sigma_px"),
         ("NaN denoise sigma", |c| c.denoise_dark_sigma_px = f64::NAN, "denoise_dark_sigma_px"),
+        ("NaN ground radius", |c| c.ground_radius_m = f64::NAN, "ground_radius_m"),
+        ("huge ground radius", |c| c.ground_radius_m = 1e6, "ground_radius_m"),
+        ("zero object height", |c| c.object_min_height_m = 0.0, "object_min_height_m"),
+        ("absurd max iterations", |c| c.max_iterations = 1 << 20, "max_iterations"),
+        ("negative unconverged step", |c| c.unconverged_translation_m = -1.0, "unconverged_translation_m"),
+        ("NaN unconverged angle", |c| c.unconverged_rotation_deg = f64::NAN, "unconverged_rotation_deg"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

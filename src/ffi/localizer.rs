@@ -103,6 +103,18 @@ pub struct rl_localizer_config {
     // Added in 0.3.1.
     /// Gaussian blur σ (pixels) of a query that was brightened, before feature extraction (0 disables).
     pub denoise_dark_sigma_px: f64,
+    // Added in 0.3.2.
+    /// Phone: radius (metres) over which the ground near the prior is looked for (0: the surface
+    /// right under the prior, as the paper does).
+    pub ground_radius_m: f64,
+    /// Phone: a surface under the prior this far above that ground is an object (tree, car, roof
+    /// edge); the phone is placed above the ground and the surface height is tried by more seeds.
+    pub object_min_height_m: f64,
+    /// Iterations beyond `iterations`, up to this many in all, while the pose still moves by more
+    /// than `unconverged_translation_m` or `unconverged_rotation_deg`.
+    pub max_iterations: u32,
+    pub unconverged_translation_m: f64,
+    pub unconverged_rotation_deg: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -201,6 +213,11 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         fallback_expand: c.fallback_expand,
         seed_stop_inliers: c.seed_stop_inliers as u32,
         denoise_dark_sigma_px: c.denoise_dark_sigma_px,
+        ground_radius_m: c.ground_radius_m,
+        object_min_height_m: c.object_min_height_m,
+        max_iterations: c.max_iterations as u32,
+        unconverged_translation_m: c.unconverged_translation_m,
+        unconverged_rotation_deg: c.unconverged_rotation_deg,
     }
 }
 
@@ -292,6 +309,11 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.fallback_expand = c.fallback_expand;
     cfg.seed_stop_inliers = c.seed_stop_inliers as usize;
     cfg.denoise_dark_sigma_px = c.denoise_dark_sigma_px;
+    cfg.ground_radius_m = c.ground_radius_m;
+    cfg.object_min_height_m = c.object_min_height_m;
+    cfg.max_iterations = c.max_iterations as usize;
+    cfg.unconverged_translation_m = c.unconverged_translation_m;
+    cfg.unconverged_rotation_deg = c.unconverged_rotation_deg;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -471,6 +493,11 @@ mod tests {
         c.fallback_expand = 2.0;
         c.seed_stop_inliers = 45;
         c.denoise_dark_sigma_px = 2.5;
+        c.ground_radius_m = 3.0;
+        c.object_min_height_m = 2.0;
+        c.max_iterations = 8;
+        c.unconverged_translation_m = 0.2;
+        c.unconverged_rotation_deg = 1.5;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -480,6 +507,8 @@ mod tests {
         assert_eq!((g.two_view_threshold_px, g.ransac_confidence, g.max_depth_jump_ratio, g.min_view_cos), (3.0, 0.99, 0.05, 0.2));
         assert_eq!((g.stop_translation_m, g.stop_rotation_deg, g.max_yaw_jump_deg, g.seeds.height_range_m), (0.02, 0.1, 45.0, 1.0));
         assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers, g.denoise_dark_sigma_px), (5, 2.0, 45, 2.5));
+        assert_eq!((g.ground_radius_m, g.object_min_height_m, g.max_iterations), (3.0, 2.0, 8));
+        assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg), (0.2, 1.5));
     }
 
     #[test]

@@ -78,6 +78,13 @@ pub struct LocalizerConfig {
     pub seeds: SeedConfig,
     /// Render → match → PnP iterations after seed selection.
     pub iterations: usize,
+    /// More iterations, up to this many in all, while the last pose update is still larger
+    /// than `unconverged_translation_m` or `unconverged_rotation_deg` and smaller than the one
+    /// before it in both (a start metres off converging over more renders, not an estimate
+    /// jittering about a poor fit); a value below `iterations` adds none.
+    pub max_iterations: usize,
+    pub unconverged_translation_m: f64,
+    pub unconverged_rotation_deg: f64,
     /// Render scale for scoring seeds (relative to the query size).
     pub coarse_scale: f64,
     /// Render scale for the refinement iterations.
@@ -114,6 +121,14 @@ pub struct LocalizerConfig {
     /// extracted: the gamma amplifies a dark photo's sensor noise, on which XFeat finds keypoints
     /// that match nothing. 0 disables; at most 10.
     pub denoise_dark_sigma_px: f64,
+    /// With `HeightMode::AboveSurface`: the radius (metres) over which surface heights are
+    /// sampled to find the ground near the prior (see `localize::ground`); 0 takes the surface
+    /// right under the prior, as the paper does.
+    pub ground_radius_m: f64,
+    /// A surface under the prior more than this above the ground near it (metres) is an object
+    /// — a tree, a car, a roof edge — and the phone is placed above the ground instead; the
+    /// surface height is then also tried, by `fallback_seeds` more seeds.
+    pub object_min_height_m: f64,
     /// Keypoints per image.
     pub max_keypoints: usize,
     /// Keypoints per image given to the learned matcher (the strongest): its cost grows with
@@ -176,6 +191,9 @@ impl LocalizerConfig {
             max_yaw_jump_deg: seeds.yaw_range_deg + 30.0,
             seeds,
             iterations: 3,
+            max_iterations: 6,
+            unconverged_translation_m: 0.1,
+            unconverged_rotation_deg: 0.5,
             coarse_scale: 0.5,
             fine_scale: 1.0,
             coarse_matcher: MatcherKind::Mnn,
@@ -193,6 +211,9 @@ impl LocalizerConfig {
             // Phone views of facades a few metres away, where the map's texture is blurrier
             // than the photo, gain from more smoothing than UAV views (full town: see README).
             denoise_dark_sigma_px: 1.3,
+            // The seeds' radius: the ground is looked for where the seeds may stand.
+            ground_radius_m: 5.0,
+            object_min_height_m: 1.0,
             max_keypoints: 1024,
             learned_max_keypoints: 512,
             two_view_threshold_px: 2.0,
@@ -219,6 +240,9 @@ impl LocalizerConfig {
         c.seeds.count = 15;
         c.max_yaw_jump_deg = c.seeds.yaw_range_deg + 30.0;
         c.denoise_dark_sigma_px = 1.0;
+        // From 20–60 m up, a pose update of 0.1–0.3 m is the jitter of a converged estimate
+        // (a fraction of a pixel), not a start still converging.
+        c.max_iterations = c.iterations;
         c
     }
 
@@ -281,6 +305,16 @@ impl LocalizerConfig {
                 self.brighten_below_mean, self.brighten_to_mean
             )));
         }
+        if self.max_iterations > 100 {
+            return Err(Error::invalid(format!("max_iterations must be ≤ 100, got {}", self.max_iterations)));
+        }
+        nonneg("unconverged_translation_m", self.unconverged_translation_m)?;
+        nonneg("unconverged_rotation_deg", self.unconverged_rotation_deg)?;
+        nonneg("ground_radius_m", self.ground_radius_m)?;
+        if self.ground_radius_m > 100.0 {
+            return Err(Error::invalid(format!("ground_radius_m must be ≤ 100, got {}", self.ground_radius_m)));
+        }
+        pos("object_min_height_m", self.object_min_height_m)?;
         if !(0.0..=10.0).contains(&self.denoise_dark_sigma_px) {
             return Err(Error::invalid(format!("denoise_dark_sigma_px must be in [0, 10], got {}", self.denoise_dark_sigma_px)));
         }
@@ -395,6 +429,11 @@ impl LocalizerConfig {
             "brighten_below_mean" => self.brighten_below_mean = f()?,
             "brighten_to_mean" => self.brighten_to_mean = f()?,
             "denoise_dark_sigma_px" => self.denoise_dark_sigma_px = f()?,
+            "ground_radius_m" => self.ground_radius_m = f()?,
+            "max_iterations" => self.max_iterations = u()?,
+            "unconverged_translation_m" => self.unconverged_translation_m = f()?,
+            "unconverged_rotation_deg" => self.unconverged_rotation_deg = f()?,
+            "object_min_height_m" => self.object_min_height_m = f()?,
             "two_view_threshold_px" => self.two_view_threshold_px = f()?,
             "pnp_threshold_px" => self.pnp_threshold_px = f()?,
             "ransac_max_iterations" => self.ransac_max_iterations = u()?,

@@ -2,6 +2,7 @@
 //! LO-RANSAC, iterated; with a confidence and an explicit "not localized" outcome.
 
 pub mod config;
+pub mod ground;
 pub mod imageops;
 pub mod lift;
 pub mod pipeline;

@@ -8,7 +8,8 @@
 //!    update is small).
 //! 4. A pose only when the evidence suffices; otherwise "not localized" with the reason.
 
-use super::config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedScoring};
+use super::config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedConfig, SeedScoring};
+use super::ground::ground_near;
 use super::imageops::Rgb8;
 use super::lift::{lift_point, LiftStats};
 use super::result::{confidence, IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};
@@ -147,6 +148,13 @@ impl Localizer {
 
     /// The prior after the profile's height rule, or `PriorOutsideMap`.
     pub fn prepare_prior(&self, map: &Map, prior: &Pose) -> Result<Pose> {
+        Ok(self.placed_prior(map, prior)?.0)
+    }
+
+    /// The prior after the height rule and, when the surface under it is an object (the phone
+    /// was placed on the ground beside it), the prior at that surface's height, which more
+    /// seeds try (a pedestrian may stand on a bridge or a terrace after all).
+    fn placed_prior(&self, map: &Map, prior: &Pose) -> Result<(Pose, Option<Pose>)> {
         if !prior.is_finite() {
             return Err(Error::invalid("prior pose has non-finite values"));
         }
@@ -166,11 +174,19 @@ impl Localizer {
             )));
         }
         match self.config.height {
-            HeightMode::KeepPrior => Ok(*prior),
-            HeightMode::AboveSurface { height_m } => match map.surface_height(c.x, c.y)? {
-                Some(z) => Ok(Pose::from_center(&prior.q, &Vector3::new(c.x, c.y, z + height_m))),
-                None => Err(Error::PriorOutsideMap(format!("no map surface under the prior at ({:.2}, {:.2})", c.x, c.y))),
-            },
+            HeightMode::KeepPrior => Ok((*prior, None)),
+            HeightMode::AboveSurface { height_m } => {
+                let cfg = &self.config;
+                let Some(g) = ground_near(map, c.x, c.y, cfg.ground_radius_m, cfg.object_min_height_m)? else {
+                    return Err(Error::PriorOutsideMap(format!("no map surface under the prior at ({:.2}, {:.2})", c.x, c.y)));
+                };
+                let at = |z: f64| Pose::from_center(&prior.q, &Vector3::new(c.x, c.y, z + height_m));
+                if cfg.ground_radius_m > 0.0 && g.on_object(cfg.object_min_height_m) {
+                    Ok((at(g.ground_z), g.surface_z.map(at)))
+                } else {
+                    Ok((at(g.surface_z.unwrap_or(g.ground_z)), None))
+                }
+            }
         }
     }
 
@@ -565,7 +581,7 @@ impl Localizer {
             )));
         }
         let t = Instant::now();
-        let prior = self.prepare_prior(map, prior)?;
+        let (prior, prior_on_object) = self.placed_prior(map, prior)?;
         times.prior_ms = ms(t);
         let cfg = self.config.clone();
         let threads = cfg.threads;
@@ -582,6 +598,16 @@ impl Localizer {
         // The seed renders do not depend on the matching: they run on a second thread ahead.
         let mut coarse = Coarse::default();
         self.coarse_round(map, Some((&query, &cam_f)), &cam_c, &seeds, 0, &cfg, &mut coarse)?;
+        let mut scored = seeds.len();
+        // The prior stood on an object and the seeds on the ground beside it: seeds at the
+        // object's height too, so the evidence decides (unless a seed was already good enough
+        // to stop the scoring).
+        let stopped = cfg.seed_stop_inliers > 0 && coarse.starts.iter().any(|s| s.0 >= cfg.seed_stop_inliers);
+        if let Some(alt) = prior_on_object.filter(|_| !stopped && cfg.fallback_seeds > 0 && coarse.has_query_features()) {
+            let more = seed_poses(&alt, &SeedConfig { count: cfg.fallback_seeds, ..cfg.seeds.clone() });
+            self.coarse_round(map, None, &cam_c, &more, scored, &cfg, &mut coarse)?;
+            scored += more.len();
+        }
         // Nothing matched well: the truth is between the seeds or beyond their range. More
         // seeds, the sequence continued over a wider range (only hard queries pay for them).
         let supported = coarse.starts.iter().any(|s| s.0 >= cfg.min_inliers);
@@ -590,7 +616,7 @@ impl Localizer {
             wide.radius_m *= cfg.fallback_expand;
             wide.yaw_range_deg = (wide.yaw_range_deg * cfg.fallback_expand).min(180.0);
             let more = seed_poses_range(&prior, &wide, seeds.len(), cfg.fallback_seeds);
-            self.coarse_round(map, None, &cam_c, &more, seeds.len(), &cfg, &mut coarse)?;
+            self.coarse_round(map, None, &cam_c, &more, scored, &cfg, &mut coarse)?;
         }
         times.add_stages(&coarse.times);
         let fq_f = coarse.fq_f;
@@ -624,11 +650,12 @@ impl Localizer {
             let mut pose = start;
             let mut best: Option<Track> = None;
             let mut prev_inliers = 0usize;
+            let mut prev_delta: Option<(f64, f64)> = None;
             // The coarse estimate of a weakly supported seed can be metres off; when the first
             // iteration from it finds no support, that iteration runs again from the seed itself.
             let mut restart = (start != seed_pose).then_some(seed_pose);
             let mut it = 0;
-            while it < cfg.iterations.max(1) {
+            while it < cfg.iterations.max(cfg.max_iterations).max(1) {
                 let t_it = Instant::now();
                 let mut st = StageTimes::default();
                 let t = Instant::now();
@@ -735,6 +762,15 @@ impl Localizer {
                     break;
                 }
                 it += 1;
+                // Beyond `iterations` only while the pose still moves far but less than before: a
+                // start metres off converging over more renders, not an estimate jittering
+                // about a poor fit.
+                let moving = delta_m > cfg.unconverged_translation_m || delta_deg > cfg.unconverged_rotation_deg;
+                let contracting = prev_delta.is_none_or(|(m, d)| delta_m < m && delta_deg < d);
+                if it >= cfg.iterations.max(1) && !(moving && contracting) {
+                    break;
+                }
+                prev_delta = Some((delta_m, delta_deg));
             }
             if let Some(b) = best {
                 tracks.push(b);

@@ -72,7 +72,10 @@ class _LocalizerConfig(C.Structure):
                 ("min_view_cos", C.c_double), ("stop_translation_m", C.c_double), ("stop_rotation_deg", C.c_double),
                 ("max_yaw_jump_deg", C.c_double), ("seed_height_range_m", C.c_double), ("fallback_seeds", C.c_uint32),
                 ("fallback_expand", C.c_double), ("seed_stop_inliers", C.c_uint32),
-                ("denoise_dark_sigma_px", C.c_double)]
+                ("denoise_dark_sigma_px", C.c_double),
+                # added in 0.3.2
+                ("ground_radius_m", C.c_double), ("object_min_height_m", C.c_double), ("max_iterations", C.c_uint32),
+                ("unconverged_translation_m", C.c_double), ("unconverged_rotation_deg", C.c_double)]
 
 
 class _Result(C.Structure):
