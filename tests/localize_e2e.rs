@@ -32,6 +32,16 @@ fn tiny_town_queries_localize_within_1m_10deg() {
             seeds.iter().take(n).position(|s| s.inliers >= c.seed_stop_inliers).map_or(n, |k| k + 1)
         };
         let first = round_len(&r.seeds, c.seeds.count);
+        // A phone prior on an object adds a round at the object's height, unless the first round
+        // stopped early.
+        let stopped_early = c.seed_stop_inliers > 0 && r.seeds.iter().take(first).any(|s| s.inliers >= c.seed_stop_inliers);
+        let on_object = matches!(c.height, renderloc::localize::HeightMode::AboveSurface { .. }) && {
+            let pc = q.prior.center();
+            let g = renderloc::localize::ground::ground_near(&map, pc.x, pc.y, c.ground_radius_m, c.object_min_height_m).unwrap().unwrap();
+            c.ground_radius_m > 0.0 && g.on_object(c.object_min_height_m)
+        };
+        let alt = if on_object && !stopped_early { round_len(&r.seeds[first.min(r.seeds.len())..], c.fallback_seeds) } else { 0 };
+        let first = first + alt;
         let supported = r.seeds.iter().take(first).any(|s| s.inliers >= c.min_inliers);
         let want = if supported { first } else { first + round_len(&r.seeds[first.min(r.seeds.len())..], c.fallback_seeds) };
         assert_eq!(r.seeds.len(), want, "{}: seed rounds", q.name);
@@ -90,4 +100,41 @@ fn textureless_query_is_not_localized_and_bad_inputs_are_errors() {
     let mut nan = q.prior;
     nan.t.x = f64::NAN;
     assert!(loc.localize(&map, &view, &q.camera, &nan).is_err());
+}
+
+/// A phone prior over an object (a 3 m block on a sloped street) is placed 1.5 m above the
+/// street beside it; with `ground_radius_m = 0`, above the block's top, as the paper does.
+#[test]
+fn phone_prior_on_an_object_is_placed_on_the_ground() {
+    use renderloc::mesh::Mesh;
+    let mut m = Mesh::default();
+    let z = |x: f64, y: f64| 0.05 * x - 0.03 * y;
+    for (x, y) in [(-30.0, -30.0), (30.0, -30.0), (30.0, 30.0), (-30.0, 30.0)] {
+        m.positions.push([x as f32, y as f32, z(x, y) as f32]);
+    }
+    m.triangles.extend([[0, 1, 2], [0, 2, 3]]);
+    // The block's top, 3 m over the street, 4 m × 2 m (a van): the prior lands on it.
+    for (x, y) in [(-2.0, -1.0), (2.0, -1.0), (2.0, 1.0), (-2.0, 1.0)] {
+        m.positions.push([x as f32, y as f32, (z(x, y) + 3.0) as f32]);
+    }
+    m.triangles.extend([[4, 5, 6], [4, 6, 7]]);
+    let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
+    let q = nalgebra::UnitQuaternion::from_euler_angles(-1.5, 0.0, 0.3);
+    let prior = renderloc::Pose::from_center(&q, &nalgebra::Vector3::new(0.5, 0.2, 40.0));
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &common::converted_models()).unwrap();
+    let placed = loc.prepare_prior(&map, &prior).unwrap();
+    let want = z(0.5, 0.2) + 1.5;
+    assert!((placed.center().z - want).abs() < 0.02, "placed at {} (street + 1.5 m = {want})", placed.center().z);
+    assert!((placed.center().xy() - prior.center().xy()).norm() < 1e-9);
+    assert!(placed.q.angle_to(&prior.q) < 1e-12);
+    // The paper's rule: on the block.
+    loc.set_config(LocalizerConfig { ground_radius_m: 0.0, ..LocalizerConfig::phone() }).unwrap();
+    let top = loc.prepare_prior(&map, &prior).unwrap();
+    assert!((top.center().z - (want + 3.0)).abs() < 1e-3, "{}", top.center().z);
+    // Off the block, both rules agree.
+    let beside = renderloc::Pose::from_center(&q, &nalgebra::Vector3::new(8.0, -6.0, 40.0));
+    let a = loc.prepare_prior(&map, &beside).unwrap();
+    loc.set_config(LocalizerConfig::phone()).unwrap();
+    let b = loc.prepare_prior(&map, &beside).unwrap();
+    assert!((a.center().z - b.center().z).abs() < 1e-6 && (b.center().z - (z(8.0, -6.0) + 1.5)).abs() < 1e-3);
 }
