@@ -137,6 +137,33 @@ mod tests {
     }
 
     #[test]
+    fn a_hole_under_the_prior_takes_the_ground_around_it() {
+        // A flat street at z = 2 with a 2 m square hole around the origin.
+        let mut m = Mesh::default();
+        let xs = [-20.0f32, -1.0, 1.0, 20.0];
+        for &y in &xs {
+            for &x in &xs {
+                m.positions.push([x, y, 2.0]);
+            }
+        }
+        for j in 0..3u32 {
+            for i in 0..3u32 {
+                if (i, j) == (1, 1) {
+                    continue;
+                }
+                let a = j * 4 + i;
+                m.triangles.extend([[a, a + 1, a + 5], [a, a + 5, a + 4]]);
+            }
+        }
+        let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
+        let g = ground_near(&map, 0.0, 0.0, 5.0, 1.0).unwrap().unwrap();
+        assert_eq!(g.surface_z, None);
+        assert!((g.ground_z - 2.0).abs() < 1e-4 && g.on_object(1.0), "{g:?}");
+        // The paper's rule finds nothing there.
+        assert_eq!(ground_near(&map, 0.0, 0.0, 0.0, 1.0).unwrap(), None);
+    }
+
+    #[test]
     fn outside_the_map_and_nan() {
         let map = scene(0.0, 3.0, -2.0, 2.0);
         assert_eq!(ground_near(&map, 100.0, 100.0, 5.0, 1.0).unwrap(), None);
