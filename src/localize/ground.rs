@@ -41,6 +41,11 @@ const MAX_SLOPE: f64 = 0.3;
 /// The ground near world `(x, y)` from surface heights over a disc of `radius_m`; samples higher
 /// than `layer_m` above the low quantile are objects. `None` when no sample hits the map.
 pub fn ground_near(map: &Map, x: f64, y: f64, radius_m: f64, layer_m: f64) -> Result<Option<GroundEstimate>> {
+    if !((0.0..=1000.0).contains(&radius_m) && layer_m >= 0.0 && layer_m.is_finite()) {
+        return Err(crate::error::Error::invalid(format!(
+            "ground search radius must be in [0, 1000] m and the object height ≥ 0, got {radius_m} and {layer_m}"
+        )));
+    }
     let surface_z = map.surface_height(x, y)?;
     let step = radius_m / STEPS_PER_RADIUS as f64;
     let mut pts: Vec<[f64; 3]> = Vec::with_capacity(((2 * STEPS_PER_RADIUS + 1) * (2 * STEPS_PER_RADIUS + 1)) as usize);
@@ -67,7 +72,7 @@ pub fn ground_near(map: &Map, x: f64, y: f64, radius_m: f64, layer_m: f64) -> Re
     let ground = fit_plane_at_origin(&layer).unwrap_or_else(|| {
         let mut lz: Vec<f64> = layer.iter().map(|p| p[2]).collect();
         lz.sort_by(|a, b| a.total_cmp(b));
-        lz[lz.len() / 2]
+        lz.get(lz.len() / 2).copied().unwrap_or(low)
     });
     let ground_z = surface_z.map_or(ground, |s| ground.min(s));
     Ok(Some(GroundEstimate { surface_z, ground_z, samples: pts.len(), ground_samples: layer.len() }))
@@ -168,5 +173,7 @@ mod tests {
         let map = scene(0.0, 3.0, -2.0, 2.0);
         assert_eq!(ground_near(&map, 100.0, 100.0, 5.0, 1.0).unwrap(), None);
         assert!(ground_near(&map, f64::NAN, 0.0, 5.0, 1.0).is_err());
+        assert!(ground_near(&map, 0.0, 0.0, f64::NAN, 1.0).is_err());
+        assert!(ground_near(&map, 0.0, 0.0, 5.0, -1.0).is_err());
     }
 }
