@@ -38,7 +38,7 @@ fn tiny_town_queries_localize_within_1m_10deg() {
         let on_object = matches!(c.height, renderloc::localize::HeightMode::AboveSurface { .. }) && {
             let pc = q.prior.center();
             let g = renderloc::localize::ground::ground_near(&map, pc.x, pc.y, c.ground_radius_m, c.object_min_height_m).unwrap().unwrap();
-            c.ground_radius_m > 0.0 && g.on_object(c.object_min_height_m)
+            g.stand_z(c.object_min_height_m).1.is_some()
         };
         let alt = if on_object && !stopped_early { round_len(&r.seeds[first.min(r.seeds.len())..], c.fallback_seeds) } else { 0 };
         let first = first + alt;

@@ -29,6 +29,17 @@ impl GroundEstimate {
     pub fn on_object(&self, min_m: f64) -> bool {
         self.surface_z.is_none_or(|s| s - self.ground_z > min_m)
     }
+
+    /// Where a phone stands: the ground when the prior is on an object (with the object's
+    /// surface as the height still worth trying, when there is one), else the surface under the
+    /// prior, as the paper does. With a zero search radius the ground is that surface, so this
+    /// is the paper's rule.
+    pub fn stand_z(&self, min_m: f64) -> (f64, Option<f64>) {
+        match self.surface_z {
+            Some(s) if !self.on_object(min_m) => (s, None),
+            alt => (self.ground_z, alt),
+        }
+    }
 }
 
 /// Samples per disc radius (a square grid of spacing radius / 6: about 113 rays in the disc).
@@ -135,10 +146,12 @@ mod tests {
         assert!((g.surface_z.unwrap() - 3.0).abs() < 1e-4, "{g:?}");
         assert!(g.ground_z.abs() < 1e-3, "{g:?}");
         assert!(g.on_object(1.0));
+        assert_eq!(g.stand_z(1.0), (g.ground_z, g.surface_z));
         // Radius 0: the paper's rule, the surface itself.
         let g0 = ground_near(&map, 0.0, 0.0, 0.0, 1.0).unwrap().unwrap();
         assert_eq!(g0.ground_z, g0.surface_z.unwrap());
         assert!(!g0.on_object(1.0));
+        assert_eq!(g0.stand_z(1.0), (g0.surface_z.unwrap(), None));
     }
 
     #[test]

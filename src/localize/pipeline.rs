@@ -181,11 +181,8 @@ impl Localizer {
                     return Err(Error::PriorOutsideMap(format!("no map surface under the prior at ({:.2}, {:.2})", c.x, c.y)));
                 };
                 let at = |z: f64| Pose::from_center(&prior.q, &Vector3::new(c.x, c.y, z + height_m));
-                if cfg.ground_radius_m > 0.0 && g.on_object(cfg.object_min_height_m) {
-                    Ok((at(g.ground_z), g.surface_z.map(at)))
-                } else {
-                    Ok((at(g.surface_z.unwrap_or(g.ground_z)), None))
-                }
+                let (z, alt) = g.stand_z(cfg.object_min_height_m);
+                Ok((at(z), alt.map(at)))
             }
         }
     }
