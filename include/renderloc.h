@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 2
-#define RL_VERSION_STRING "0.3.2"
+#define RL_VERSION_PATCH 3
+#define RL_VERSION_STRING "0.3.3"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -227,6 +227,9 @@ typedef struct rl_localizer_config {
   uint32_t max_iterations;
   double unconverged_translation_m;
   double unconverged_rotation_deg;
+  // When no track from the `fine_seeds` best seeds has support (`min_inliers`,
+  // `min_inlier_ratio`), up to this many next-best seeds are refined too (0 disables).
+  uint32_t fine_fallback_seeds;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

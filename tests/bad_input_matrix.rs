@@ -289,6 +289,7 @@ fn config_inputs() {
         ("absurd max iterations", |c| c.max_iterations = 1 << 20, "max_iterations"),
         ("negative unconverged step", |c| c.unconverged_translation_m = -1.0, "unconverged_translation_m"),
         ("NaN unconverged angle", |c| c.unconverged_rotation_deg = f64::NAN, "unconverged_rotation_deg"),
+        ("absurd fine fallback seeds", |c| c.fine_fallback_seeds = u32::MAX, "fine_fallback_seeds"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

@@ -138,3 +138,76 @@ fn phone_prior_on_an_object_is_placed_on_the_ground() {
     let b = loc.prepare_prior(&map, &beside).unwrap();
     assert!((a.center().z - b.center().z).abs() < 1e-6 && (b.center().z - (z(8.0, -6.0) + 1.5)).abs() < 1e-3);
 }
+
+/// LighterGlue that answers nothing for its first `fail` pairs, then as the real one: the best
+/// seed's refinement then finds no support, as a night photo's did on the full town.
+struct FailingFirst {
+    inner: renderloc::features::LighterGlue,
+    fail: usize,
+    calls: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl renderloc::features::Matcher for FailingFirst {
+    fn match_pair(&mut self, f0: &renderloc::features::Features, f1: &renderloc::features::Features) -> renderloc::Result<Vec<renderloc::features::Match>> {
+        let k = self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        if k < self.fail {
+            return Ok(Vec::new());
+        }
+        self.inner.match_pair(f0, f1)
+    }
+    fn prepare_shape(&mut self, m: usize, n: usize) -> renderloc::Result<()> {
+        self.inner.prepare_shape(m, n)
+    }
+}
+
+/// When the best seed's refinement finds no support, the next-best seeds are refined
+/// (`fine_fallback_seeds`); without them the query is not localized.
+#[test]
+fn next_best_seed_is_refined_when_the_best_finds_no_support() {
+    use renderloc::features::{LighterGlue, LighterGlueOptions, XFeat, XFeatOptions};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Arc;
+    let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
+    let (ds, map) = common::synth_town("e2e_fallback_town", &opts);
+    let models = common::converted_models();
+    // Every seed scored, so that there are next-best seeds to fall back on.
+    let profile = |name: &str| if name.starts_with("uav") { LocalizerConfig::uav() } else { LocalizerConfig::phone() };
+    let run = |q: &renderloc::eval::QueryItem, fail: usize, fallback: usize| {
+        let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+        let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+        let base = profile(&q.name);
+        let calls = Arc::new(AtomicUsize::new(0));
+        let lg = LighterGlue::new(&models.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default()).unwrap();
+        let x = XFeat::new(&models.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: base.max_keypoints, ..XFeatOptions::default() }).unwrap();
+        let cfg = LocalizerConfig { fine_fallback_seeds: fallback, seed_stop_inliers: 0, ..base };
+        let matcher = FailingFirst { inner: lg, fail, calls: calls.clone() };
+        let mut loc = Localizer::new(cfg, Box::new(x), Some(Box::new(matcher))).unwrap();
+        let r = loc.localize(&map, &view, &q.camera, &q.prior).unwrap();
+        (r, calls.load(Ordering::SeqCst))
+    };
+    // A query with at least two well-supported seeds.
+    let q = ds
+        .queries
+        .iter()
+        .find(|q| {
+            let (r, _) = run(q, 0, 0);
+            r.outcome.is_ok() && r.seeds.iter().filter(|s| s.inliers >= profile(&q.name).min_inliers).count() >= 2
+        })
+        .expect("a query with two supported seeds");
+    // A matcher that never answers: the calls the best seed's track makes before it gives up.
+    let (r_none, n_first) = run(q, usize::MAX, 0);
+    assert!(r_none.outcome.is_err() && n_first >= 1, "{:?}, {n_first} calls", r_none.outcome);
+    let first_seed = r_none.iterations.first().map(|i| i.from_seed);
+    // The real matcher fails the best seed only: without fallback seeds, not localized …
+    let (r0, _) = run(q, n_first, 0);
+    assert!(r0.outcome.is_err(), "{}: localized without a fallback seed", q.name);
+    // … with them, the next-best seed localizes the query.
+    let (r2, n2) = run(q, n_first, 2);
+    eprintln!("{n_first} first calls, {n2} with fallback; seeds {:?}; iterations {:?}", r2.seeds.iter().map(|s| s.inliers).collect::<Vec<_>>(), r2.iterations.iter().map(|i| (i.from_seed, i.matches, i.inliers)).collect::<Vec<_>>());
+    let pose = r2.outcome.expect("localized from a fallback seed");
+    let from: Vec<usize> = r2.iterations.iter().map(|i| i.from_seed).collect();
+    let supported = r2.iterations.iter().filter(|i| i.inliers > 0).map(|i| i.from_seed).next_back();
+    assert!(supported.is_some() && supported != first_seed, "iterations from seeds {from:?}, the best seed {first_seed:?}");
+    let gt = ds.gt.iter().find(|(n, _)| n == &q.name).map(|(_, p)| *p).expect("GT pose");
+    assert!(pose.center_dist_to(&gt) < 1.0 && pose.angle_deg_to(&gt) < 10.0, "{}: {:.2} m", q.name, pose.center_dist_to(&gt));
+}

@@ -115,6 +115,10 @@ pub struct rl_localizer_config {
     pub max_iterations: u32,
     pub unconverged_translation_m: f64,
     pub unconverged_rotation_deg: f64,
+    // Added in 0.3.3.
+    /// When no track from the `fine_seeds` best seeds has support (`min_inliers`,
+    /// `min_inlier_ratio`), up to this many next-best seeds are refined too (0 disables).
+    pub fine_fallback_seeds: u32,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -218,6 +222,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         max_iterations: c.max_iterations as u32,
         unconverged_translation_m: c.unconverged_translation_m,
         unconverged_rotation_deg: c.unconverged_rotation_deg,
+        fine_fallback_seeds: c.fine_fallback_seeds as u32,
     }
 }
 
@@ -314,6 +319,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.max_iterations = c.max_iterations as usize;
     cfg.unconverged_translation_m = c.unconverged_translation_m;
     cfg.unconverged_rotation_deg = c.unconverged_rotation_deg;
+    cfg.fine_fallback_seeds = c.fine_fallback_seeds as usize;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -498,6 +504,7 @@ mod tests {
         c.max_iterations = 8;
         c.unconverged_translation_m = 0.2;
         c.unconverged_rotation_deg = 1.5;
+        c.fine_fallback_seeds = 4;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -508,7 +515,7 @@ mod tests {
         assert_eq!((g.stop_translation_m, g.stop_rotation_deg, g.max_yaw_jump_deg, g.seeds.height_range_m), (0.02, 0.1, 45.0, 1.0));
         assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers, g.denoise_dark_sigma_px), (5, 2.0, 45, 2.5));
         assert_eq!((g.ground_radius_m, g.object_min_height_m, g.max_iterations), (3.0, 2.0, 8));
-        assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg), (0.2, 1.5));
+        assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg, g.fine_fallback_seeds), (0.2, 1.5, 4));
     }
 
     #[test]

@@ -102,6 +102,10 @@ pub struct LocalizerConfig {
     pub seed_scoring: SeedScoring,
     /// Seeds carried from coarse scoring to a full-resolution check (best first).
     pub fine_seeds: usize,
+    /// When no track from the `fine_seeds` best seeds reaches `min_inliers` and
+    /// `min_inlier_ratio`, up to this many next-best seeds are refined too, in coarse order,
+    /// until one does; 0 disables.
+    pub fine_fallback_seeds: usize,
     /// When no seed reaches `min_inliers` in coarse scoring, this many more are scored (the
     /// seed sequence continued over a range widened by `fallback_expand`); 0 disables.
     pub fallback_seeds: usize,
@@ -203,6 +207,7 @@ impl LocalizerConfig {
             guided_min_cosine: 0.5,
             seed_scoring: SeedScoring::Pnp,
             fine_seeds: 1,
+            fine_fallback_seeds: 2,
             fallback_seeds: 15,
             fallback_expand: 1.5,
             seed_stop_inliers: 60,
@@ -280,6 +285,12 @@ impl LocalizerConfig {
         }
         if self.fine_seeds == 0 {
             return Err(Error::invalid("fine_seeds must be ≥ 1"));
+        }
+        if self.fine_seeds > MAX_SEEDS || self.fine_fallback_seeds > MAX_SEEDS {
+            return Err(Error::invalid(format!(
+                "fine_seeds and fine_fallback_seeds must be ≤ {MAX_SEEDS}, got {} and {}",
+                self.fine_seeds, self.fine_fallback_seeds
+            )));
         }
         if self.seeds.count > MAX_SEEDS || self.fallback_seeds > MAX_SEEDS {
             return Err(Error::invalid(format!(
@@ -421,6 +432,7 @@ impl LocalizerConfig {
                 }
             }
             "fine_seeds" => self.fine_seeds = u()?,
+            "fine_fallback_seeds" => self.fine_fallback_seeds = u()?,
             "fallback_seeds" => self.fallback_seeds = u()?,
             "fallback_expand" => self.fallback_expand = f()?,
             "seed_stop_inliers" => self.seed_stop_inliers = u()?,

@@ -634,7 +634,7 @@ impl Localizer {
         };
         // Best first; ties by seed index, so the order is deterministic.
         starts.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
-        starts.truncate(cfg.fine_seeds);
+        starts.truncate(cfg.fine_seeds + cfg.fine_fallback_seeds);
         if starts.is_empty() {
             result.times.total_ms = ms(t_all);
             return Ok(result);
@@ -643,7 +643,14 @@ impl Localizer {
         // Fine refinement from each selected seed.
         let fine_thr = cfg.pnp_threshold_px * cfg.fine_scale;
         let mut tracks: Vec<Track> = Vec::new();
-        for &(_, seed_idx, start, seed_pose) in &starts {
+        let supported = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio;
+        for (k, &(_, seed_idx, start, seed_pose)) in starts.iter().enumerate() {
+            // Seeds past the `fine_seeds` best are refined only while no track has support: the
+            // best coarse score can be a seed from which the fine matcher finds nothing (full
+            // town: a night photo where LighterGlue found no match from the seed MNN ranked first).
+            if k >= cfg.fine_seeds && tracks.iter().any(supported) {
+                break;
+            }
             let mut pose = start;
             let mut best: Option<Track> = None;
             let mut prev_inliers = 0usize;
@@ -800,7 +807,11 @@ impl Localizer {
 
         result.outcome = if best.inliers < cfg.min_inliers || best.ratio < cfg.min_inlier_ratio {
             Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
-        } else if let Some(second) = tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64) {
+        } else if let Some(second) =
+            tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64 && supported(s))
+        {
+            // Only a second track with support of its own competes: one below the thresholds
+            // (a failed start before a fallback seed) is not a second answer.
             let d = second.pose.center_dist_to(&best.pose);
             let a = second.pose.angle_deg_to(&best.pose);
             if d > 1.0 || a > 5.0 {

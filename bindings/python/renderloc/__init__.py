@@ -75,7 +75,9 @@ class _LocalizerConfig(C.Structure):
                 ("denoise_dark_sigma_px", C.c_double),
                 # added in 0.3.2
                 ("ground_radius_m", C.c_double), ("object_min_height_m", C.c_double), ("max_iterations", C.c_uint32),
-                ("unconverged_translation_m", C.c_double), ("unconverged_rotation_deg", C.c_double)]
+                ("unconverged_translation_m", C.c_double), ("unconverged_rotation_deg", C.c_double),
+                # added in 0.3.3
+                ("fine_fallback_seeds", C.c_uint32)]
 
 
 class _Result(C.Structure):
