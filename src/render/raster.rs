@@ -156,10 +156,20 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
         let mut local = sink.local();
         let mut idx = [NO_PIXEL; 16];
         let (mut scale, mut angle) = ([0f32; 16], [0f32; 16]);
+        let mut t = next.fetch_add(1, Ordering::Relaxed);
         loop {
-            let t = next.fetch_add(1, Ordering::Relaxed);
             if t >= tiles {
                 break;
+            }
+            // This worker's next tile, taken one ahead so that its bearings (16 bytes a pixel,
+            // too many for the cache at 1280×960) are fetched while this tile is traced.
+            let t_next = next.fetch_add(1, Ordering::Relaxed);
+            if t_next < tiles {
+                let (nx0, ny0) = ((t_next % tiles_x) * TILE, (t_next / tiles_x) * TILE);
+                let nx1 = (nx0 + TILE).min(w);
+                for y in ny0..(ny0 + TILE).min(h) {
+                    prefetch_range(table.dirs.as_ptr() as *mut [f32; 4], y * w + nx0, y * w + nx1 - 1);
+                }
             }
             let tx0 = (t % tiles_x) * TILE;
             let ty0 = (t / tiles_x) * TILE;
@@ -194,6 +204,7 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
                 }
             }
             sink.end_tile(&mut local);
+            t = t_next;
         }
         sink.finish(local)
     };
