@@ -230,6 +230,9 @@ typedef struct rl_localizer_config {
   // When no track from the `fine_seeds` best seeds has support (`min_inliers`,
   // `min_inlier_ratio`), up to this many next-best seeds are refined too (0 disables).
   uint32_t fine_fallback_seeds;
+  // A query whose longer side exceeds this (pixels) is localized at this size, its camera
+  // scaled with it (0: at its own size).
+  uint32_t max_query_side_px;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -290,6 +290,7 @@ fn config_inputs() {
         ("negative unconverged step", |c| c.unconverged_translation_m = -1.0, "unconverged_translation_m"),
         ("NaN unconverged angle", |c| c.unconverged_rotation_deg = f64::NAN, "unconverged_rotation_deg"),
         ("absurd fine fallback seeds", |c| c.fine_fallback_seeds = u32::MAX, "fine_fallback_seeds"),
+        ("tiny working size", |c| c.max_query_side_px = 10, "max_query_side_px"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

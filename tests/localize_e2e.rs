@@ -211,3 +211,41 @@ fn next_best_seed_is_refined_when_the_best_finds_no_support() {
     let gt = ds.gt.iter().find(|(n, _)| n == &q.name).map(|(_, p)| *p).expect("GT pose");
     assert!(pose.center_dist_to(&gt) < 1.0 && pose.angle_deg_to(&gt) < 10.0, "{}: {:.2} m", q.name, pose.center_dist_to(&gt));
 }
+
+/// A query larger than `max_query_side_px` is localized at the working size: the same query
+/// enlarged 2× (camera scaled with it) gives the pose of the original within centimetres, and
+/// its inlier points come back in the enlarged image's pixels.
+#[test]
+fn a_large_query_is_localized_at_the_working_size() {
+    use renderloc::localize::imageops::Rgb8;
+    let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
+    let (ds, map) = common::synth_town("e2e_large_town", &opts);
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
+    let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query");
+    let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+    let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let r1 = loc.localize(&map, &view, &q.camera, &q.prior).unwrap();
+    let p1 = r1.outcome.clone().expect("the original size localizes");
+    // Twice the size, capped back to the original's longer side.
+    let big_cam = q.camera.scaled(2.0).unwrap();
+    let big = Rgb8::from_view(&view).unwrap().resized(big_cam.width, big_cam.height);
+    let cfg = LocalizerConfig { max_query_side_px: w.max(h) as usize, ..LocalizerConfig::uav() };
+    assert_eq!(cfg.working_camera(&big_cam).unwrap(), q.camera, "the working camera is the original one");
+    loc.set_config(cfg).unwrap();
+    let r2 = loc.localize(&map, &big.view().unwrap(), &big_cam, &q.prior).unwrap();
+    let p2 = r2.outcome.clone().expect("the enlarged query localizes");
+    let gt = ds.gt.iter().find(|(n, _)| n == &q.name).map(|(_, p)| *p).expect("GT pose");
+    eprintln!("{}: original {:.3} m, enlarged {:.3} m from GT; {:.3} m apart", q.name, p1.center_dist_to(&gt), p2.center_dist_to(&gt), p1.center_dist_to(&p2));
+    assert!(p1.center_dist_to(&p2) < 0.25 && p1.angle_deg_to(&p2) < 0.5, "{:.3} m, {:.3}°", p1.center_dist_to(&p2), p1.angle_deg_to(&p2));
+    // The seeds were rendered at the working size: the same renders, so the same keypoints.
+    let kp = |r: &renderloc::localize::LocalizeResult| r.seeds.iter().map(|s| s.keypoints).collect::<Vec<_>>();
+    let n = r1.seeds.len().min(r2.seeds.len());
+    assert!(n > 0 && kp(&r1)[..n] == kp(&r2)[..n], "seed render keypoints {:?} vs {:?}", kp(&r1), kp(&r2));
+    // Inlier points in the enlarged image's pixels, and on the enlarged image.
+    let (bw, bh) = (big_cam.width as f64, big_cam.height as f64);
+    assert!(!r2.inlier_points_px.is_empty());
+    assert!(r2.inlier_points_px.iter().all(|p| p[0] >= 0.0 && p[0] <= bw && p[1] >= 0.0 && p[1] <= bh));
+    assert!(r2.inlier_points_px.iter().any(|p| p[0] > w as f64 || p[1] > h as f64), "points not rescaled to the enlarged image");
+    let maxx = r2.inlier_points_px.iter().map(|p| p[0]).fold(0.0, f64::max);
+    assert!(maxx > 0.5 * bw, "inliers only in the left half: max x {maxx}");
+}

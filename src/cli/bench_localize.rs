@@ -94,8 +94,9 @@ pub fn run(a: Args) -> Result<()> {
             results.push((q.name.clone(), *p));
         }
         // Replay: every render, extraction and match of the run, each stage on its own.
-        let cam_c = q.camera.scaled(cfg.coarse_scale)?;
-        let cam_f = q.camera.scaled(cfg.fine_scale)?;
+        let cam_w = cfg.working_camera(&q.camera)?;
+        let cam_c = cam_w.scaled(cfg.coarse_scale)?;
+        let cam_f = cam_w.scaled(cfg.fine_scale)?;
         let req = RenderRequest { color: true, depth: true, normals: true, threads: cfg.threads, ..RenderRequest::default() };
         // (matcher of the stage, render); the iterations name the matcher they used
         let mut renders = Vec::new();

@@ -133,6 +133,11 @@ pub struct LocalizerConfig {
     /// — a tree, a car, a roof edge — and the phone is placed above the ground instead; the
     /// surface height is then also tried, by `fallback_seeds` more seeds.
     pub object_min_height_m: f64,
+    /// A query whose longer side exceeds this many pixels is localized at this size (its image
+    /// and camera scaled together; the pose is the same, `inlier_points_px` are in the caller's
+    /// pixels). The pixel thresholds and the render scales are relative to that working size.
+    /// 0 works at the query's own size.
+    pub max_query_side_px: usize,
     /// Keypoints per image.
     pub max_keypoints: usize,
     /// Keypoints per image given to the learned matcher (the strongest): its cost grows with
@@ -140,7 +145,8 @@ pub struct LocalizerConfig {
     pub learned_max_keypoints: usize,
     /// RANSAC threshold for two-view pruning, pixels at the matching scale.
     pub two_view_threshold_px: f64,
-    /// RANSAC threshold for the absolute pose, pixels at full query resolution.
+    /// RANSAC threshold for the absolute pose, pixels at the working resolution (the query's
+    /// own unless `max_query_side_px` scales it down).
     pub pnp_threshold_px: f64,
     pub ransac_max_iterations: usize,
     pub ransac_confidence: f64,
@@ -186,6 +192,16 @@ impl LocalizerConfig {
         }
     }
 
+    /// The camera at the working resolution: `camera` scaled so that its longer side is at most
+    /// `max_query_side_px` (the camera itself when it is within, or the cap is 0).
+    pub fn working_camera(&self, camera: &crate::camera::Camera) -> Result<crate::camera::Camera> {
+        let longest = camera.width.max(camera.height) as usize;
+        if self.max_query_side_px == 0 || longest <= self.max_query_side_px {
+            return Ok(camera.clone());
+        }
+        camera.scaled(self.max_query_side_px as f64 / longest as f64)
+    }
+
     /// Phone profile: height = map surface + 1.5 m, ±5 m x-y, ±60° yaw, k = 15 (the paper).
     pub fn phone() -> Self {
         let seeds = SeedConfig { count: 15, radius_m: 5.0, yaw_range_deg: 60.0, pitch_range_deg: 0.0, height_range_m: 0.0 };
@@ -219,6 +235,10 @@ impl LocalizerConfig {
             // The seeds' radius: the ground is looked for where the seeds may stand.
             ground_radius_m: 5.0,
             object_min_height_m: 1.0,
+            // The profiles were tuned on 640×480 and 768×512 queries. Six full-town queries
+            // enlarged 4× (2560 px): all localized at 640 and 800 px (median 0.59 and 0.86 s),
+            // 5 of 6 at 1024 px (1.7 s) and 3 of 6 at their own size (5.7 s, 0.97 GB).
+            max_query_side_px: 800,
             max_keypoints: 1024,
             learned_max_keypoints: 512,
             two_view_threshold_px: 2.0,
@@ -306,6 +326,9 @@ impl LocalizerConfig {
         }
         if !(self.fallback_expand >= 1.0 && self.fallback_expand <= 10.0) {
             return Err(Error::invalid(format!("fallback_expand must be in [1, 10], got {}", self.fallback_expand)));
+        }
+        if self.max_query_side_px != 0 && !(64..=65536).contains(&self.max_query_side_px) {
+            return Err(Error::invalid(format!("max_query_side_px must be 0 or in [64, 65536], got {}", self.max_query_side_px)));
         }
         if !(8..=MAX_KEYPOINTS_CAP).contains(&self.max_keypoints) {
             return Err(Error::invalid(format!("max_keypoints must be in [8, {MAX_KEYPOINTS_CAP}], got {}", self.max_keypoints)));
@@ -437,6 +460,7 @@ impl LocalizerConfig {
             "fallback_expand" => self.fallback_expand = f()?,
             "seed_stop_inliers" => self.seed_stop_inliers = u()?,
             "max_keypoints" => self.max_keypoints = u()?,
+            "max_query_side_px" => self.max_query_side_px = u()?,
             "learned_max_keypoints" => self.learned_max_keypoints = u()?,
             "brighten_below_mean" => self.brighten_below_mean = f()?,
             "brighten_to_mean" => self.brighten_to_mean = f()?,

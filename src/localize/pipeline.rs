@@ -584,12 +584,19 @@ impl Localizer {
         let threads = cfg.threads;
 
         let mut query = Rgb8::from_view(image)?;
+        // A photo larger than the working size is localized at that size, with its camera scaled
+        // to match: a 12-megapixel phone photo would otherwise cost 40× the renders and
+        // extractions of a 640×480 one, for a pose the network's detail cannot sharpen.
+        let cam_w = cfg.working_camera(camera)?;
+        if cam_w.width != camera.width || cam_w.height != camera.height {
+            query = query.resized(cam_w.width, cam_w.height);
+        }
         let query_gamma = if cfg.brighten_below_mean > 0.0 { query.brighten_dark(cfg.brighten_below_mean, cfg.brighten_to_mean) } else { None };
         if query_gamma.is_some() && cfg.denoise_dark_sigma_px > 0.0 {
             query.blur(cfg.denoise_dark_sigma_px);
         }
-        let cam_c = camera.scaled(cfg.coarse_scale)?;
-        let cam_f = camera.scaled(cfg.fine_scale)?;
+        let cam_c = cam_w.scaled(cfg.coarse_scale)?;
+        let cam_f = cam_w.scaled(cfg.fine_scale)?;
         let seeds = seed_poses(&prior, &cfg.seeds);
 
         // The seed renders do not depend on the matching: they run on a second thread ahead.
@@ -789,8 +796,9 @@ impl Localizer {
         result.inliers = best.inliers;
         result.inlier_ratio = best.ratio;
         result.confidence = confidence(best.inliers, best.ratio);
-        let inv = 1.0 / cfg.fine_scale;
-        result.inlier_points_px = best.x2d.iter().map(|p| [p.x * inv, p.y * inv]).collect();
+        // Back to the caller's pixels (the fine camera is the query's, scaled).
+        let (sx, sy) = (camera.width as f64 / cam_f.width as f64, camera.height as f64 / cam_f.height as f64);
+        result.inlier_points_px = best.x2d.iter().map(|p| [p.x * sx, p.y * sy]).collect();
 
         // Covariance from a final refinement on the inliers.
         let t = Instant::now();
