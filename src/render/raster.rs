@@ -342,6 +342,23 @@ struct TileHits {
     angle: [[f32; 16]; MAX_PACKETS],
 }
 
+/// Per-worker shading scratch, kept across tiles: zeroing these ~30 KB on the stack for every
+/// tile cost a memset per tile and pushed the tile's hits out of L1. Every entry a tile reads
+/// was written for that tile (hit lanes) or is masked out (missed lanes).
+struct Scratch {
+    rgb: [[u32; 16]; MAX_PACKETS],
+    len: [[f32; 16]; MAX_PACKETS],
+    dot: [[f32; 16]; MAX_PACKETS],
+    corners: [[[f32; 16]; 6]; MAX_PACKETS],
+    taps: [Taps; MAX_PACKETS],
+}
+
+/// A worker's state: the tile being traced and its shading scratch.
+struct Worker {
+    tile: TileHits,
+    scratch: Scratch,
+}
+
 struct ShadeCtx<'a> {
     frame: &'a Frame,
     out: Out,
@@ -352,22 +369,32 @@ struct ShadeCtx<'a> {
 }
 
 impl<P: Packet> Sink<P> for ShadeCtx<'_> {
-    type Local = Box<TileHits>;
-    fn local(&self) -> Box<TileHits> {
-        Box::new(TileHits {
+    type Local = Box<Worker>;
+    fn local(&self) -> Box<Worker> {
+        Box::new(Worker {
+            tile: TileHits {
             n: 0,
             width: P::WIDTH,
             hits: [PacketHits::default(); MAX_PACKETS],
             idx: [[NO_PIXEL; 16]; MAX_PACKETS],
             scale: [[0.0; 16]; MAX_PACKETS],
             angle: [[0.0; 16]; MAX_PACKETS],
+            },
+            scratch: Scratch {
+                rgb: [[0; 16]; MAX_PACKETS],
+                len: [[0.0; 16]; MAX_PACKETS],
+                dot: [[0.0; 16]; MAX_PACKETS],
+                corners: [[[0.0; 16]; 6]; MAX_PACKETS],
+                taps: [Taps::default(); MAX_PACKETS],
+            },
         })
     }
     #[inline(always)]
-    fn packet(&self, t: &mut Box<TileHits>, p: &P, idx: &[u32; 16], scale: &[f32; 16], angle: &[f32; 16]) {
+    fn packet(&self, w: &mut Box<Worker>, p: &P, idx: &[u32; 16], scale: &[f32; 16], angle: &[f32; 16]) {
+        let Worker { tile: t, scratch } = &mut **w;
         if t.n == MAX_PACKETS {
             // Not reached (a tile has at most MAX_PACKETS packets); shade early rather than drop.
-            self.shade(t);
+            self.shade(t, scratch);
             t.n = 0;
         }
         let k = t.n;
@@ -377,8 +404,9 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
         t.angle[k] = *angle;
         t.n += 1;
     }
-    fn end_tile(&self, t: &mut Box<TileHits>) {
-        self.shade(t);
+    fn end_tile(&self, w: &mut Box<Worker>) {
+        let Worker { tile: t, scratch } = &mut **w;
+        self.shade(t, scratch);
         t.n = 0;
     }
     /// Prefetches the tile's output lines: they are written only after the whole tile is
@@ -394,35 +422,33 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
             prefetch_range(self.out.color, a, b);
         }
     }
-    fn finish(&self, _: Box<TileHits>) -> u64 {
+    fn finish(&self, _: Box<Worker>) -> u64 {
         0
     }
 }
 
 impl ShadeCtx<'_> {
     #[inline]
-    fn shade(&self, t: &TileHits) {
+    fn shade(&self, t: &TileHits, sc: &mut Scratch) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: AVX2 was detected when the context was made.
-            return unsafe { self.shade_avx2(t) };
+            return unsafe { self.shade_avx2(t, sc) };
         }
-        self.shade_tile(t)
+        self.shade_tile(t, sc)
     }
 
     /// The same loops compiled for AVX2 (8-wide vectors over the 16 lanes).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn shade_avx2(&self, t: &TileHits) {
-        self.shade_tile(t)
+    unsafe fn shade_avx2(&self, t: &TileHits, sc: &mut Scratch) {
+        self.shade_tile(t, sc)
     }
 
     #[inline(always)]
-    fn shade_tile(&self, t: &TileHits) {
+    fn shade_tile(&self, t: &TileHits, sc: &mut Scratch) {
         let n = t.n.min(MAX_PACKETS);
-        let mut rgb = [[0u32; 16]; MAX_PACKETS];
-        let mut len = [[0f32; 16]; MAX_PACKETS];
-        let mut dot = [[0f32; 16]; MAX_PACKETS];
+        let Scratch { rgb, len, dot, corners, taps } = sc;
         for k in 0..n {
             let s = &t.hits[k];
             // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over all lanes.
@@ -432,7 +458,7 @@ impl ShadeCtx<'_> {
             }
         }
         if !self.out.color.is_null() {
-            self.shader.color_tile(t, n, &len, &dot, &mut rgb);
+            self.shader.color_tile(t, n, len, dot, rgb, corners, taps);
         }
         for k in 0..n {
             self.write_packet(t.width, &t.hits[k], &t.idx[k], &t.scale[k], &len[k], &dot[k], &rgb[k]);
@@ -616,9 +642,18 @@ impl<'a> Shader<'a> {
     /// one texture (the common case) fetch their corner UVs for the whole tile first, then
     /// compute UVs and mip levels as arrays and sample; others go lane by lane.
     #[inline(always)]
-    fn color_tile(&self, t: &TileHits, n: usize, len: &[[f32; 16]; MAX_PACKETS], dot: &[[f32; 16]; MAX_PACKETS], rgb: &mut [[u32; 16]; MAX_PACKETS]) {
+    #[allow(clippy::too_many_arguments)]
+    fn color_tile(
+        &self,
+        t: &TileHits,
+        n: usize,
+        len: &[[f32; 16]; MAX_PACKETS],
+        dot: &[[f32; 16]; MAX_PACKETS],
+        rgb: &mut [[u32; 16]; MAX_PACKETS],
+        corners: &mut [[[f32; 16]; 6]; MAX_PACKETS],
+        taps: &mut [Taps; MAX_PACKETS],
+    ) {
         let mut tex: [Option<Tex<'a>>; MAX_PACKETS] = [None; MAX_PACKETS];
-        let mut corners = [[[0f32; 16]; 6]; MAX_PACKETS];
         for k in 0..n {
             let s = &t.hits[k];
             tex[k] = self.shared_texture(s, s.hits);
@@ -627,7 +662,6 @@ impl<'a> Shader<'a> {
             }
         }
         // Texel addresses and their prefetch for the whole tile, then the samples.
-        let mut taps = [Taps::default(); MAX_PACKETS];
         let mut tapped = [false; MAX_PACKETS];
         for k in 0..n {
             if let Some(x) = tex[k] {
