@@ -12,10 +12,18 @@ use renderloc::render::{Map, MapOptions};
 use renderloc::synth::dataset::{generate_dataset, SynthOptions};
 use renderloc::synth::town::TownSize;
 
+/// The tiny town (seed 7, 4 queries) the tests here share, generated once per test binary.
+fn tiny_town() -> &'static (Dataset, Map) {
+    static TOWN: std::sync::OnceLock<(Dataset, Map)> = std::sync::OnceLock::new();
+    TOWN.get_or_init(|| {
+        let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
+        common::synth_town("e2e_town", &opts)
+    })
+}
+
 #[test]
 fn tiny_town_queries_localize_within_1m_10deg() {
-    let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
-    let (ds, map) = common::synth_town("e2e_town", &opts);
+    let (ds, map) = tiny_town();
     let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &common::converted_models()).unwrap();
     let mut results = Vec::new();
     let mut stopped = 0;
@@ -143,14 +151,14 @@ fn phone_prior_on_an_object_is_placed_on_the_ground() {
 /// seed's refinement then finds no support, as a night photo's did on the full town.
 struct FailingFirst {
     inner: renderloc::features::LighterGlue,
-    fail: usize,
+    fail: std::sync::Arc<std::sync::atomic::AtomicUsize>,
     calls: std::sync::Arc<std::sync::atomic::AtomicUsize>,
 }
 
 impl renderloc::features::Matcher for FailingFirst {
     fn match_pair(&mut self, f0: &renderloc::features::Features, f1: &renderloc::features::Features) -> renderloc::Result<Vec<renderloc::features::Match>> {
         let k = self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        if k < self.fail {
+        if k < self.fail.load(std::sync::atomic::Ordering::SeqCst) {
             return Ok(Vec::new());
         }
         self.inner.match_pair(f0, f1)
@@ -167,22 +175,25 @@ fn next_best_seed_is_refined_when_the_best_finds_no_support() {
     use renderloc::features::{LighterGlue, LighterGlueOptions, XFeat, XFeatOptions};
     use std::sync::atomic::{AtomicUsize, Ordering};
     use std::sync::Arc;
-    let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
-    let (ds, map) = common::synth_town("e2e_fallback_town", &opts);
+    let (ds, map) = tiny_town();
     let models = common::converted_models();
     // Every seed scored, so that there are next-best seeds to fall back on.
     let profile = |name: &str| if name.starts_with("uav") { LocalizerConfig::uav() } else { LocalizerConfig::phone() };
-    let run = |q: &renderloc::eval::QueryItem, fail: usize, fallback: usize| {
+    // One localizer (models loaded once); each run sets the profile, the fallback count and how
+    // many matcher calls fail, and counts the calls anew.
+    let (calls, fail) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
+    let lg = LighterGlue::new(&models.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default()).unwrap();
+    let x = XFeat::new(&models.join("xfeat_backbone.onnx"), XFeatOptions::default()).unwrap();
+    let matcher = FailingFirst { inner: lg, fail: fail.clone(), calls: calls.clone() };
+    let loc = std::cell::RefCell::new(Localizer::new(LocalizerConfig::phone(), Box::new(x), Some(Box::new(matcher))).unwrap());
+    let run = |q: &renderloc::eval::QueryItem, n_fail: usize, fallback: usize| {
         let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
         let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
-        let base = profile(&q.name);
-        let calls = Arc::new(AtomicUsize::new(0));
-        let lg = LighterGlue::new(&models.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default()).unwrap();
-        let x = XFeat::new(&models.join("xfeat_backbone.onnx"), XFeatOptions { max_keypoints: base.max_keypoints, ..XFeatOptions::default() }).unwrap();
-        let cfg = LocalizerConfig { fine_fallback_seeds: fallback, seed_stop_inliers: 0, ..base };
-        let matcher = FailingFirst { inner: lg, fail, calls: calls.clone() };
-        let mut loc = Localizer::new(cfg, Box::new(x), Some(Box::new(matcher))).unwrap();
-        let r = loc.localize(&map, &view, &q.camera, &q.prior).unwrap();
+        let mut loc = loc.borrow_mut();
+        loc.set_config(LocalizerConfig { fine_fallback_seeds: fallback, seed_stop_inliers: 0, ..profile(&q.name) }).unwrap();
+        calls.store(0, Ordering::SeqCst);
+        fail.store(n_fail, Ordering::SeqCst);
+        let r = loc.localize(map, &view, &q.camera, &q.prior).unwrap();
         (r, calls.load(Ordering::SeqCst))
     };
     // A query with at least two well-supported seeds.
@@ -202,8 +213,7 @@ fn next_best_seed_is_refined_when_the_best_finds_no_support() {
     let (r0, _) = run(q, n_first, 0);
     assert!(r0.outcome.is_err(), "{}: localized without a fallback seed", q.name);
     // … with them, the next-best seed localizes the query.
-    let (r2, n2) = run(q, n_first, 2);
-    eprintln!("{n_first} first calls, {n2} with fallback; seeds {:?}; iterations {:?}", r2.seeds.iter().map(|s| s.inliers).collect::<Vec<_>>(), r2.iterations.iter().map(|i| (i.from_seed, i.matches, i.inliers)).collect::<Vec<_>>());
+    let (r2, _) = run(q, n_first, 2);
     let pose = r2.outcome.expect("localized from a fallback seed");
     let from: Vec<usize> = r2.iterations.iter().map(|i| i.from_seed).collect();
     let supported = r2.iterations.iter().filter(|i| i.inliers > 0).map(|i| i.from_seed).next_back();
@@ -218,8 +228,7 @@ fn next_best_seed_is_refined_when_the_best_finds_no_support() {
 #[test]
 fn a_large_query_is_localized_at_the_working_size() {
     use renderloc::localize::imageops::Rgb8;
-    let opts = SynthOptions { seed: 7, size: TownSize::Tiny, queries: Some(4), ..SynthOptions::default() };
-    let (ds, map) = common::synth_town("e2e_large_town", &opts);
+    let (ds, map) = tiny_town();
     let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
     let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query");
     let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();

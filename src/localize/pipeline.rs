@@ -813,7 +813,7 @@ impl Localizer {
         result.times.estimate_ms += ms(t);
         let final_pose = result.best_guess.unwrap_or(best.pose);
 
-        result.outcome = if best.inliers < cfg.min_inliers || best.ratio < cfg.min_inlier_ratio {
+        result.outcome = if !supported(best) {
             Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
         } else if let Some(second) =
             tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64 && supported(s))

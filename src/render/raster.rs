@@ -157,10 +157,7 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
         let mut idx = [NO_PIXEL; 16];
         let (mut scale, mut angle) = ([0f32; 16], [0f32; 16]);
         let mut t = next.fetch_add(1, Ordering::Relaxed);
-        loop {
-            if t >= tiles {
-                break;
-            }
+        while t < tiles {
             // This worker's next tile, taken one ahead so that its bearings (16 bytes a pixel,
             // too many for the cache at 1280×960) are fetched while this tile is traced.
             let t_next = next.fetch_add(1, Ordering::Relaxed);
@@ -168,7 +165,7 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
                 let (nx0, ny0) = ((t_next % tiles_x) * TILE, (t_next / tiles_x) * TILE);
                 let nx1 = (nx0 + TILE).min(w);
                 for y in ny0..(ny0 + TILE).min(h) {
-                    prefetch_range(table.dirs.as_ptr() as *mut [f32; 4], y * w + nx0, y * w + nx1 - 1);
+                    prefetch_range(table.dirs.as_ptr(), y * w + nx0, y * w + nx1 - 1);
                 }
             }
             let tx0 = (t % tiles_x) * TILE;
@@ -233,7 +230,7 @@ unsafe impl Send for Out {}
 /// Prefetches the cache lines of `base[a..=b]` (nothing for a null base). Only an address
 /// hint: nothing is read.
 #[inline(always)]
-fn prefetch_range<T>(base: *mut T, a: usize, b: usize) {
+fn prefetch_range<T>(base: *const T, a: usize, b: usize) {
     #[cfg(target_arch = "x86_64")]
     if !base.is_null() {
         let first = (base as usize + a * std::mem::size_of::<T>()) & !63;
