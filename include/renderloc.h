@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 3
-#define RL_VERSION_STRING "0.3.3"
+#define RL_VERSION_PATCH 4
+#define RL_VERSION_STRING "0.3.4"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -233,6 +233,9 @@ typedef struct rl_localizer_config {
   // A query whose longer side exceeds this (pixels) is localized at this size, its camera
   // scaled with it (0: at its own size).
   uint32_t max_query_side_px;
+  // A track that ends without support at the fine scale runs again with the query and the
+  // renders at this scale (relative to the working query size; 0 disables).
+  double weak_retry_scale;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

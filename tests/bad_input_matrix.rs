@@ -291,6 +291,8 @@ fn config_inputs() {
         ("NaN unconverged angle", |c| c.unconverged_rotation_deg = f64::NAN, "unconverged_rotation_deg"),
         ("absurd fine fallback seeds", |c| c.fine_fallback_seeds = u32::MAX, "fine_fallback_seeds"),
         ("tiny working size", |c| c.max_query_side_px = 10, "max_query_side_px"),
+        ("retry scale above the fine one", |c| c.weak_retry_scale = 1.5, "weak_retry_scale"),
+        ("NaN retry scale", |c| c.weak_retry_scale = f64::NAN, "weak_retry_scale"),
     ] {
         let mut bad = cfg;
         edit(&mut bad);

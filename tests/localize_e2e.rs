@@ -258,3 +258,108 @@ fn a_large_query_is_localized_at_the_working_size() {
     let maxx = r2.inlier_points_px.iter().map(|p| p[0]).fold(0.0, f64::max);
     assert!(maxx > 0.5 * bw, "inliers only in the left half: max x {maxx}");
 }
+
+/// The learned matcher, blind on images wider than a limit: it answers nothing at the fine
+/// scale, as LighterGlue does between a photo and the blurred render of a near facade.
+struct BlindAbove {
+    inner: renderloc::features::LighterGlue,
+    max_width: std::sync::Arc<std::sync::atomic::AtomicU32>,
+}
+
+impl renderloc::features::Matcher for BlindAbove {
+    fn match_pair(
+        &mut self,
+        f0: &renderloc::features::Features,
+        f1: &renderloc::features::Features,
+    ) -> renderloc::Result<Vec<renderloc::features::Match>> {
+        let w = self.max_width.load(std::sync::atomic::Ordering::SeqCst);
+        if f0.image_width.max(f1.image_width) > w {
+            return Ok(Vec::new());
+        }
+        self.inner.match_pair(f0, f1)
+    }
+    fn prepare_shape(&mut self, m: usize, n: usize) -> renderloc::Result<()> {
+        self.inner.prepare_shape(m, n)
+    }
+}
+
+/// A track that finds no support at the fine scale runs again with the query and the renders
+/// at `weak_retry_scale`; without the retry the query is not localized.
+#[test]
+fn a_track_without_support_is_retried_at_the_weak_retry_scale() {
+    use renderloc::features::{LighterGlue, LighterGlueOptions, XFeat, XFeatOptions};
+    use std::sync::atomic::{AtomicU32, Ordering};
+    use std::sync::Arc;
+    let (ds, map) = tiny_town();
+    let models = common::converted_models();
+    let max_width = Arc::new(AtomicU32::new(u32::MAX));
+    let lg = LighterGlue::new(
+        &models.join("xfeat_lighterglue.onnx"),
+        LighterGlueOptions::default(),
+    )
+    .unwrap();
+    let x = XFeat::new(&models.join("xfeat_backbone.onnx"), XFeatOptions::default()).unwrap();
+    let matcher = BlindAbove {
+        inner: lg,
+        max_width: max_width.clone(),
+    };
+    let mut loc =
+        Localizer::new(LocalizerConfig::uav(), Box::new(x), Some(Box::new(matcher))).unwrap();
+    let q = ds
+        .queries
+        .iter()
+        .find(|q| q.name.starts_with("uav"))
+        .expect("a UAV query");
+    let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+    let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let gt = ds
+        .gt
+        .iter()
+        .find(|(n, _)| n == &q.name)
+        .map(|(_, p)| *p)
+        .expect("GT pose");
+    let mut run = |retry_scale: f64, blind_above: u32| {
+        loc.set_config(LocalizerConfig {
+            weak_retry_scale: retry_scale,
+            ..LocalizerConfig::uav()
+        })
+        .unwrap();
+        max_width.store(blind_above, Ordering::SeqCst);
+        loc.localize(map, &view, &q.camera, &q.prior).unwrap()
+    };
+    // The matcher sees: the fine scale is the query's width, the retry's half of it.
+    let r_sees = run(0.5, u32::MAX);
+    assert!(r_sees.outcome.is_ok(), "{:?}", r_sees.outcome);
+    assert!(
+        r_sees.iterations.iter().all(|i| i.scale == 1.0),
+        "a supported track is not retried"
+    );
+    // Blind at the fine scale: without the retry, not localized …
+    let r_off = run(0.0, w - 1);
+    assert!(r_off.outcome.is_err(), "localized by a blind matcher");
+    // … with it, localized from iterations at half scale, its inliers in the query's pixels.
+    let r = run(0.5, w - 1);
+    let pose = r.outcome.clone().expect("localized at the retry scale");
+    let scales: Vec<f64> = r.iterations.iter().map(|i| i.scale).collect();
+    assert!(
+        scales.contains(&1.0) && scales.contains(&0.5),
+        "iteration scales {scales:?}"
+    );
+    eprintln!(
+        "{}: {:.3} m, {:.2}° from GT at half scale; {} inliers",
+        q.name,
+        pose.center_dist_to(&gt),
+        pose.angle_deg_to(&gt),
+        r.inliers
+    );
+    assert!(
+        pose.center_dist_to(&gt) < 1.0 && pose.angle_deg_to(&gt) < 10.0,
+        "{:.2} m",
+        pose.center_dist_to(&gt)
+    );
+    let maxx = r.inlier_points_px.iter().map(|p| p[0]).fold(0.0, f64::max);
+    assert!(
+        maxx > 0.5 * w as f64 && maxx <= w as f64,
+        "inliers not in the query's pixels: max x {maxx}"
+    );
+}

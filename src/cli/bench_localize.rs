@@ -98,16 +98,23 @@ pub fn run(a: Args) -> Result<()> {
         let cam_c = cam_w.scaled(cfg.coarse_scale)?;
         let cam_f = cam_w.scaled(cfg.fine_scale)?;
         let req = RenderRequest { color: true, depth: true, normals: true, threads: cfg.threads, ..RenderRequest::default() };
-        // (matcher of the stage, render); the iterations name the matcher they used
+        // The weak-track retry's iterations ran at their own scale.
+        let cam_low = (cfg.weak_retry_scale > 0.0).then(|| cam_w.scaled(cfg.weak_retry_scale)).transpose()?;
+        // (query features to match: 0 coarse, 1 fine, 2 weak retry; matcher of the stage,
+        // render); the iterations name the matcher they used
         let mut renders = Vec::new();
         let coarse_name = cfg.coarse_matcher.name();
         let t = Instant::now();
         for s in &r.seeds {
-            renders.push((false, coarse_name, map.render(&cam_c, &s.pose, &req)?));
+            renders.push((0, coarse_name, map.render(&cam_c, &s.pose, &req)?));
         }
         for it in &r.iterations {
             let m = if it.learned_retry { "lighterglue+retry" } else { it.matcher };
-            renders.push((true, m, map.render(&cam_f, &it.pose, &req)?));
+            let (level, cam) = match &cam_low {
+                Some(c) if (it.scale - cfg.fine_scale).abs() > 1e-9 => (2, c),
+                _ => (1, &cam_f),
+            };
+            renders.push((level, m, map.render(cam, &it.pose, &req)?));
         }
         let render_alone = ms(t);
         let qc = renderloc::localize::imageops::Rgb8::from_view(&view)?;
@@ -116,20 +123,27 @@ pub fn run(a: Args) -> Result<()> {
         let t = Instant::now();
         let fqc = xfeat.extract(&qc_img.view()?)?;
         let fqf = if cam_f.width == cam_c.width { fqc.clone() } else { xfeat.extract(&qf_img.view()?)? };
+        let fql = match &cam_low {
+            Some(c) if renders.iter().any(|r| r.0 == 2) => {
+                if c.width == cam_c.width { fqc.clone() } else { xfeat.extract(&qc.resized(c.width, c.height).view()?)? }
+            }
+            _ => fqf.clone(),
+        };
         let mut feats = Vec::new();
-        for (fine, matcher, rr) in &renders {
-            feats.push((*fine, *matcher, xfeat.extract(&ImageView::new(&rr.color, rr.width, rr.height, rr.width as usize * 3, PixelFormat::Rgb8)?)?));
+        for (level, matcher, rr) in &renders {
+            feats.push((*level, *matcher, xfeat.extract(&ImageView::new(&rr.color, rr.width, rr.height, rr.width as usize * 3, PixelFormat::Rgb8)?)?));
         }
         let extract_alone = ms(t);
         let t = Instant::now();
         let guided = cfg.guided_options(cam_f.width, cam_f.height);
-        for (fine, matcher, f) in &feats {
-            let fq = if *fine { &fqf } else { &fqc };
+        let guided_low = cam_low.as_ref().map_or(guided.clone(), |c| cfg.guided_options(c.width, c.height));
+        for (level, matcher, f) in &feats {
+            let fq = [&fqc, &fqf, &fql][*level];
             if f.keypoints.is_empty() || fq.keypoints.is_empty() {
                 continue;
             }
             let _ = match *matcher {
-                "guided" => guided_mutual_nearest(fq, f, &guided)?,
+                "guided" => guided_mutual_nearest(fq, f, if *level == 2 { &guided_low } else { &guided })?,
                 "lighterglue" | "lighterglue+retry" => {
                     let cap = cfg.learned_max_keypoints;
                     if fq.len().min(cap) == cap && f.len().min(cap) == cap {

@@ -210,7 +210,10 @@ pub fn run(a: Args) -> Result<()> {
                         eprintln!(
                             "  iter from seed {:2} ({:<17}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {}",
                             it.from_seed,
-                            if it.learned_retry { format!("{}+retry", it.matcher) } else { it.matcher.to_string() },
+                            {
+                                let m = if it.learned_retry { format!("{}+retry", it.matcher) } else { it.matcher.to_string() };
+                                if (it.scale - 1.0).abs() > 1e-9 { format!("{m} @{:.2}", it.scale) } else { m }
+                            },
                             it.matches,
                             it.lifted,
                             it.inliers,

@@ -122,6 +122,10 @@ pub struct rl_localizer_config {
     /// A query whose longer side exceeds this (pixels) is localized at this size, its camera
     /// scaled with it (0: at its own size).
     pub max_query_side_px: u32,
+    // Added in 0.3.4.
+    /// A track that ends without support at the fine scale runs again with the query and the
+    /// renders at this scale (relative to the working query size; 0 disables).
+    pub weak_retry_scale: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -227,6 +231,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         unconverged_rotation_deg: c.unconverged_rotation_deg,
         fine_fallback_seeds: c.fine_fallback_seeds as u32,
         max_query_side_px: u32::try_from(c.max_query_side_px).unwrap_or(u32::MAX),
+        weak_retry_scale: c.weak_retry_scale,
     }
 }
 
@@ -325,6 +330,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.unconverged_rotation_deg = c.unconverged_rotation_deg;
     cfg.fine_fallback_seeds = c.fine_fallback_seeds as usize;
     cfg.max_query_side_px = c.max_query_side_px as usize;
+    cfg.weak_retry_scale = c.weak_retry_scale;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -511,6 +517,7 @@ mod tests {
         c.unconverged_rotation_deg = 1.5;
         c.fine_fallback_seeds = 4;
         c.max_query_side_px = 800;
+        c.weak_retry_scale = 0.25;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -522,7 +529,7 @@ mod tests {
         assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers, g.denoise_dark_sigma_px), (5, 2.0, 45, 2.5));
         assert_eq!((g.ground_radius_m, g.object_min_height_m, g.max_iterations), (3.0, 2.0, 8));
         assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg, g.fine_fallback_seeds), (0.2, 1.5, 4));
-        assert_eq!(g.max_query_side_px, 800);
+        assert_eq!((g.max_query_side_px, g.weak_retry_scale), (800, 0.25));
     }
 
     #[test]

@@ -106,6 +106,12 @@ pub struct LocalizerConfig {
     /// `min_inlier_ratio`, up to this many next-best seeds are refined too, in coarse order,
     /// until one does; 0 disables.
     pub fine_fallback_seeds: usize,
+    /// When a track's iterations at `fine_scale` end without support, it runs again with the
+    /// query and the renders both at this scale (relative to the working query size); 0
+    /// disables. A facade a few metres away shows the map's texture magnified, blurrier than the
+    /// photo: downscaled together, both have the same detail and the learned matcher finds them
+    /// alike (full town: phone_day_0050, 5 m from a wall).
+    pub weak_retry_scale: f64,
     /// When no seed reaches `min_inliers` in coarse scoring, this many more are scored (the
     /// seed sequence continued over a range widened by `fallback_expand`); 0 disables.
     pub fallback_seeds: usize,
@@ -224,6 +230,7 @@ impl LocalizerConfig {
             seed_scoring: SeedScoring::Pnp,
             fine_seeds: 1,
             fine_fallback_seeds: 2,
+            weak_retry_scale: 0.5,
             fallback_seeds: 15,
             fallback_expand: 1.5,
             seed_stop_inliers: 60,
@@ -322,6 +329,12 @@ impl LocalizerConfig {
             return Err(Error::invalid(format!(
                 "seed_stop_inliers must be 0 or ≥ min_inliers ({}), got {}",
                 self.min_inliers, self.seed_stop_inliers
+            )));
+        }
+        if self.weak_retry_scale != 0.0 && !(self.weak_retry_scale > 0.0 && self.weak_retry_scale < self.fine_scale) {
+            return Err(Error::invalid(format!(
+                "weak_retry_scale must be 0 or in (0, fine_scale = {}), got {}",
+                self.fine_scale, self.weak_retry_scale
             )));
         }
         if !(self.fallback_expand >= 1.0 && self.fallback_expand <= 10.0) {
@@ -456,6 +469,7 @@ impl LocalizerConfig {
             }
             "fine_seeds" => self.fine_seeds = u()?,
             "fine_fallback_seeds" => self.fine_fallback_seeds = u()?,
+            "weak_retry_scale" => self.weak_retry_scale = f()?,
             "fallback_seeds" => self.fallback_seeds = u()?,
             "fallback_expand" => self.fallback_expand = f()?,
             "seed_stop_inliers" => self.seed_stop_inliers = u()?,

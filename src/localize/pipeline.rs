@@ -73,6 +73,8 @@ struct Track {
     ratio: f64,
     x2d: Vec<Vector2<f64>>,
     x3d: Vec<Vector3<f64>>,
+    /// The camera of the iteration that found this pose (`x2d` are in its pixels).
+    cam: Camera,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -624,6 +626,10 @@ impl Localizer {
         }
         times.add_stages(&coarse.times);
         let fq_f = coarse.fq_f;
+        let fq_c = coarse.fq_c;
+        // The weak-track retry's camera, and its query features (made on first use).
+        let cam_low = if cfg.weak_retry_scale > 0.0 { Some(cam_w.scaled(cfg.weak_retry_scale)?) } else { None };
+        let mut fq_low: Option<Features> = None;
         let mut starts = coarse.starts;
         let mut result = LocalizeResult {
             outcome: Err(NotLocalized::NoMatches),
@@ -649,6 +655,7 @@ impl Localizer {
 
         // Fine refinement from each selected seed.
         let fine_thr = cfg.pnp_threshold_px * cfg.fine_scale;
+        let low_thr = cfg.pnp_threshold_px * cfg.weak_retry_scale;
         let mut tracks: Vec<Track> = Vec::new();
         let supported = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio;
         for (k, &(_, seed_idx, start, seed_pose)) in starts.iter().enumerate() {
@@ -658,130 +665,153 @@ impl Localizer {
             if k >= cfg.fine_seeds && tracks.iter().any(supported) {
                 break;
             }
-            let mut pose = start;
             let mut best: Option<Track> = None;
-            let mut prev_inliers = 0usize;
-            let mut prev_delta: Option<(f64, f64)> = None;
-            // The coarse estimate of a weakly supported seed can be metres off; when the first
-            // iteration from it finds no support, that iteration runs again from the seed itself.
-            let mut restart = (start != seed_pose).then_some(seed_pose);
-            let mut it = 0;
-            while it < cfg.iterations.max(cfg.max_iterations).max(1) {
-                let t_it = Instant::now();
-                let mut st = StageTimes::default();
-                let t = Instant::now();
-                let r = Self::render(map, &cam_f, &pose, threads)?;
-                st.render_ms = ms(t);
-                let t = Instant::now();
-                let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
-                st.extract_ms = ms(t);
-                let t = Instant::now();
-                // The first iteration starts from a seed that may be metres off: the fine matcher.
-                // Later ones render at an estimate that overlays the query (guided matching), once
-                // that estimate has the support of a localized pose; before, the fine matcher again.
-                let guided = it > 0 && cfg.refine_matcher == RefineMatcher::Guided && prev_inliers >= cfg.min_inliers;
-                let (mut matches, matcher) = if guided {
-                    (guided_mutual_nearest(&fq_f, &fr, &cfg.guided_options(cam_f.width, cam_f.height))?, "guided")
-                } else {
-                    (self.run_matcher(cfg.fine_matcher, &fq_f, &fr)?, cfg.fine_matcher.name())
-                };
-                st.match_ms = ms(t);
-                let t = Instant::now();
-                let pnp = self.pnp_options(fine_thr, cfg.rng_seed.wrapping_add(1000 + it as u64));
-                let mut l = self.lift(&fq_f, &fr, &matches, &r, &pose);
-                let mut est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, &cam_f, &pnp);
-                st.estimate_ms = ms(t);
-                // A weak result from the learned matcher on its capped keypoints: the same pair
-                // again with all keypoints (hard queries pay for it, easy ones do not). Not when
-                // the capped run found next to no matches: the images hardly overlap (full town:
-                // 23 → 8 retries with this gate, the same recall).
-                let weak = est.as_ref().map_or(true, |e| e.num_inliers < cfg.min_inliers);
-                let capped = fq_f.len().max(fr.len()) > cfg.learned_max_keypoints;
-                let overlap = matches.len() >= (cfg.min_inliers / 3).max(4);
-                let retry = weak && capped && overlap && !guided && cfg.fine_matcher == MatcherKind::LighterGlue;
-                if retry {
-                    let t = Instant::now();
-                    let all = self.run_matcher_capped(cfg.fine_matcher, &fq_f, &fr, usize::MAX)?;
-                    st.match_ms += ms(t);
-                    let t = Instant::now();
-                    let l2 = self.lift(&fq_f, &fr, &all, &r, &pose);
-                    let est2 = estimate::estimate_absolute_pose(&l2.x2d, &l2.x3d, &cam_f, &pnp);
-                    st.estimate_ms += ms(t);
-                    let better = match (&est, &est2) {
-                        (_, Err(_)) => false,
-                        (Err(_), Ok(_)) => true,
-                        (Ok(a), Ok(b)) => b.num_inliers > a.num_inliers,
-                    };
-                    if better {
-                        (matches, l, est) = (all, l2, est2);
+            // A track that ends without support runs again with the query and the renders at
+            // `weak_retry_scale`: near facades, the map's magnified texture is blurrier than the
+            // photo, and downscaled together they have the same detail.
+            for low in [false, true] {
+                let (cam_i, thr_i, scale_i) = match (low, &cam_low) {
+                    (false, _) => (&cam_f, fine_thr, cfg.fine_scale),
+                    (true, Some(c)) if !best.as_ref().is_some_and(supported) && !fq_f.keypoints.is_empty() => {
+                        (c, low_thr, cfg.weak_retry_scale)
                     }
+                    _ => break,
+                };
+                if low && fq_low.is_none() {
+                    // The coarse query features when the scales agree (the default).
+                    let same = (cfg.weak_retry_scale - cfg.coarse_scale).abs() < 1e-12 && !fq_c.keypoints.is_empty();
+                    fq_low = Some(if same { fq_c.clone() } else { self.query_features(&query, cam_i, &mut result.times)? });
                 }
-                st.total_ms = ms(t_it);
-                result.times.add_stages(&st);
-                let Ok(est) = est else {
+                let fq_i: &Features = match (low, &fq_low) {
+                    (true, Some(f)) => f,
+                    _ => &fq_f,
+                };
+                let mut pose = start;
+                let mut prev_inliers = 0usize;
+                let mut prev_delta: Option<(f64, f64)> = None;
+                // The coarse estimate of a weakly supported seed can be metres off; when the first
+                // iteration from it finds no support, that iteration runs again from the seed itself.
+                let mut restart = (start != seed_pose).then_some(seed_pose);
+                let mut it = 0;
+                while it < cfg.iterations.max(cfg.max_iterations).max(1) {
+                    let t_it = Instant::now();
+                    let mut st = StageTimes::default();
+                    let t = Instant::now();
+                    let r = Self::render(map, cam_i, &pose, threads)?;
+                    st.render_ms = ms(t);
+                    let t = Instant::now();
+                    let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
+                    st.extract_ms = ms(t);
+                    let t = Instant::now();
+                    // The first iteration starts from a seed that may be metres off: the fine matcher.
+                    // Later ones render at an estimate that overlays the query (guided matching), once
+                    // that estimate has the support of a localized pose; before, the fine matcher again.
+                    let guided = it > 0 && cfg.refine_matcher == RefineMatcher::Guided && prev_inliers >= cfg.min_inliers;
+                    let (mut matches, matcher) = if guided {
+                        (guided_mutual_nearest(fq_i, &fr, &cfg.guided_options(cam_i.width, cam_i.height))?, "guided")
+                    } else {
+                        (self.run_matcher(cfg.fine_matcher, fq_i, &fr)?, cfg.fine_matcher.name())
+                    };
+                    st.match_ms = ms(t);
+                    let t = Instant::now();
+                    let pnp = self.pnp_options(thr_i, cfg.rng_seed.wrapping_add(1000 + it as u64));
+                    let mut l = self.lift(fq_i, &fr, &matches, &r, &pose);
+                    let mut est = estimate::estimate_absolute_pose(&l.x2d, &l.x3d, cam_i, &pnp);
+                    st.estimate_ms = ms(t);
+                    // A weak result from the learned matcher on its capped keypoints: the same pair
+                    // again with all keypoints (hard queries pay for it, easy ones do not). Not when
+                    // the capped run found next to no matches: the images hardly overlap (full town:
+                    // 23 → 8 retries with this gate, the same recall).
+                    let weak = est.as_ref().map_or(true, |e| e.num_inliers < cfg.min_inliers);
+                    let capped = fq_i.len().max(fr.len()) > cfg.learned_max_keypoints;
+                    let overlap = matches.len() >= (cfg.min_inliers / 3).max(4);
+                    let retry = weak && capped && overlap && !guided && cfg.fine_matcher == MatcherKind::LighterGlue;
+                    if retry {
+                        let t = Instant::now();
+                        let all = self.run_matcher_capped(cfg.fine_matcher, fq_i, &fr, usize::MAX)?;
+                        st.match_ms += ms(t);
+                        let t = Instant::now();
+                        let l2 = self.lift(fq_i, &fr, &all, &r, &pose);
+                        let est2 = estimate::estimate_absolute_pose(&l2.x2d, &l2.x3d, cam_i, &pnp);
+                        st.estimate_ms += ms(t);
+                        let better = match (&est, &est2) {
+                            (_, Err(_)) => false,
+                            (Err(_), Ok(_)) => true,
+                            (Ok(a), Ok(b)) => b.num_inliers > a.num_inliers,
+                        };
+                        if better {
+                            (matches, l, est) = (all, l2, est2);
+                        }
+                    }
+                    st.total_ms = ms(t_it);
+                    result.times.add_stages(&st);
+                    let Ok(est) = est else {
+                        result.iterations.push(IterDiag {
+                            from_seed: seed_idx,
+                            pose,
+                            matches: matches.len(),
+                            lifted: l.x2d.len(),
+                            time_ms: st.total_ms,
+                            times: st,
+                            matcher,
+                            learned_retry: retry,
+                            scale: scale_i,
+                            ..IterDiag::default()
+                        });
+                        if it == 0 {
+                            if let Some(p) = restart.take() {
+                                pose = p;
+                                continue;
+                            }
+                        }
+                        break;
+                    };
+                    let delta_m = est.pose.center_dist_to(&pose);
+                    let delta_deg = est.pose.angle_deg_to(&pose);
                     result.iterations.push(IterDiag {
                         from_seed: seed_idx,
                         pose,
                         matches: matches.len(),
                         lifted: l.x2d.len(),
+                        inliers: est.num_inliers,
+                        delta_m,
+                        delta_deg,
                         time_ms: st.total_ms,
                         times: st,
                         matcher,
                         learned_retry: retry,
-                        ..IterDiag::default()
+                        scale: scale_i,
                     });
-                    if it == 0 {
+                    let ratio = est.num_inliers as f64 / l.x2d.len().max(1) as f64;
+                    let (x2d, x3d): (Vec<_>, Vec<_>) =
+                        l.x2d.iter().zip(&l.x3d).zip(&est.inliers).filter(|(_, &inl)| inl).map(|((a, b), _)| (*a, *b)).unzip();
+                    // Keep the iteration with the most support: a later render can be worse if the
+                    // pose degraded, and the last one is not always the best.
+                    if best.as_ref().map_or(true, |b| est.num_inliers >= b.inliers) {
+                        best = Some(Track { seed: seed_idx, pose: est.pose, inliers: est.num_inliers, ratio, x2d, x3d, cam: cam_i.clone() });
+                    }
+                    if it == 0 && est.num_inliers < cfg.min_inliers {
                         if let Some(p) = restart.take() {
                             pose = p;
                             continue;
                         }
                     }
-                    break;
-                };
-                let delta_m = est.pose.center_dist_to(&pose);
-                let delta_deg = est.pose.angle_deg_to(&pose);
-                result.iterations.push(IterDiag {
-                    from_seed: seed_idx,
-                    pose,
-                    matches: matches.len(),
-                    lifted: l.x2d.len(),
-                    inliers: est.num_inliers,
-                    delta_m,
-                    delta_deg,
-                    time_ms: st.total_ms,
-                    times: st,
-                    matcher,
-                    learned_retry: retry,
-                });
-                let ratio = est.num_inliers as f64 / l.x2d.len().max(1) as f64;
-                let (x2d, x3d): (Vec<_>, Vec<_>) =
-                    l.x2d.iter().zip(&l.x3d).zip(&est.inliers).filter(|(_, &inl)| inl).map(|((a, b), _)| (*a, *b)).unzip();
-                // Keep the iteration with the most support: a later render can be worse if the
-                // pose degraded, and the last one is not always the best.
-                if best.as_ref().map_or(true, |b| est.num_inliers >= b.inliers) {
-                    best = Some(Track { seed: seed_idx, pose: est.pose, inliers: est.num_inliers, ratio, x2d, x3d });
-                }
-                if it == 0 && est.num_inliers < cfg.min_inliers {
-                    if let Some(p) = restart.take() {
-                        pose = p;
-                        continue;
+                    pose = est.pose;
+                    prev_inliers = est.num_inliers;
+                    if delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
+                        break;
                     }
+                    it += 1;
+                    // Beyond `iterations` only while the pose still moves far but less than before: a
+                    // start metres off converging over more renders, not an estimate jittering
+                    // about a poor fit.
+                    let moving = delta_m > cfg.unconverged_translation_m || delta_deg > cfg.unconverged_rotation_deg;
+                    let contracting = prev_delta.is_none_or(|(m, d)| delta_m < m && delta_deg < d);
+                    if it >= cfg.iterations.max(1) && !(moving && contracting) {
+                        break;
+                    }
+                    prev_delta = Some((delta_m, delta_deg));
                 }
-                pose = est.pose;
-                prev_inliers = est.num_inliers;
-                if delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
-                    break;
-                }
-                it += 1;
-                // Beyond `iterations` only while the pose still moves far but less than before: a
-                // start metres off converging over more renders, not an estimate jittering
-                // about a poor fit.
-                let moving = delta_m > cfg.unconverged_translation_m || delta_deg > cfg.unconverged_rotation_deg;
-                let contracting = prev_delta.is_none_or(|(m, d)| delta_m < m && delta_deg < d);
-                if it >= cfg.iterations.max(1) && !(moving && contracting) {
-                    break;
-                }
-                prev_delta = Some((delta_m, delta_deg));
             }
             if let Some(b) = best {
                 tracks.push(b);
@@ -796,14 +826,14 @@ impl Localizer {
         result.inliers = best.inliers;
         result.inlier_ratio = best.ratio;
         result.confidence = confidence(best.inliers, best.ratio);
-        // Back to the caller's pixels (the fine camera is the query's, scaled).
-        let (sx, sy) = (camera.width as f64 / cam_f.width as f64, camera.height as f64 / cam_f.height as f64);
+        // Back to the caller's pixels (the track's camera is the working query's, scaled).
+        let (sx, sy) = (camera.width as f64 / best.cam.width as f64, camera.height as f64 / best.cam.height as f64);
         result.inlier_points_px = best.x2d.iter().map(|p| [p.x * sx, p.y * sy]).collect();
 
         // Covariance from a final refinement on the inliers.
         let t = Instant::now();
         if best.x2d.len() >= 6 {
-            if let Ok(rr) = estimate::refine_pose(&best.pose, &best.x2d, &best.x3d, &cam_f, &estimate::RefineOptions::default()) {
+            if let Ok(rr) = estimate::refine_pose(&best.pose, &best.x2d, &best.x3d, &best.cam, &estimate::RefineOptions::default()) {
                 if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
                     result.best_guess = Some(rr.pose);
                     result.covariance = Some(rr.covariance);

@@ -64,6 +64,9 @@ pub struct IterDiag {
     pub matcher: &'static str,
     /// The learned matcher ran a second time on all keypoints (its capped result was weak).
     pub learned_retry: bool,
+    /// The render scale of this iteration (relative to the working query size): `fine_scale`,
+    /// or `weak_retry_scale` on a track that found no support at the fine scale.
+    pub scale: f64,
 }
 
 /// Wall time per stage, milliseconds.

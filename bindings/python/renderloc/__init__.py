@@ -77,7 +77,9 @@ class _LocalizerConfig(C.Structure):
                 ("ground_radius_m", C.c_double), ("object_min_height_m", C.c_double), ("max_iterations", C.c_uint32),
                 ("unconverged_translation_m", C.c_double), ("unconverged_rotation_deg", C.c_double),
                 # added in 0.3.3
-                ("fine_fallback_seeds", C.c_uint32), ("max_query_side_px", C.c_uint32)]
+                ("fine_fallback_seeds", C.c_uint32), ("max_query_side_px", C.c_uint32),
+                # added in 0.3.4
+                ("weak_retry_scale", C.c_double)]
 
 
 class _Result(C.Structure):
