@@ -147,18 +147,16 @@ fn phone_prior_on_an_object_is_placed_on_the_ground() {
     assert!((a.center().z - b.center().z).abs() < 1e-6 && (b.center().z - (z(8.0, -6.0) + 1.5)).abs() < 1e-3);
 }
 
-/// LighterGlue that answers nothing for its first `fail` pairs, then as the real one: the best
-/// seed's refinement then finds no support, as a night photo's did on the full town.
-struct FailingFirst {
+/// The real LighterGlue behind a gate: a pair the gate refuses gets no matches, as when the fine
+/// matcher finds nothing between a photo and a render.
+struct Gated {
     inner: renderloc::features::LighterGlue,
-    fail: std::sync::Arc<std::sync::atomic::AtomicUsize>,
-    calls: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    answers: Box<dyn FnMut(&renderloc::features::Features, &renderloc::features::Features) -> bool + Send>,
 }
 
-impl renderloc::features::Matcher for FailingFirst {
+impl renderloc::features::Matcher for Gated {
     fn match_pair(&mut self, f0: &renderloc::features::Features, f1: &renderloc::features::Features) -> renderloc::Result<Vec<renderloc::features::Match>> {
-        let k = self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        if k < self.fail.load(std::sync::atomic::Ordering::SeqCst) {
+        if !(self.answers)(f0, f1) {
             return Ok(Vec::new());
         }
         self.inner.match_pair(f0, f1)
@@ -184,7 +182,10 @@ fn next_best_seed_is_refined_when_the_best_finds_no_support() {
     let (calls, fail) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
     let lg = LighterGlue::new(&models.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default()).unwrap();
     let x = XFeat::new(&models.join("xfeat_backbone.onnx"), XFeatOptions::default()).unwrap();
-    let matcher = FailingFirst { inner: lg, fail: fail.clone(), calls: calls.clone() };
+    // Answers nothing for its first `fail` pairs, then as the real one: the best seed's
+    // refinement then finds no support, as a night photo's did on the full town.
+    let (c, f) = (calls.clone(), fail.clone());
+    let matcher = Gated { inner: lg, answers: Box::new(move |_, _| c.fetch_add(1, Ordering::SeqCst) >= f.load(Ordering::SeqCst)) };
     let loc = std::cell::RefCell::new(Localizer::new(LocalizerConfig::phone(), Box::new(x), Some(Box::new(matcher))).unwrap());
     let run = |q: &renderloc::eval::QueryItem, n_fail: usize, fallback: usize| {
         let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
@@ -259,30 +260,6 @@ fn a_large_query_is_localized_at_the_working_size() {
     assert!(maxx > 0.5 * bw, "inliers only in the left half: max x {maxx}");
 }
 
-/// The learned matcher, blind on images wider than a limit: it answers nothing at the fine
-/// scale, as LighterGlue does between a photo and the blurred render of a near facade.
-struct BlindAbove {
-    inner: renderloc::features::LighterGlue,
-    max_width: std::sync::Arc<std::sync::atomic::AtomicU32>,
-}
-
-impl renderloc::features::Matcher for BlindAbove {
-    fn match_pair(
-        &mut self,
-        f0: &renderloc::features::Features,
-        f1: &renderloc::features::Features,
-    ) -> renderloc::Result<Vec<renderloc::features::Match>> {
-        let w = self.max_width.load(std::sync::atomic::Ordering::SeqCst);
-        if f0.image_width.max(f1.image_width) > w {
-            return Ok(Vec::new());
-        }
-        self.inner.match_pair(f0, f1)
-    }
-    fn prepare_shape(&mut self, m: usize, n: usize) -> renderloc::Result<()> {
-        self.inner.prepare_shape(m, n)
-    }
-}
-
 /// A track that finds no support at the fine scale runs again with the query and the renders
 /// at `weak_retry_scale`; without the retry the query is not localized.
 #[test]
@@ -292,74 +269,38 @@ fn a_track_without_support_is_retried_at_the_weak_retry_scale() {
     use std::sync::Arc;
     let (ds, map) = tiny_town();
     let models = common::converted_models();
+    // The matcher, blind to images wider than a limit: at the fine scale it answers nothing, as
+    // LighterGlue does between a photo and the blurred render of a near facade.
     let max_width = Arc::new(AtomicU32::new(u32::MAX));
-    let lg = LighterGlue::new(
-        &models.join("xfeat_lighterglue.onnx"),
-        LighterGlueOptions::default(),
-    )
-    .unwrap();
+    let lg = LighterGlue::new(&models.join("xfeat_lighterglue.onnx"), LighterGlueOptions::default()).unwrap();
     let x = XFeat::new(&models.join("xfeat_backbone.onnx"), XFeatOptions::default()).unwrap();
-    let matcher = BlindAbove {
-        inner: lg,
-        max_width: max_width.clone(),
-    };
-    let mut loc =
-        Localizer::new(LocalizerConfig::uav(), Box::new(x), Some(Box::new(matcher))).unwrap();
-    let q = ds
-        .queries
-        .iter()
-        .find(|q| q.name.starts_with("uav"))
-        .expect("a UAV query");
+    let m = max_width.clone();
+    let matcher = Gated { inner: lg, answers: Box::new(move |f0, f1| f0.image_width.max(f1.image_width) <= m.load(Ordering::SeqCst)) };
+    let mut loc = Localizer::new(LocalizerConfig::uav(), Box::new(x), Some(Box::new(matcher))).unwrap();
+    let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query");
     let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
     let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
-    let gt = ds
-        .gt
-        .iter()
-        .find(|(n, _)| n == &q.name)
-        .map(|(_, p)| *p)
-        .expect("GT pose");
+    let gt = ds.gt.iter().find(|(n, _)| n == &q.name).map(|(_, p)| *p).expect("GT pose");
     let mut run = |retry_scale: f64, blind_above: u32| {
-        loc.set_config(LocalizerConfig {
-            weak_retry_scale: retry_scale,
-            ..LocalizerConfig::uav()
-        })
-        .unwrap();
+        loc.set_config(LocalizerConfig { weak_retry_scale: retry_scale, ..LocalizerConfig::uav() }).unwrap();
         max_width.store(blind_above, Ordering::SeqCst);
         loc.localize(map, &view, &q.camera, &q.prior).unwrap()
     };
-    // The matcher sees: the fine scale is the query's width, the retry's half of it.
+    // The matcher sees: a supported track is not retried.
     let r_sees = run(0.5, u32::MAX);
     assert!(r_sees.outcome.is_ok(), "{:?}", r_sees.outcome);
-    assert!(
-        r_sees.iterations.iter().all(|i| i.scale == 1.0),
-        "a supported track is not retried"
-    );
-    // Blind at the fine scale: without the retry, not localized …
+    assert!(r_sees.iterations.iter().all(|i| i.scale == 1.0), "a supported track is not retried");
+    // Blind at the fine scale (the query's width; the retry's is half of it): without the
+    // retry, not localized …
     let r_off = run(0.0, w - 1);
     assert!(r_off.outcome.is_err(), "localized by a blind matcher");
     // … with it, localized from iterations at half scale, its inliers in the query's pixels.
     let r = run(0.5, w - 1);
     let pose = r.outcome.clone().expect("localized at the retry scale");
     let scales: Vec<f64> = r.iterations.iter().map(|i| i.scale).collect();
-    assert!(
-        scales.contains(&1.0) && scales.contains(&0.5),
-        "iteration scales {scales:?}"
-    );
-    eprintln!(
-        "{}: {:.3} m, {:.2}° from GT at half scale; {} inliers",
-        q.name,
-        pose.center_dist_to(&gt),
-        pose.angle_deg_to(&gt),
-        r.inliers
-    );
-    assert!(
-        pose.center_dist_to(&gt) < 1.0 && pose.angle_deg_to(&gt) < 10.0,
-        "{:.2} m",
-        pose.center_dist_to(&gt)
-    );
+    assert!(scales.contains(&1.0) && scales.contains(&0.5), "iteration scales {scales:?}");
+    eprintln!("{}: {:.3} m, {:.2}° from GT at half scale; {} inliers", q.name, pose.center_dist_to(&gt), pose.angle_deg_to(&gt), r.inliers);
+    assert!(pose.center_dist_to(&gt) < 1.0 && pose.angle_deg_to(&gt) < 10.0, "{:.2} m", pose.center_dist_to(&gt));
     let maxx = r.inlier_points_px.iter().map(|p| p[0]).fold(0.0, f64::max);
-    assert!(
-        maxx > 0.5 * w as f64 && maxx <= w as f64,
-        "inliers not in the query's pixels: max x {maxx}"
-    );
+    assert!(maxx > 0.5 * w as f64 && maxx <= w as f64, "inliers not in the query's pixels: max x {maxx}");
 }
