@@ -100,8 +100,9 @@ pub fn run(a: Args) -> Result<()> {
         let req = RenderRequest { color: true, depth: true, normals: true, threads: cfg.threads, ..RenderRequest::default() };
         // The weak-track retry's iterations ran at their own scale.
         let cam_low = (cfg.weak_retry_scale > 0.0).then(|| cam_w.scaled(cfg.weak_retry_scale)).transpose()?;
-        // (query features to match: 0 coarse, 1 fine, 2 weak retry; matcher of the stage,
-        // render); the iterations name the matcher they used
+        // (query features to match: 0 coarse, 1 fine, 2 weak retry — each the coarse ones when
+        // its size is the coarse size; matcher of the stage, render); the iterations name the
+        // matcher they used
         let mut renders = Vec::new();
         let coarse_name = cfg.coarse_matcher.name();
         let t = Instant::now();
@@ -122,12 +123,10 @@ pub fn run(a: Args) -> Result<()> {
         let qf_img = qc.resized(cam_f.width, cam_f.height);
         let t = Instant::now();
         let fqc = xfeat.extract(&qc_img.view()?)?;
-        let fqf = if cam_f.width == cam_c.width { fqc.clone() } else { xfeat.extract(&qf_img.view()?)? };
+        let fqf = if cam_f.width == cam_c.width { None } else { Some(xfeat.extract(&qf_img.view()?)?) };
         let fql = match &cam_low {
-            Some(c) if renders.iter().any(|r| r.0 == 2) => {
-                if c.width == cam_c.width { fqc.clone() } else { xfeat.extract(&qc.resized(c.width, c.height).view()?)? }
-            }
-            _ => fqf.clone(),
+            Some(c) if c.width != cam_c.width && renders.iter().any(|r| r.0 == 2) => Some(xfeat.extract(&qc.resized(c.width, c.height).view()?)?),
+            _ => None,
         };
         let mut feats = Vec::new();
         for (level, matcher, rr) in &renders {
@@ -135,15 +134,18 @@ pub fn run(a: Args) -> Result<()> {
         }
         let extract_alone = ms(t);
         let t = Instant::now();
-        let guided = cfg.guided_options(cam_f.width, cam_f.height);
-        let guided_low = cam_low.as_ref().map_or(guided.clone(), |c| cfg.guided_options(c.width, c.height));
         for (level, matcher, f) in &feats {
-            let fq = [&fqc, &fqf, &fql][*level];
+            let fq = match level {
+                1 => fqf.as_ref(),
+                2 => fql.as_ref(),
+                _ => None,
+            }
+            .unwrap_or(&fqc);
             if f.keypoints.is_empty() || fq.keypoints.is_empty() {
                 continue;
             }
             let _ = match *matcher {
-                "guided" => guided_mutual_nearest(fq, f, if *level == 2 { &guided_low } else { &guided })?,
+                "guided" => guided_mutual_nearest(fq, f, &cfg.guided_options(f.image_width, f.image_height))?,
                 "lighterglue" | "lighterglue+retry" => {
                     let cap = cfg.learned_max_keypoints;
                     if fq.len().min(cap) == cap && f.len().min(cap) == cap {

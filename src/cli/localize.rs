@@ -212,7 +212,7 @@ pub fn run(a: Args) -> Result<()> {
                             it.from_seed,
                             {
                                 let m = if it.learned_retry { format!("{}+retry", it.matcher) } else { it.matcher.to_string() };
-                                if (it.scale - 1.0).abs() > 1e-9 { format!("{m} @{:.2}", it.scale) } else { m }
+                                if (it.scale - loc.config().fine_scale).abs() > 1e-9 { format!("{m} @{:.2}", it.scale) } else { m }
                             },
                             it.matches,
                             it.lifted,

@@ -627,8 +627,10 @@ impl Localizer {
         times.add_stages(&coarse.times);
         let fq_f = coarse.fq_f;
         let fq_c = coarse.fq_c;
-        // The weak-track retry's camera, and its query features (made on first use).
+        // The weak-track retry's camera, and its query features: the coarse ones when the scales
+        // agree (the default), else made on first use.
         let cam_low = if cfg.weak_retry_scale > 0.0 { Some(cam_w.scaled(cfg.weak_retry_scale)?) } else { None };
+        let low_is_coarse = (cfg.weak_retry_scale - cfg.coarse_scale).abs() < 1e-12;
         let mut fq_low: Option<Features> = None;
         let mut starts = coarse.starts;
         let mut result = LocalizeResult {
@@ -672,19 +674,16 @@ impl Localizer {
             for low in [false, true] {
                 let (cam_i, thr_i, scale_i) = match (low, &cam_low) {
                     (false, _) => (&cam_f, fine_thr, cfg.fine_scale),
-                    (true, Some(c)) if !best.as_ref().is_some_and(supported) && !fq_f.keypoints.is_empty() => {
-                        (c, low_thr, cfg.weak_retry_scale)
-                    }
+                    (true, Some(c)) if !best.as_ref().is_some_and(supported) => (c, low_thr, cfg.weak_retry_scale),
                     _ => break,
                 };
-                if low && fq_low.is_none() {
-                    // The coarse query features when the scales agree (the default).
-                    let same = (cfg.weak_retry_scale - cfg.coarse_scale).abs() < 1e-12 && !fq_c.keypoints.is_empty();
-                    fq_low = Some(if same { fq_c.clone() } else { self.query_features(&query, cam_i, &mut result.times)? });
+                if low && !low_is_coarse && fq_low.is_none() {
+                    fq_low = Some(self.query_features(&query, cam_i, &mut result.times)?);
                 }
                 let fq_i: &Features = match (low, &fq_low) {
+                    (false, _) => &fq_f,
                     (true, Some(f)) => f,
-                    _ => &fq_f,
+                    (true, None) => &fq_c,
                 };
                 let mut pose = start;
                 let mut prev_inliers = 0usize;
@@ -700,7 +699,7 @@ impl Localizer {
                     let r = Self::render(map, cam_i, &pose, threads)?;
                     st.render_ms = ms(t);
                     let t = Instant::now();
-                    let fr = self.extractor.extract(&ImageView::new(&r.color, r.width, r.height, r.width as usize * 3, crate::features::PixelFormat::Rgb8)?)?;
+                    let fr = Self::render_features(self.extractor.as_mut(), &r)?;
                     st.extract_ms = ms(t);
                     let t = Instant::now();
                     // The first iteration starts from a seed that may be metres off: the fine matcher.

@@ -151,6 +151,11 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
     let next = AtomicUsize::new(0);
     let bw = 4;
     let bh = P::WIDTH / bw;
+    // Tile t's pixel rectangle [x0, x1) × [y0, y1).
+    let rect = |t: usize| {
+        let (x0, y0) = ((t % tiles_x) * TILE, (t / tiles_x) * TILE);
+        (x0, y0, (x0 + TILE).min(w), (y0 + TILE).min(h))
+    };
     let work = || -> u64 {
         let mut p = P::default();
         let mut local = sink.local();
@@ -162,17 +167,15 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
             // too many for the cache at 1280×960) are fetched while this tile is traced.
             let t_next = next.fetch_add(1, Ordering::Relaxed);
             if t_next < tiles {
-                let (nx0, ny0) = ((t_next % tiles_x) * TILE, (t_next / tiles_x) * TILE);
-                let nx1 = (nx0 + TILE).min(w);
-                for y in ny0..(ny0 + TILE).min(h) {
+                let (nx0, ny0, nx1, ny1) = rect(t_next);
+                for y in ny0..ny1 {
                     prefetch_range(table.dirs.as_ptr(), y * w + nx0, y * w + nx1 - 1);
                 }
             }
-            let tx0 = (t % tiles_x) * TILE;
-            let ty0 = (t / tiles_x) * TILE;
-            sink.begin_tile(tx0, ty0, (tx0 + TILE).min(w), (ty0 + TILE).min(h));
-            for by in (ty0..(ty0 + TILE).min(h)).step_by(bh) {
-                for bx in (tx0..(tx0 + TILE).min(w)).step_by(bw) {
+            let (tx0, ty0, tx1, ty1) = rect(t);
+            sink.begin_tile(tx0, ty0, tx1, ty1);
+            for by in (ty0..ty1).step_by(bh) {
+                for bx in (tx0..tx1).step_by(bw) {
                     let mut any = false;
                     for lane in 0..P::WIDTH {
                         let x = bx + lane % bw;
@@ -370,12 +373,12 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
     fn local(&self) -> Box<Worker> {
         Box::new(Worker {
             tile: TileHits {
-            n: 0,
-            width: P::WIDTH,
-            hits: [PacketHits::default(); MAX_PACKETS],
-            idx: [[NO_PIXEL; 16]; MAX_PACKETS],
-            scale: [[0.0; 16]; MAX_PACKETS],
-            angle: [[0.0; 16]; MAX_PACKETS],
+                n: 0,
+                width: P::WIDTH,
+                hits: [PacketHits::default(); MAX_PACKETS],
+                idx: [[NO_PIXEL; 16]; MAX_PACKETS],
+                scale: [[0.0; 16]; MAX_PACKETS],
+                angle: [[0.0; 16]; MAX_PACKETS],
             },
             scratch: Scratch {
                 rgb: [[0; 16]; MAX_PACKETS],
