@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 4
-#define RL_VERSION_STRING "0.3.4"
+#define RL_VERSION_PATCH 5
+#define RL_VERSION_STRING "0.3.5"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -288,6 +288,11 @@ typedef struct rl_map_options {
   uint64_t max_memory_bytes;
   // 1: do not decode textures (renders use diffuse colours).
   int32_t skip_textures;
+  // 1 (default): rays from a camera inside a closed, consistently wound part of the mesh (a
+  // tree crown modelled as a blob) pass out through its walls; 0: they stop on the inside.
+  // Appended in 0.3.5 (it sits in what was the struct's tail padding: a caller of 0.3.4 that
+  // zero-filled the struct instead of calling `rl_map_options_default` gets 0).
+  int32_t exit_solids;
 } rl_map_options;
 
 // Sensor readings for a prior. Fields with a `has_` flag are optional.

@@ -680,6 +680,12 @@ pub trait Packet: Default + Send {
     fn soa(&self) -> PacketHits;
     /// [`Packet::soa`] into `s` (lanes beyond `WIDTH` left as they are).
     fn soa_into(&self, s: &mut PacketHits);
+    /// The lanes (bit `i` = lane `i`) whose hit is on a triangle `prim` with `pass[prim] != 0`,
+    /// met from the side `pass[prim] · (ng · dir) > 0`. `pass` has one entry per triangle.
+    fn lanes_passing(&self, pass: &[i8]) -> u32;
+    /// Traces the hit lanes in `lanes` on from just beyond their hit, up to `tfar`; the other
+    /// lanes keep their hits. A lane that then misses becomes a miss.
+    fn continue_past(&mut self, scene: &Scene, lanes: u32, tfar: f32, coherent: bool);
 }
 
 /// A traced packet's rays and hits, structure of arrays, padded to 16 lanes so code over it can
@@ -752,6 +758,59 @@ macro_rules! packet_trait {
                 s.dir_x[..$n].copy_from_slice(&r.dir_x);
                 s.dir_y[..$n].copy_from_slice(&r.dir_y);
                 s.dir_z[..$n].copy_from_slice(&r.dir_z);
+            }
+            #[inline(always)]
+            fn lanes_passing(&self, pass: &[i8]) -> u32 {
+                let r = &self.rh;
+                let mut m = 0u32;
+                for i in 0..$n {
+                    if !self.hit(i) {
+                        continue;
+                    }
+                    let side = pass.get(r.prim_id[i] as usize).copied().unwrap_or(0);
+                    if side != 0 {
+                        let nd = r.ng_x[i] * r.dir_x[i] + r.ng_y[i] * r.dir_y[i] + r.ng_z[i] * r.dir_z[i];
+                        m |= ((side as f32 * nd > 0.0) as u32) << i;
+                    }
+                }
+                m
+            }
+            #[inline(never)]
+            fn continue_past(&mut self, scene: &Scene, lanes: u32, tfar: f32, coherent: bool) {
+                let mut q = *self;
+                let mut any = false;
+                for i in 0..$n {
+                    if lanes >> i & 1 == 1 && self.hit(i) {
+                        // Past the hit by a margin above f32 rounding at that distance.
+                        let t = self.rh.tfar[i];
+                        q.rh.tnear[i] = t + 1e-4 + t * 1e-5;
+                        q.rh.tfar[i] = tfar;
+                        any |= q.rh.tnear[i] < tfar;
+                        if q.rh.tnear[i] >= tfar {
+                            q.valid.0[i] = 0;
+                        }
+                    } else {
+                        q.valid.0[i] = 0;
+                    }
+                }
+                if any {
+                    scene.$f(&mut q, coherent);
+                }
+                let (r, o) = (&mut self.rh, &q.rh);
+                for i in 0..$n {
+                    if lanes >> i & 1 == 1 && self.valid.0[i] != 0 {
+                        r.tfar[i] = o.tfar[i];
+                        r.u[i] = o.u[i];
+                        r.v[i] = o.v[i];
+                        r.ng_x[i] = o.ng_x[i];
+                        r.ng_y[i] = o.ng_y[i];
+                        r.ng_z[i] = o.ng_z[i];
+                        r.prim_id[i] = o.prim_id[i];
+                        r.inst_id[i] = o.inst_id[i];
+                        // A lane not traced again (nothing left before `tfar`) is a miss.
+                        r.geom_id[i] = if q.valid.0[i] != 0 { o.geom_id[i] } else { INVALID_ID };
+                    }
+                }
             }
         }
     };

@@ -497,3 +497,66 @@ fn packet_widths_agree() {
         }
     }
 }
+
+/// Depth of the ground plane alone (the box left out) along pixel (x, y)'s ray.
+fn plane_depth(r: &renderloc::render::Rendered, x: u32, y: u32) -> Option<f64> {
+    let b = r.camera.unproject(&Vector2::new(x as f64 + 0.5, y as f64 + 0.5)).unwrap().normalize();
+    let (o, d) = (r.pose.center(), r.pose.rotation().transpose() * b);
+    let t = -o.z / d.z;
+    let p = o + d * t;
+    (d.z < 0.0 && p.x.abs() <= HALF && p.y.abs() <= HALF).then_some(t * b.z)
+}
+
+#[test]
+fn a_camera_inside_a_closed_solid_sees_out_through_its_walls() {
+    // Inside the box, 1.2 m up, looking over its +x wall at the ground.
+    let inside = look_at(Vector3::new(1.75, 1.5, 1.2), Vector3::new(6.0, 1.5, 0.0));
+    let outside = look_at(Vector3::new(7.0, -3.0, 1.2), Vector3::new(1.7, 1.5, 0.7));
+    // The scene's box is wound inward; flipped, outward: either way its inside is known.
+    for flip in [false, true] {
+        let mut m = scene(Vector3::zeros(), Vector3::zeros());
+        if flip {
+            for t in &mut m.triangles[2..] {
+                t.swap(1, 2);
+            }
+        }
+        let map = Map::from_mesh(m.clone(), &MapOptions::default()).unwrap();
+        assert_eq!(map.stats().solid_triangles, 12, "flip {flip}");
+        let r = map.render(&cam(), &inside, &req_all()).unwrap();
+        let (mut ground, mut disagree) = (0, 0);
+        for y in 0..r.height {
+            for x in 0..r.width {
+                let got = r.depth[(y * r.width + x) as usize];
+                match plane_depth(&r, x, y) {
+                    Some(z) if got.is_finite() => {
+                        assert!((got as f64 - z).abs() < 1e-3, "flip {flip}: ({x}, {y}) depth {got}, the ground is at {z}");
+                        ground += 1;
+                    }
+                    None if got.is_nan() => {}
+                    _ => disagree += 1,
+                }
+            }
+        }
+        assert!(ground > 8_000, "flip {flip}: {ground} pixels see the ground");
+        assert!(disagree <= 2, "flip {flip}: {disagree} pixels disagree with the ground alone");
+        // A single ray cast from inside does as the render does.
+        let (o, target) = (inside.center(), Vector3::new(6.0, 1.5, 0.0));
+        let hit = map.raycast(&o, &(target - o)).expect("the ground beyond the wall");
+        assert!((hit.point - target).norm() < 1e-3, "flip {flip}: raycast hit {:?}", hit.point);
+        // 8-wide packets pass the walls the same way.
+        let map8 = Map::from_mesh(m.clone(), &MapOptions { packet: renderloc::render::PacketWidth::W8, ..MapOptions::default() }).unwrap();
+        let r8 = map8.render(&cam(), &inside, &req_all()).unwrap();
+        assert!(r8.depth.iter().zip(&r.depth).all(|(a, b)| a.to_bits() == b.to_bits()), "flip {flip}: 8- and 16-wide differ");
+        // From outside, the box hides the ground as before.
+        let r = map.render(&cam(), &outside, &req_all()).unwrap();
+        let (n, worst, disagree) = compare_depth(&r, Vector3::zeros());
+        assert!(n > 5_000 && worst < 1e-4 && disagree <= 2, "flip {flip}: outside view {n} {worst} {disagree}");
+        // Without `exit_solids` the camera sees the inside of the box's walls.
+        let off = Map::from_mesh(m, &MapOptions { exit_solids: false, ..MapOptions::default() }).unwrap();
+        assert_eq!(off.stats().solid_triangles, 0);
+        let r = off.render(&cam(), &inside, &req_all()).unwrap();
+        assert!(r.depth.iter().all(|&d| d.is_finite() && d < 1.6), "flip {flip}: the walls are within 1.6 m");
+        let hit = off.raycast(&o, &(target - o)).expect("the wall");
+        assert!((hit.point.x - 2.5).abs() < 1e-3, "flip {flip}: raycast without exit_solids hit {:?}", hit.point);
+    }
+}

@@ -32,6 +32,11 @@ pub struct rl_map_options {
     pub max_memory_bytes: u64,
     /// 1: do not decode textures (renders use diffuse colours).
     pub skip_textures: i32,
+    /// 1 (default): rays from a camera inside a closed, consistently wound part of the mesh (a
+    /// tree crown modelled as a blob) pass out through its walls; 0: they stop on the inside.
+    /// Appended in 0.3.5 (it sits in what was the struct's tail padding: a caller of 0.3.4 that
+    /// zero-filled the struct instead of calling `rl_map_options_default` gets 0).
+    pub exit_solids: i32,
 }
 
 fn map_options_from(o: &MapOptions) -> rl_map_options {
@@ -43,6 +48,7 @@ fn map_options_from(o: &MapOptions) -> rl_map_options {
         max_texture_bytes: o.load.max_texture_bytes as u64,
         max_memory_bytes: o.load.max_memory_bytes as u64,
         skip_textures: o.load.skip_textures as i32,
+        exit_solids: o.exit_solids as i32,
     }
 }
 
@@ -87,6 +93,7 @@ pub unsafe extern "C" fn rl_map_load_ex(path: *const c_char, options: *const rl_
             mo.load.max_texture_bytes = cap(o.max_texture_bytes);
             mo.load.max_memory_bytes = cap(o.max_memory_bytes);
             mo.load.skip_textures = o.skip_textures != 0;
+            mo.exit_solids = o.exit_solids != 0;
         }
         let map = Map::load(std::path::Path::new(p), &mo)?;
         *out = Box::into_raw(Box::new(rl_map { inner: map }));
@@ -266,4 +273,40 @@ pub unsafe extern "C" fn rl_prior_from_sensors(map: *const rl_map, sensors: *con
         *out = rl_pose::from_pose(&p);
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exit_solids_reaches_the_map() {
+        // A closed unit cube, wound outward.
+        let dir = std::env::temp_dir().join(format!("rl_ffi_solids_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let obj = dir.join("cube.obj");
+        let mut text = String::new();
+        for i in 0..8 {
+            text += &format!("v {} {} {}\n", i & 1, (i >> 1) & 1, (i >> 2) & 1);
+        }
+        for q in [[1, 3, 4, 2], [5, 6, 8, 7], [1, 2, 6, 5], [3, 7, 8, 4], [1, 5, 7, 3], [2, 4, 8, 6]] {
+            text += &format!("f {} {} {}\nf {} {} {}\n", q[0], q[1], q[2], q[0], q[2], q[3]);
+        }
+        std::fs::write(&obj, text).unwrap();
+        let path = std::ffi::CString::new(obj.to_str().unwrap()).unwrap();
+        for (flag, solid) in [(1, 12), (0, 0)] {
+            let mut o: rl_map_options = unsafe { std::mem::zeroed() };
+            // SAFETY: `o` is a whole rl_map_options; `path` is a C string; `m` receives the map.
+            unsafe {
+                assert_eq!(rl_map_options_default(&mut o, std::mem::size_of::<rl_map_options>()), RL_OK);
+                assert_eq!(o.exit_solids, 1, "the default");
+                o.exit_solids = flag;
+                let mut m: *mut rl_map = std::ptr::null_mut();
+                assert_eq!(rl_map_load_ex(path.as_ptr(), &o, &mut m), RL_OK);
+                assert_eq!((*m).inner.stats().solid_triangles, solid, "exit_solids = {flag}");
+                rl_map_free(m);
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -11,6 +11,7 @@ pub mod metadata;
 mod mtl;
 mod obj;
 mod ply;
+pub mod solids;
 mod subdivide;
 mod tiles;
 pub mod write;

@@ -34,6 +34,11 @@ pub struct MapOptions {
     pub packet: PacketWidth,
     /// Largest render (pixels) accepted, to refuse absurd sizes with an error instead of an abort.
     pub max_render_pixels: usize,
+    /// Primary rays from a camera inside a closed solid of the mesh (a tree crown modelled as a
+    /// blob down to the ground, a closed building block) pass out through its walls instead of
+    /// stopping on their inside; rays from outside a solid and open surfaces are unaffected
+    /// (see `crate::mesh::solids`). Default true.
+    pub exit_solids: bool,
 }
 
 impl Default for MapOptions {
@@ -43,6 +48,7 @@ impl Default for MapOptions {
             scene: SceneOptions::default(),
             packet: PacketWidth::Auto,
             max_render_pixels: 64 << 20,
+            exit_solids: true,
         }
     }
 }
@@ -73,6 +79,9 @@ pub struct MapStats {
     pub texture_bytes: usize,
     /// Packet width used for primary rays (8 or 16).
     pub packet_width: usize,
+    /// Triangles on the surface of closed, consistently wound solids (0 with
+    /// `MapOptions::exit_solids` off).
+    pub solid_triangles: usize,
 }
 
 impl MapStats {
@@ -105,6 +114,9 @@ pub struct Map {
     pub(crate) mips: Vec<MipChain>,
     pub(crate) packet: usize,
     rays: Mutex<Vec<Arc<RayTable>>>,
+    /// Per triangle, the side from which a primary ray passes it (`mesh::solids`); empty
+    /// when the map has no closed solid or `exit_solids` is off.
+    pub(crate) solid_pass: Vec<i8>,
     max_pixels: usize,
     stats: MapStats,
 }
@@ -137,6 +149,11 @@ impl Map {
         if let Some(slot) = mesh.positions.spare_capacity_mut().first_mut() {
             slot.write([0.0; 3]);
         }
+        let mut solid_pass = if opts.exit_solids { crate::mesh::solids::closed_solid_sides(&mesh) } else { Vec::new() };
+        let solid_triangles = solid_pass.iter().filter(|&&s| s != 0).count();
+        if solid_triangles == 0 {
+            solid_pass = Vec::new();
+        }
         let mips: Vec<MipChain> = mesh.textures.iter().map(MipChain::build).collect();
         // The chains hold level 0 packed for sampling: the RGB copy would only double the memory.
         for t in &mut mesh.textures {
@@ -161,9 +178,9 @@ impl Map {
         };
         let mesh = &share.0;
         let texture_bytes = mesh.texture_bytes() + mips.iter().map(|m| m.bytes()).sum::<usize>();
-        // The renderer keeps no per-triangle data of its own: the mip level comes from the hit's
-        // geometric normal (twice the triangle's area) and the triangle's UVs.
-        let geometry_bytes = mesh.geometry_heap_bytes() as i64 + scene.bvh_bytes();
+        // The renderer's only per-triangle data of its own is the solids' byte: the mip level
+        // comes from the hit's geometric normal (twice the triangle's area) and the triangle's UVs.
+        let geometry_bytes = mesh.geometry_heap_bytes() as i64 + scene.bvh_bytes() + solid_pass.capacity() as i64;
         let stats = MapStats {
             triangles: mesh.triangles.len(),
             degenerate_triangles: degenerate,
@@ -172,6 +189,7 @@ impl Map {
             geometry_bytes,
             texture_bytes,
             packet_width: packet,
+            solid_triangles,
         };
         Ok(Map {
             scene,
@@ -179,6 +197,7 @@ impl Map {
             mips,
             packet,
             rays: Mutex::new(Vec::new()),
+            solid_pass,
             max_pixels: opts.max_render_pixels,
             stats,
         })
@@ -279,7 +298,8 @@ impl Map {
             .map(|h| z0 - h.t as f64))
     }
 
-    /// Closest hit of a world ray (`dir` need not be unit). `None` without a hit or for
+    /// Closest hit of a world ray (`dir` need not be unit), passing out of a closed solid the
+    /// origin is inside as renders do (`MapOptions::exit_solids`). `None` without a hit or for
     /// non-finite input.
     pub fn raycast(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
         let n = dir.norm();
@@ -289,7 +309,16 @@ impl Map {
         let d = dir / n;
         let rel = origin - self.mesh().origin;
         let org = [rel.x as f32, rel.y as f32, rel.z as f32];
-        let h = self.scene.intersect1(org, [d.x as f32, d.y as f32, d.z as f32], 0.0, f32::INFINITY)?;
+        let df = [d.x as f32, d.y as f32, d.z as f32];
+        let mut h = self.scene.intersect1(org, df, 0.0, f32::INFINITY)?;
+        // As the renderer does: from inside a closed solid, on through its walls.
+        for _ in 0..raster::MAX_SOLID_EXITS {
+            let side = self.solid_pass.get(h.prim_id as usize).copied().unwrap_or(0) as f32;
+            if side * (h.ng[0] * df[0] + h.ng[1] * df[1] + h.ng[2] * df[2]) <= 0.0 {
+                break;
+            }
+            h = self.scene.intersect1(org, df, h.t + 1e-4 + h.t * 1e-5, f32::INFINITY)?;
+        }
         // Re-anchor on the f32 origin actually traced, so the point is exact to f32 hit precision.
         let traced = self.mesh().origin + Vector3::new(org[0] as f64, org[1] as f64, org[2] as f64);
         let t = h.t as f64 + (traced - origin).dot(&d);

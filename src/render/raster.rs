@@ -142,9 +142,17 @@ trait Sink<P: Packet>: Sync {
     fn finish(&self, local: Self::Local) -> u64;
 }
 
+/// Walls of nested solids a primary ray may leave through (a camera inside a tree crown that
+/// stands inside a courtyard block) before its hit is kept as it is.
+pub(crate) const MAX_SOLID_EXITS: usize = 4;
+
 /// Traces every pixel in packets over tiles and hands them to `sink`; returns the sum of the
 /// workers' `finish`.
-fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTable, frame: &Frame, threads: usize, sink: &S) -> u64 {
+///
+/// `pass` (one entry per triangle, or empty) marks the walls of closed solids and the side they
+/// are met from when leaving (`crate::mesh::solids`): a ray from a camera inside a solid goes on
+/// through them, up to [`MAX_SOLID_EXITS`] times.
+fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTable, frame: &Frame, pass: &[i8], threads: usize, sink: &S) -> u64 {
     let (w, h) = (frame.w, frame.h);
     let tiles_x = w.div_ceil(TILE);
     let tiles = tiles_x * h.div_ceil(TILE);
@@ -198,6 +206,15 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
                     }
                     if any {
                         p.trace(scene, true);
+                        if !pass.is_empty() {
+                            for _ in 0..MAX_SOLID_EXITS {
+                                let leaving = p.lanes_passing(pass);
+                                if leaving == 0 {
+                                    break;
+                                }
+                                p.continue_past(scene, leaving, f32::INFINITY, true);
+                            }
+                        }
                     }
                     // Also without a ray: the sink writes every pixel of the image once, misses included.
                     sink.packet(&mut local, &p, &idx, &scale, &angle);
@@ -283,9 +300,9 @@ pub(crate) fn render(map: &Map, table: &RayTable, pose: &Pose, req: &RenderReque
         avx2: std::arch::is_x86_feature_detected!("avx2"),
     };
     if map.packet == 16 {
-        run_tiles::<Packet16, _>(&map.scene, table, &frame, req.threads, &ctx);
+        run_tiles::<Packet16, _>(&map.scene, table, &frame, &map.solid_pass, req.threads, &ctx);
     } else {
-        run_tiles::<Packet8, _>(&map.scene, table, &frame, req.threads, &ctx);
+        run_tiles::<Packet8, _>(&map.scene, table, &frame, &map.solid_pass, req.threads, &ctx);
     }
     Ok(Rendered {
         camera: table.camera.clone(),
@@ -323,9 +340,9 @@ impl<P: Packet> Sink<P> for CountHits {
 pub(crate) fn trace_only(map: &Map, table: &RayTable, pose: &Pose, threads: usize) -> u64 {
     let frame = Frame::new(map, table, pose);
     if map.packet == 16 {
-        run_tiles::<Packet16, _>(&map.scene, table, &frame, threads, &CountHits)
+        run_tiles::<Packet16, _>(&map.scene, table, &frame, &map.solid_pass, threads, &CountHits)
     } else {
-        run_tiles::<Packet8, _>(&map.scene, table, &frame, threads, &CountHits)
+        run_tiles::<Packet8, _>(&map.scene, table, &frame, &map.solid_pass, threads, &CountHits)
     }
 }
 
