@@ -5,7 +5,7 @@
 use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, DEFAULT_THRESHOLDS};
 use renderloc::features::{ImageView, PixelFormat};
-use renderloc::render::{Map, MapOptions, RenderRequest};
+use renderloc::render::{Map, RenderRequest};
 use renderloc::Result;
 use std::time::Instant;
 
@@ -49,7 +49,7 @@ pub fn run(a: Args) -> Result<()> {
     let configs = a.run.configs()?;
     let make_cfg = |name: &str| configs.for_query(name);
     let ds = a.run.dataset()?;
-    let mopts = MapOptions::default();
+    let mopts = a.run.map_options();
     let mut mesh = renderloc::mesh::load(&a.run.map, &mopts.load)?;
     if let Some(n) = a.densify_to {
         while mesh.num_triangles() < n {

@@ -40,6 +40,10 @@ pub struct RunArgs {
     /// else ./build/models).
     #[arg(long)]
     pub models: Option<PathBuf>,
+    /// Renders from inside a closed solid of the map (a tree-crown blob) stop on its inside
+    /// walls instead of passing out through them (`MapOptions::exit_solids` off).
+    #[arg(long)]
+    pub keep_solid_walls: bool,
 }
 
 /// Per-query configurations: the profile rule plus the config file, read once.
@@ -69,6 +73,11 @@ impl RunArgs {
         let c = Configs { profile: self.profile.clone(), file };
         c.for_query("")?;
         Ok(c)
+    }
+
+    /// The map options these arguments ask for.
+    pub fn map_options(&self) -> MapOptions {
+        MapOptions { exit_solids: !self.keep_solid_walls, ..MapOptions::default() }
     }
 
     /// The dataset (queries, intrinsics, priors, optional GT).
@@ -156,7 +165,7 @@ pub fn run(a: Args) -> Result<()> {
     let configs = a.run.configs()?;
     let ds = a.run.dataset()?;
     let t = Instant::now();
-    let map = Map::load(&a.run.map, &MapOptions::default())?;
+    let map = Map::load(&a.run.map, &a.run.map_options())?;
     eprintln!("map: {} triangles, loaded in {:.2} s", map.mesh().num_triangles(), t.elapsed().as_secs_f64());
     let t = Instant::now();
     let mut loc = Localizer::from_models_dir(configs.for_query("")?, &models_dir(&a.run.models))?;

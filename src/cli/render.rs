@@ -28,6 +28,10 @@ pub struct Args {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// A camera inside a closed solid of the map (a tree-crown blob) sees its inside walls
+    /// instead of through them (`MapOptions::exit_solids` off).
+    #[arg(long)]
+    keep_solid_walls: bool,
 }
 
 /// Parses "qw qx qy qz tx ty tz".
@@ -49,7 +53,7 @@ pub fn run(a: Args) -> Result<()> {
     let camera = Camera::parse(&a.camera)?;
     let pose = parse_pose(&a.pose)?;
     let t0 = std::time::Instant::now();
-    let map = Map::load(&a.map, &MapOptions::default())?;
+    let map = Map::load(&a.map, &MapOptions { exit_solids: !a.keep_solid_walls, ..MapOptions::default() })?;
     let load_s = t0.elapsed().as_secs_f64();
     let req = RenderRequest {
         color: a.color.is_some(),
