@@ -166,7 +166,12 @@ pub fn run(a: Args) -> Result<()> {
     let ds = a.run.dataset()?;
     let t = Instant::now();
     let map = Map::load(&a.run.map, &a.run.map_options())?;
-    eprintln!("map: {} triangles, loaded in {:.2} s", map.mesh().num_triangles(), t.elapsed().as_secs_f64());
+    eprintln!(
+        "map: {} triangles ({} on closed solids), loaded in {:.2} s",
+        map.mesh().num_triangles(),
+        map.stats().solid_triangles,
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
     let mut loc = Localizer::from_models_dir(configs.for_query("")?, &models_dir(&a.run.models))?;
     eprintln!("models loaded in {:.2} s", t.elapsed().as_secs_f64());

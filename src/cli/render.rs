@@ -72,10 +72,11 @@ pub fn run(a: Args) -> Result<()> {
         io::write_depth(p, r.width, r.height, &r.depth)?;
     }
     eprintln!(
-        "rendered {}x{} ({} triangles, load+BVH {:.2} s, render {:.1} ms, coverage {:.1} %)",
+        "rendered {}x{} ({} triangles, {} on closed solids, load+BVH {:.2} s, render {:.1} ms, coverage {:.1} %)",
         r.width,
         r.height,
         map.stats().triangles,
+        map.stats().solid_triangles,
         load_s,
         render_ms,
         100.0 * r.coverage()
