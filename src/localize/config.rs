@@ -229,7 +229,7 @@ impl LocalizerConfig {
             guided_min_cosine: 0.5,
             seed_scoring: SeedScoring::Pnp,
             fine_seeds: 1,
-            fine_fallback_seeds: 2,
+            fine_fallback_seeds: 3,
             weak_retry_scale: 0.5,
             fallback_seeds: 15,
             fallback_expand: 1.5,

@@ -139,7 +139,7 @@ def test_localizer_localizes_a_cv2_bgr_image_of_the_fountain():
     assert cfg.seed_stop_inliers == 60
     assert cfg.denoise_dark_sigma_px == 1.3  # 0.3.1
     assert (cfg.ground_radius_m, cfg.object_min_height_m, cfg.max_iterations) == (5.0, 1.0, 6)  # 0.3.2
-    assert (cfg.fine_fallback_seeds, cfg.max_query_side_px) == (2, 800)  # 0.3.3
+    assert (cfg.fine_fallback_seeds, cfg.max_query_side_px) == (3, 800)  # 0.3.3; 3 since 0.3.5
     assert cfg.weak_retry_scale == 0.5  # 0.3.4
     loc = rl.Localizer(m, cfg)
     bgr = cv2.imread(str(fountain / "queries" / "q0000.jpg"))
