@@ -683,9 +683,23 @@ pub trait Packet: Default + Send {
     /// The lanes (bit `i` = lane `i`) whose hit is on a triangle `prim` with `pass[prim] != 0`,
     /// met from the side `pass[prim] · (ng · dir) > 0`. `pass` has one entry per triangle.
     fn lanes_passing(&self, pass: &[i8]) -> u32;
-    /// Traces the hit lanes in `lanes` on from just beyond their hit, up to `tfar`; the other
+    /// Traces the hit lanes in `lanes` on from just beyond their hit (to infinity); the other
     /// lanes keep their hits. A lane that then misses becomes a miss.
-    fn continue_past(&mut self, scene: &Scene, lanes: u32, tfar: f32, coherent: bool);
+    fn continue_past(&mut self, scene: &Scene, lanes: u32, coherent: bool);
+}
+
+/// The `tnear` that continues a ray just past its hit at distance `t`: a margin above f32
+/// rounding at that distance.
+#[inline(always)]
+pub(crate) fn past_hit(t: f32) -> f32 {
+    t + 1e-4 + t * 1e-5
+}
+
+/// Whether a hit on a triangle whose pass side is `side` (`crate::mesh::solids`: 0 none, ±1 the
+/// sign of `ng · dir` when leaving its solid) leaves the solid.
+#[inline(always)]
+pub(crate) fn leaves_solid(side: i8, ng: [f32; 3], dir: [f32; 3]) -> bool {
+    side != 0 && side as f32 * (ng[0] * dir[0] + ng[1] * dir[1] + ng[2] * dir[2]) > 0.0
 }
 
 /// A traced packet's rays and hits, structure of arrays, padded to 16 lanes so code over it can
@@ -768,37 +782,26 @@ macro_rules! packet_trait {
                         continue;
                     }
                     let side = pass.get(r.prim_id[i] as usize).copied().unwrap_or(0);
-                    if side != 0 {
-                        let nd = r.ng_x[i] * r.dir_x[i] + r.ng_y[i] * r.dir_y[i] + r.ng_z[i] * r.dir_z[i];
-                        m |= ((side as f32 * nd > 0.0) as u32) << i;
-                    }
+                    let leaving = leaves_solid(side, [r.ng_x[i], r.ng_y[i], r.ng_z[i]], [r.dir_x[i], r.dir_y[i], r.dir_z[i]]);
+                    m |= (leaving as u32) << i;
                 }
                 m
             }
             #[inline(never)]
-            fn continue_past(&mut self, scene: &Scene, lanes: u32, tfar: f32, coherent: bool) {
+            fn continue_past(&mut self, scene: &Scene, lanes: u32, coherent: bool) {
                 let mut q = *self;
-                let mut any = false;
                 for i in 0..$n {
                     if lanes >> i & 1 == 1 && self.hit(i) {
-                        // Past the hit by a margin above f32 rounding at that distance.
-                        let t = self.rh.tfar[i];
-                        q.rh.tnear[i] = t + 1e-4 + t * 1e-5;
-                        q.rh.tfar[i] = tfar;
-                        any |= q.rh.tnear[i] < tfar;
-                        if q.rh.tnear[i] >= tfar {
-                            q.valid.0[i] = 0;
-                        }
+                        q.rh.tnear[i] = past_hit(self.rh.tfar[i]);
+                        q.rh.tfar[i] = f32::INFINITY;
                     } else {
                         q.valid.0[i] = 0;
                     }
                 }
-                if any {
-                    scene.$f(&mut q, coherent);
-                }
+                scene.$f(&mut q, coherent);
                 let (r, o) = (&mut self.rh, &q.rh);
                 for i in 0..$n {
-                    if lanes >> i & 1 == 1 && self.valid.0[i] != 0 {
+                    if lanes >> i & 1 == 1 && q.valid.0[i] != 0 {
                         r.tfar[i] = o.tfar[i];
                         r.u[i] = o.u[i];
                         r.v[i] = o.v[i];
@@ -807,8 +810,7 @@ macro_rules! packet_trait {
                         r.ng_z[i] = o.ng_z[i];
                         r.prim_id[i] = o.prim_id[i];
                         r.inst_id[i] = o.inst_id[i];
-                        // A lane not traced again (nothing left before `tfar`) is a miss.
-                        r.geom_id[i] = if q.valid.0[i] != 0 { o.geom_id[i] } else { INVALID_ID };
+                        r.geom_id[i] = o.geom_id[i];
                     }
                 }
             }

@@ -9,6 +9,7 @@
 //! sheet, a façade without its back), whose inside is not defined.
 
 use super::Mesh;
+use nalgebra::Vector3;
 
 /// Per triangle: `1` when it belongs to a closed solid wound outward (its geometric normal
 /// `(p1 − p0) × (p2 − p0)` points out, so a ray with `n · d > 0` leaves the solid), `-1` when the
@@ -64,28 +65,23 @@ pub fn closed_solid_sides(mesh: &Mesh) -> Vec<i8> {
         }
         i = j;
     }
-    // Signed volume of each closed component (divergence theorem, relative to one of its
-    // vertices so that the products stay small).
+    // Signed volume of each closed component (divergence theorem, relative to its root, one of
+    // its own vertices, so that the products stay small).
     let mut volume = vec![0f64; dsu.parent.len()];
-    let mut anchor: Vec<Option<[f64; 3]>> = vec![None; dsu.parent.len()];
+    let mut scale = vec![0f64; dsu.parent.len()];
     let p = |i: u32| {
         let q = mesh.positions[i as usize];
-        [q[0] as f64, q[1] as f64, q[2] as f64]
+        Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64)
     };
-    let mut scale = vec![0f64; dsu.parent.len()];
-    for t in 0..n {
-        let r = roots[t] as usize;
-        if open[r] {
+    for (t, &r) in roots.iter().enumerate() {
+        if open[r as usize] {
             continue;
         }
+        let o = p(r);
         let [a, b, c] = mesh.triangles[t];
-        let o = *anchor[r].get_or_insert_with(|| p(a));
-        let sub = |x: [f64; 3]| [x[0] - o[0], x[1] - o[1], x[2] - o[2]];
-        let (u, v, w) = (sub(p(a)), sub(p(b)), sub(p(c)));
-        let cross = [v[1] * w[2] - v[2] * w[1], v[2] * w[0] - v[0] * w[2], v[0] * w[1] - v[1] * w[0]];
-        let det = u[0] * cross[0] + u[1] * cross[1] + u[2] * cross[2];
-        volume[r] += det / 6.0;
-        scale[r] += det.abs() / 6.0;
+        let det = (p(a) - o).dot(&(p(b) - o).cross(&(p(c) - o)));
+        volume[r as usize] += det / 6.0;
+        scale[r as usize] += det.abs() / 6.0;
     }
     (0..n)
         .map(|t| {

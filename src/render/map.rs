@@ -313,11 +313,11 @@ impl Map {
         let mut h = self.scene.intersect1(org, df, 0.0, f32::INFINITY)?;
         // As the renderer does: from inside a closed solid, on through its walls.
         for _ in 0..raster::MAX_SOLID_EXITS {
-            let side = self.solid_pass.get(h.prim_id as usize).copied().unwrap_or(0) as f32;
-            if side * (h.ng[0] * df[0] + h.ng[1] * df[1] + h.ng[2] * df[2]) <= 0.0 {
+            let side = self.solid_pass.get(h.prim_id as usize).copied().unwrap_or(0);
+            if !embree::leaves_solid(side, h.ng, df) {
                 break;
             }
-            h = self.scene.intersect1(org, df, h.t + 1e-4 + h.t * 1e-5, f32::INFINITY)?;
+            h = self.scene.intersect1(org, df, embree::past_hit(h.t), f32::INFINITY)?;
         }
         // Re-anchor on the f32 origin actually traced, so the point is exact to f32 hit precision.
         let traced = self.mesh().origin + Vector3::new(org[0] as f64, org[1] as f64, org[2] as f64);

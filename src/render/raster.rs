@@ -212,7 +212,7 @@ fn run_tiles<P: Packet, S: Sink<P>>(scene: &crate::embree::Scene, table: &RayTab
                                 if leaving == 0 {
                                     break;
                                 }
-                                p.continue_past(scene, leaving, f32::INFINITY, true);
+                                p.continue_past(scene, leaving, true);
                             }
                         }
                     }
