@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 5
-#define RL_VERSION_STRING "0.3.5"
+#define RL_VERSION_PATCH 6
+#define RL_VERSION_STRING "0.3.6"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -201,7 +201,8 @@ typedef struct rl_localizer_config {
   double max_depth_jump_ratio;
   // Grazing-surface rejection of lifted points: minimum |cos(normal, ray)|.
   double min_view_cos;
-  // Early stop when the pose changes by less than both of these.
+  // Early stop when a refinement iteration after the first changes the pose by less than both
+  // of these (defaults 0.05 m, 0.25°).
   double stop_translation_m;
   double stop_rotation_deg;
   // Not localized when the final heading differs from the prior's by more than this.

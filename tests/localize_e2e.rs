@@ -304,3 +304,34 @@ fn a_track_without_support_is_retried_at_the_weak_retry_scale() {
     let maxx = r.inlier_points_px.iter().map(|p| p[0]).fold(0.0, f64::max);
     assert!(maxx > 0.5 * w as f64 && maxx <= w as f64, "inliers not in the query's pixels: max x {maxx}");
 }
+
+#[test]
+fn the_early_stop_never_ends_a_track_after_its_first_iteration() {
+    // The first iteration's update is measured from the coarse estimate, which can be as far off
+    // as the first fine estimate; a track with support always gets a refinement after it. With
+    // stop thresholds no update can exceed, every supported track stops at exactly two.
+    let (ds, map) = tiny_town();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &common::converted_models()).unwrap();
+    let mut tracks_seen = 0;
+    for q in &ds.queries {
+        let base = if q.name.starts_with("uav") { LocalizerConfig::uav() } else { LocalizerConfig::phone() };
+        let cfg = LocalizerConfig { stop_translation_m: 1e6, stop_rotation_deg: 1e6, ..base };
+        let min_inliers = cfg.min_inliers;
+        loc.set_config(cfg).unwrap();
+        let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+        let r = loc.localize(&map, &ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap(), &q.camera, &q.prior).unwrap();
+        // consecutive iterations from one seed at one scale form a track
+        let mut tracks: Vec<Vec<&renderloc::localize::IterDiag>> = Vec::new();
+        for it in &r.iterations {
+            match tracks.last_mut() {
+                Some(t) if t[0].from_seed == it.from_seed && t[0].scale == it.scale => t.push(it),
+                _ => tracks.push(vec![it]),
+            }
+        }
+        for t in tracks.iter().filter(|t| t[0].inliers >= min_inliers) {
+            tracks_seen += 1;
+            assert_eq!(t.len(), 2, "{}: a supported track from seed {} ran {} iterations", q.name, t[0].from_seed, t.len());
+        }
+    }
+    assert!(tracks_seen > 0, "no supported track in the tiny town");
+}

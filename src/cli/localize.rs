@@ -222,7 +222,7 @@ pub fn run(a: Args) -> Result<()> {
                     }
                     for it in &r.iterations {
                         eprintln!(
-                            "  iter from seed {:2} ({:<17}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {}",
+                            "  iter from seed {:2} ({:<17}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {} at ({:.3}, {:.3}, {:.3})",
                             it.from_seed,
                             {
                                 let m = if it.learned_retry { format!("{}+retry", it.matcher) } else { it.matcher.to_string() };
@@ -234,7 +234,10 @@ pub fn run(a: Args) -> Result<()> {
                             it.delta_m,
                             it.delta_deg,
                             it.time_ms,
-                            split(&it.times)
+                            split(&it.times),
+                            it.pose.center().x,
+                            it.pose.center().y,
+                            it.pose.center().z
                         );
                     }
                 }

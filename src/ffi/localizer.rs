@@ -86,7 +86,8 @@ pub struct rl_localizer_config {
     pub max_depth_jump_ratio: f64,
     /// Grazing-surface rejection of lifted points: minimum |cos(normal, ray)|.
     pub min_view_cos: f64,
-    /// Early stop when the pose changes by less than both of these.
+    /// Early stop when a refinement iteration after the first changes the pose by less than both
+    /// of these (defaults 0.05 m, 0.25°).
     pub stop_translation_m: f64,
     pub stop_rotation_deg: f64,
     /// Not localized when the final heading differs from the prior's by more than this.

@@ -161,7 +161,10 @@ pub struct LocalizerConfig {
     pub max_depth_jump_ratio: f64,
     /// Reject lifted points on surfaces seen at a grazing angle: |cos(normal, ray)| below this.
     pub min_view_cos: f64,
-    /// Early stop when the pose changes by less than this (metres and degrees).
+    /// Early stop when a refinement iteration after the first changes the pose by less than
+    /// both of these (metres and degrees). The defaults (5 cm, 0.25°) sit below the spread of
+    /// city-scale estimates, so a further render would only re-draw the noise; scale them down
+    /// for small scenes (`configs/fountain.cfg`: 1 mm).
     pub stop_translation_m: f64,
     pub stop_rotation_deg: f64,
     /// Not localized below this many PnP inliers…
@@ -254,8 +257,8 @@ impl LocalizerConfig {
             ransac_confidence: 0.9999,
             max_depth_jump_ratio: 0.03,
             min_view_cos: 0.1,
-            stop_translation_m: 0.01,
-            stop_rotation_deg: 0.05,
+            stop_translation_m: 0.05,
+            stop_rotation_deg: 0.25,
             min_inliers: 30,
             min_inlier_ratio: 0.15,
             rng_seed: 0,

@@ -797,7 +797,10 @@ impl Localizer {
                     }
                     pose = est.pose;
                     prev_inliers = est.num_inliers;
-                    if delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
+                    // Not after the first iteration: its update is measured from the coarse
+                    // estimate, which can sit as far off as the first fine estimate (both tens of
+                    // centimetres from the pose the guided iterations then find).
+                    if it > 0 && delta_m < cfg.stop_translation_m && delta_deg < cfg.stop_rotation_deg {
                         break;
                     }
                     it += 1;
