@@ -801,7 +801,8 @@ macro_rules! packet_trait {
                 scene.$f(&mut q, coherent);
                 let (r, o) = (&mut self.rh, &q.rh);
                 for i in 0..$n {
-                    if lanes >> i & 1 == 1 && q.valid.0[i] != 0 {
+                    // exactly the lanes traced again
+                    if q.valid.0[i] != 0 {
                         r.tfar[i] = o.tfar[i];
                         r.u[i] = o.u[i];
                         r.v[i] = o.v[i];

@@ -221,6 +221,7 @@ pub fn run(a: Args) -> Result<()> {
                         );
                     }
                     for it in &r.iterations {
+                        let c = it.pose.center();
                         eprintln!(
                             "  iter from seed {:2} ({:<17}): matches {:4} lifted {:4} inliers {:4} Δ {:.3} m {:.2}° {:6.1} ms {} at ({:.3}, {:.3}, {:.3})",
                             it.from_seed,
@@ -235,9 +236,9 @@ pub fn run(a: Args) -> Result<()> {
                             it.delta_deg,
                             it.time_ms,
                             split(&it.times),
-                            it.pose.center().x,
-                            it.pose.center().y,
-                            it.pose.center().z
+                            c.x,
+                            c.y,
+                            c.z
                         );
                     }
                 }
