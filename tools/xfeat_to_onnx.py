@@ -476,6 +476,17 @@ def build_lighterglue(sd, num_heads: int = 1) -> onnx.ModelProto:
             y = g.op("Add", g.param(bkey, lambda: _expect(_get(sd, bkey), (cout,), bkey)), y)
         return y
 
+    def linear_part(x, key, cin, cout, part, parts):
+        # Output channels part, part + parts, ... of a Linear: one product per part instead of one wide
+        # product whose output is reshaped, transposed and gathered (each Gather a strided copy).
+        w = _expect(_get(sd, f"{key}.weight"), (cout, cin), f"{key}.weight")
+        y = g.op("MatMul", x, g.param(f"{key}.weight_t.{part}", lambda: np.ascontiguousarray(w[part::parts].T)))
+        bkey = f"{key}.bias"
+        if bkey in sd:
+            b = _expect(_get(sd, bkey), (cout,), bkey)
+            y = g.op("Add", g.param(f"{bkey}.{part}", lambda: np.ascontiguousarray(b[part::parts])), y)
+        return y
+
     def ffn(x, key):
         h = linear(x, f"{key}.ffn.0", 2 * d, 2 * d)
         lw, lb = f"{key}.ffn.1.weight", f"{key}.ffn.1.bias"
@@ -492,10 +503,8 @@ def build_lighterglue(sd, num_heads: int = 1) -> onnx.ModelProto:
     c_half = g.const("c.half", np.float32(0.5))
     c_scale = g.const("c.attn_scale", np.float32(1.0 / math.sqrt(dh)))
     c_heads = g.const("c.shape_heads", [1, -1, num_heads, dh], np.int64)
-    c_qkv = g.const("c.shape_qkv", [1, -1, num_heads, dh, 3], np.int64)
     c_merge = g.const("c.shape_merge", [1, -1, d], np.int64)
     c_ax1 = g.const("c.axes1", [1], np.int64)
-    idx = [g.const(f"c.idx{i}", np.int64(i), np.int64) for i in range(3)]
 
     # rotate_half(t) = t @ R, repeat_interleave(2, -1) = . @ E (MatMuls keep the graph free of shape arithmetic)
     rot = np.zeros((dh, dh), np.float32)
@@ -529,8 +538,8 @@ def build_lighterglue(sd, num_heads: int = 1) -> onnx.ModelProto:
 
     def self_block(i, x, cos, sin):
         key = f"transformers.{i}.self_attn"
-        qkv = g.op("Transpose", g.op("Reshape", linear(x, f"{key}.Wqkv", d, 3 * d), c_qkv), perm=[0, 2, 1, 3, 4])
-        q, k, v = (g.op("Gather", qkv, idx[j], axis=4) for j in range(3))
+        # Wqkv's outputs are laid out (head, dh, 3) as LightGlue unflattens them: q, k, v interleaved
+        q, k, v = (heads(linear_part(x, f"{key}.Wqkv", d, 3 * d, j, 3)) for j in range(3))
         q, k = rope(q, cos, sin), rope(k, cos, sin)
         msg = linear(merge(attn(q, g.op("Transpose", k, perm=[0, 1, 3, 2]), v)), f"{key}.out_proj", d, d)
         return g.op("Add", x, ffn(g.op("Concat", x, msg, axis=-1), key))
