@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 6
-#define RL_VERSION_STRING "0.3.6"
+#define RL_VERSION_PATCH 7
+#define RL_VERSION_STRING "0.3.7"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -237,6 +237,9 @@ typedef struct rl_localizer_config {
   // A track that ends without support at the fine scale runs again with the query and the
   // renders at this scale (relative to the working query size; 0 disables).
   double weak_retry_scale;
+  // Factor on the reported covariance (variance units, > 0; default 16.0): the final
+  // refinement's covariance treats the matches as independent and is overconfident without it.
+  double covariance_scale;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.
@@ -261,7 +264,8 @@ typedef struct rl_result {
   double inlier_ratio;
   // In [0, 1].
   double confidence;
-  // 1 when `covariance` holds the 6×6 covariance (row-major; rotation [rad²] then translation [m²]).
+  // 1 when `covariance` holds the 6×6 covariance (row-major; rotation [rad²] then translation [m²];
+  // the final refinement's, times `covariance_scale`).
   int32_t has_covariance;
   double covariance[36];
   double time_total_ms;

@@ -335,3 +335,27 @@ fn the_early_stop_never_ends_a_track_after_its_first_iteration() {
     }
     assert!(tracks_seen > 0, "no supported track in the tiny town");
 }
+
+#[test]
+fn the_reported_covariance_is_the_refinement_covariance_times_covariance_scale() {
+    // The scale changes only what is reported: the same poses, the covariance multiplied.
+    let (ds, map) = tiny_town();
+    let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query in the tiny town");
+    let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+    let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
+    let mut run = |scale: f64| {
+        loc.set_config(LocalizerConfig { covariance_scale: scale, ..LocalizerConfig::uav() }).unwrap();
+        loc.localize(&map, &img, &q.camera, &q.prior).unwrap()
+    };
+    let (one, four) = (run(1.0), run(4.0));
+    let (p1, p4) = (one.pose().expect("localized"), four.pose().expect("localized"));
+    assert_eq!((p1.q, p1.t), (p4.q, p4.t));
+    let (c1, c4) = (one.covariance.expect("a covariance"), four.covariance.expect("a covariance"));
+    assert!(c1.iter().all(|v| v.is_finite()) && c1[(3, 3)] > 0.0);
+    for (a, b) in c1.iter().zip(c4.iter()) {
+        assert!((b - 4.0 * a).abs() <= 1e-12 * a.abs().max(1e-30), "{b} != 4 × {a}");
+    }
+    assert!(loc.set_config(LocalizerConfig { covariance_scale: 0.0, ..LocalizerConfig::uav() }).is_err());
+    assert!(loc.set_config(LocalizerConfig { covariance_scale: f64::NAN, ..LocalizerConfig::uav() }).is_err());
+}

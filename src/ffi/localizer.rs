@@ -127,6 +127,10 @@ pub struct rl_localizer_config {
     /// A track that ends without support at the fine scale runs again with the query and the
     /// renders at this scale (relative to the working query size; 0 disables).
     pub weak_retry_scale: f64,
+    // Added in 0.3.7.
+    /// Factor on the reported covariance (variance units, > 0; default 16.0): the final
+    /// refinement's covariance treats the matches as independent and is overconfident without it.
+    pub covariance_scale: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -233,6 +237,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         fine_fallback_seeds: c.fine_fallback_seeds as u32,
         max_query_side_px: u32::try_from(c.max_query_side_px).unwrap_or(u32::MAX),
         weak_retry_scale: c.weak_retry_scale,
+        covariance_scale: c.covariance_scale,
     }
 }
 
@@ -332,6 +337,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.fine_fallback_seeds = c.fine_fallback_seeds as usize;
     cfg.max_query_side_px = c.max_query_side_px as usize;
     cfg.weak_retry_scale = c.weak_retry_scale;
+    cfg.covariance_scale = c.covariance_scale;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -397,7 +403,8 @@ pub struct rl_result {
     pub inlier_ratio: f64,
     /// In [0, 1].
     pub confidence: f64,
-    /// 1 when `covariance` holds the 6×6 covariance (row-major; rotation [rad²] then translation [m²]).
+    /// 1 when `covariance` holds the 6×6 covariance (row-major; rotation [rad²] then translation [m²];
+    /// the final refinement's, times `covariance_scale`).
     pub has_covariance: i32,
     pub covariance: [f64; 36],
     pub time_total_ms: f64,
@@ -519,6 +526,7 @@ mod tests {
         c.fine_fallback_seeds = 4;
         c.max_query_side_px = 800;
         c.weak_retry_scale = 0.25;
+        c.covariance_scale = 2.5;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -530,7 +538,7 @@ mod tests {
         assert_eq!((g.fallback_seeds, g.fallback_expand, g.seed_stop_inliers, g.denoise_dark_sigma_px), (5, 2.0, 45, 2.5));
         assert_eq!((g.ground_radius_m, g.object_min_height_m, g.max_iterations), (3.0, 2.0, 8));
         assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg, g.fine_fallback_seeds), (0.2, 1.5, 4));
-        assert_eq!((g.max_query_side_px, g.weak_retry_scale), (800, 0.25));
+        assert_eq!((g.max_query_side_px, g.weak_retry_scale, g.covariance_scale), (800, 0.25, 2.5));
     }
 
     #[test]

@@ -122,6 +122,15 @@ pub struct LocalizerConfig {
     /// refinement from it does not need a better one. 0 scores all k seeds, as the paper does.
     /// Must be 0 or ≥ `min_inliers`.
     pub seed_stop_inliers: usize,
+    /// Factor on the final refinement's covariance in [`LocalizeResult::covariance`]
+    /// (variance units; 1 reports it as computed). That covariance treats the matches as
+    /// independent, but the matches of one render share its misregistration, so it is
+    /// overconfident: on the full town and the fountain the centre errors' median squared
+    /// Mahalanobis distance was far above the χ²₃ median (see README). The default brings it
+    /// to about that median. Must be finite and > 0.
+    ///
+    /// [`LocalizeResult::covariance`]: crate::localize::LocalizeResult::covariance
+    pub covariance_scale: f64,
     /// A query whose mean level (0–1) is below this is brightened by a gamma before matching
     /// (night photos against day textures); 0 disables.
     pub brighten_below_mean: f64,
@@ -237,6 +246,7 @@ impl LocalizerConfig {
             fallback_seeds: 15,
             fallback_expand: 1.5,
             seed_stop_inliers: 60,
+            covariance_scale: 16.0,
             brighten_below_mean: 0.25,
             brighten_to_mean: 0.5,
             // Phone views of facades a few metres away, where the map's texture is blurrier
@@ -339,6 +349,9 @@ impl LocalizerConfig {
                 "weak_retry_scale must be 0 or in (0, fine_scale = {}), got {}",
                 self.fine_scale, self.weak_retry_scale
             )));
+        }
+        if !(self.covariance_scale.is_finite() && self.covariance_scale > 0.0) {
+            return Err(Error::invalid(format!("covariance_scale must be finite and > 0, got {}", self.covariance_scale)));
         }
         if !(self.fallback_expand >= 1.0 && self.fallback_expand <= 10.0) {
             return Err(Error::invalid(format!("fallback_expand must be in [1, 10], got {}", self.fallback_expand)));
@@ -476,6 +489,7 @@ impl LocalizerConfig {
             "fallback_seeds" => self.fallback_seeds = u()?,
             "fallback_expand" => self.fallback_expand = f()?,
             "seed_stop_inliers" => self.seed_stop_inliers = u()?,
+            "covariance_scale" => self.covariance_scale = f()?,
             "max_keypoints" => self.max_keypoints = u()?,
             "max_query_side_px" => self.max_query_side_px = u()?,
             "learned_max_keypoints" => self.learned_max_keypoints = u()?,

@@ -838,7 +838,7 @@ impl Localizer {
             if let Ok(rr) = estimate::refine_pose(&best.pose, &best.x2d, &best.x3d, &best.cam, &estimate::RefineOptions::default()) {
                 if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
                     result.best_guess = Some(rr.pose);
-                    result.covariance = Some(rr.covariance);
+                    result.covariance = Some(rr.covariance * cfg.covariance_scale);
                 }
             }
         }

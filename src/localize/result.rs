@@ -103,7 +103,9 @@ pub struct LocalizeResult {
     pub inlier_ratio: f64,
     /// In [0, 1]: grows with inliers and inlier ratio (documented heuristic, see `confidence`).
     pub confidence: f64,
-    /// Covariance of the final refinement (rotation [rad²] then translation [m²]), if computed.
+    /// Covariance of the final refinement (rotation [rad²] then translation [m²]), if computed,
+    /// times `LocalizerConfig::covariance_scale` (default 16: the refinement alone is
+    /// overconfident, see that field).
     pub covariance: Option<Matrix6<f64>>,
     /// Query pixels (COLMAP convention, full query resolution) of the final inliers.
     pub inlier_points_px: Vec<[f64; 2]>,

@@ -79,7 +79,9 @@ class _LocalizerConfig(C.Structure):
                 # added in 0.3.3
                 ("fine_fallback_seeds", C.c_uint32), ("max_query_side_px", C.c_uint32),
                 # added in 0.3.4
-                ("weak_retry_scale", C.c_double)]
+                ("weak_retry_scale", C.c_double),
+                # added in 0.3.7
+                ("covariance_scale", C.c_double)]
 
 
 class _Result(C.Structure):
