@@ -468,23 +468,16 @@ def build_lighterglue(sd, num_heads: int = 1) -> onnx.ModelProto:
     last = n_layers - 1
     g = _Graph()
 
-    def linear(x, key, cin, cout):
+    def linear(x, key, cin, cout, part=0, parts=1):
+        # With parts > 1: output channels part, part + parts, ... only (one product per part
+        # instead of one wide product whose output is reshaped, transposed and gathered).
         w = _expect(_get(sd, f"{key}.weight"), (cout, cin), f"{key}.weight")
-        y = g.op("MatMul", x, g.param(f"{key}.weight_t", lambda: w.T))
-        bkey = f"{key}.bias"
-        if bkey in sd:
-            y = g.op("Add", g.param(bkey, lambda: _expect(_get(sd, bkey), (cout,), bkey)), y)
-        return y
-
-    def linear_part(x, key, cin, cout, part, parts):
-        # Output channels part, part + parts, ... of a Linear: one product per part instead of one wide
-        # product whose output is reshaped, transposed and gathered (each Gather a strided copy).
-        w = _expect(_get(sd, f"{key}.weight"), (cout, cin), f"{key}.weight")
-        y = g.op("MatMul", x, g.param(f"{key}.weight_t.{part}", lambda: np.ascontiguousarray(w[part::parts].T)))
+        tag = f".{part}" if parts > 1 else ""
+        y = g.op("MatMul", x, g.param(f"{key}.weight_t{tag}", lambda: np.ascontiguousarray(w[part::parts].T)))
         bkey = f"{key}.bias"
         if bkey in sd:
             b = _expect(_get(sd, bkey), (cout,), bkey)
-            y = g.op("Add", g.param(f"{bkey}.{part}", lambda: np.ascontiguousarray(b[part::parts])), y)
+            y = g.op("Add", g.param(f"{bkey}{tag}", lambda: np.ascontiguousarray(b[part::parts])), y)
         return y
 
     def ffn(x, key):
@@ -539,7 +532,7 @@ def build_lighterglue(sd, num_heads: int = 1) -> onnx.ModelProto:
     def self_block(i, x, cos, sin):
         key = f"transformers.{i}.self_attn"
         # Wqkv's outputs are laid out (head, dh, 3) as LightGlue unflattens them: q, k, v interleaved
-        q, k, v = (heads(linear_part(x, f"{key}.Wqkv", d, 3 * d, j, 3)) for j in range(3))
+        q, k, v = (heads(linear(x, f"{key}.Wqkv", d, 3 * d, j, 3)) for j in range(3))
         q, k = rope(q, cos, sin), rope(k, cos, sin)
         msg = linear(merge(attn(q, g.op("Transpose", k, perm=[0, 1, 3, 2]), v)), f"{key}.out_proj", d, d)
         return g.op("Add", x, ffn(g.op("Concat", x, msg, axis=-1), key))
