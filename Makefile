@@ -49,8 +49,11 @@ models: $(MODELS)/xfeat_backbone.onnx
 $(MODELS)/xfeat_backbone.onnx: tools/xfeat_to_onnx.py $(STAMPS)/venv
 	$(PY) tools/xfeat_to_onnx.py --out $(MODELS)
 
+# One feature set for every target: the tests' dev-dependency (cbindgen) switches on features of crates
+# tract also uses (rustix, via tempfile), so a plain `cargo build` followed by `cargo test` would compile
+# tract twice (8 minutes on 2 cores). Building the tests here too keeps one set, built once.
 build: $(STAMPS)/apt
-	cargo build --release
+	cargo build --release --lib --bins --tests
 
 demo: setup build
 	[ -f $(DEMO)/gt_poses.txt ] || $(BIN) synth --out $(DEMO) --size small --seed 1
