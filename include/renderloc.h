@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 7
-#define RL_VERSION_STRING "0.3.7"
+#define RL_VERSION_PATCH 8
+#define RL_VERSION_STRING "0.3.8"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -63,6 +63,10 @@
 #define RL_NOT_LOCALIZED_SEEDS_DISAGREE 3
 
 #define RL_NOT_LOCALIZED_POSE_JUMPED 4
+
+// The best estimate's last step was larger than `max_final_step_m` / `max_final_step_deg` and
+// no render confirmed it (added in 0.3.8).
+#define RL_NOT_LOCALIZED_NOT_CONVERGED 5
 
 // Maximum number of camera parameters (FULL_OPENCV has 12).
 #define RL_CAMERA_MAX_PARAMS 16
@@ -240,6 +244,11 @@ typedef struct rl_localizer_config {
   // Factor on the reported covariance (variance units, > 0; default 16.0): the final
   // refinement's covariance treats the matches as independent and is overconfident without it.
   double covariance_scale;
+  // Not localized (`RL_NOT_LOCALIZED_NOT_CONVERGED`) when the best estimate came from its
+  // track's last iteration by a step above this (metres; default 1.0) or
+  // `max_final_step_deg` (default 5.0), with no render made at it.
+  double max_final_step_m;
+  double max_final_step_deg;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -359,3 +359,31 @@ fn the_reported_covariance_is_the_refinement_covariance_times_covariance_scale()
     assert!(loc.set_config(LocalizerConfig { covariance_scale: 0.0, ..LocalizerConfig::uav() }).is_err());
     assert!(loc.set_config(LocalizerConfig { covariance_scale: f64::NAN, ..LocalizerConfig::uav() }).is_err());
 }
+
+#[test]
+fn an_estimate_reached_by_a_final_step_above_max_final_step_is_not_converged() {
+    // With a threshold below any real step, a track whose best estimate is its last iteration's
+    // (no render made at it) cannot count as supported; the UAV query of the tiny town converges
+    // onto its final estimate in its last iteration, so it is reported as not converged, with
+    // the step that produced it and the estimate kept as the best guess.
+    let (ds, map) = tiny_town();
+    let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query in the tiny town");
+    let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+    let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
+    let default = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
+    assert!(default.outcome.is_ok(), "{:?}", default.outcome);
+    let tight = LocalizerConfig { max_final_step_m: 1e-9, max_final_step_deg: 1e-9, ..LocalizerConfig::uav() };
+    loc.set_config(tight).unwrap();
+    let r = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
+    match r.outcome {
+        Err(renderloc::localize::NotLocalized::NotConverged { step_m, step_deg }) => {
+            assert!(step_m > 1e-9 || step_deg > 1e-9, "{step_m} m {step_deg} deg");
+            assert!(step_m < 1.0 && step_deg < 5.0, "the default would have accepted it: {step_m} m {step_deg} deg");
+        }
+        other => panic!("expected NotConverged, got {other:?}"),
+    }
+    assert!(r.best_guess.is_some());
+    assert!(loc.set_config(LocalizerConfig { max_final_step_m: 0.0, ..LocalizerConfig::uav() }).is_err());
+    assert!(loc.set_config(LocalizerConfig { max_final_step_deg: f64::NAN, ..LocalizerConfig::uav() }).is_err());
+}

@@ -131,6 +131,12 @@ pub struct rl_localizer_config {
     /// Factor on the reported covariance (variance units, > 0; default 16.0): the final
     /// refinement's covariance treats the matches as independent and is overconfident without it.
     pub covariance_scale: f64,
+    // Added in 0.3.8.
+    /// Not localized (`RL_NOT_LOCALIZED_NOT_CONVERGED`) when the best estimate came from its
+    /// track's last iteration by a step above this (metres; default 1.0) or
+    /// `max_final_step_deg` (default 5.0), with no render made at it.
+    pub max_final_step_m: f64,
+    pub max_final_step_deg: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -238,6 +244,8 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         max_query_side_px: u32::try_from(c.max_query_side_px).unwrap_or(u32::MAX),
         weak_retry_scale: c.weak_retry_scale,
         covariance_scale: c.covariance_scale,
+        max_final_step_m: c.max_final_step_m,
+        max_final_step_deg: c.max_final_step_deg,
     }
 }
 
@@ -338,6 +346,8 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.max_query_side_px = c.max_query_side_px as usize;
     cfg.weak_retry_scale = c.weak_retry_scale;
     cfg.covariance_scale = c.covariance_scale;
+    cfg.max_final_step_m = c.max_final_step_m;
+    cfg.max_final_step_deg = c.max_final_step_deg;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -387,6 +397,9 @@ pub const RL_NOT_LOCALIZED_NO_MATCHES: i32 = 1;
 pub const RL_NOT_LOCALIZED_TOO_FEW_INLIERS: i32 = 2;
 pub const RL_NOT_LOCALIZED_SEEDS_DISAGREE: i32 = 3;
 pub const RL_NOT_LOCALIZED_POSE_JUMPED: i32 = 4;
+/// The best estimate's last step was larger than `max_final_step_m` / `max_final_step_deg` and
+/// no render confirmed it (added in 0.3.8).
+pub const RL_NOT_LOCALIZED_NOT_CONVERGED: i32 = 5;
 
 /// The result of `rl_localize`. Set `struct_size = sizeof(rl_result)` before the call.
 #[repr(C)]
@@ -445,6 +458,7 @@ pub unsafe extern "C" fn rl_localize(
             Err(NotLocalized::TooFewInliers { .. }) => (RL_NOT_LOCALIZED_TOO_FEW_INLIERS, r.prior),
             Err(NotLocalized::SeedsDisagree { .. }) => (RL_NOT_LOCALIZED_SEEDS_DISAGREE, r.prior),
             Err(NotLocalized::PoseJumped { .. }) => (RL_NOT_LOCALIZED_POSE_JUMPED, r.prior),
+            Err(NotLocalized::NotConverged { .. }) => (RL_NOT_LOCALIZED_NOT_CONVERGED, r.prior),
         };
         let mut cov = [0.0; 36];
         if let Some(c) = &r.covariance {
@@ -527,6 +541,8 @@ mod tests {
         c.max_query_side_px = 800;
         c.weak_retry_scale = 0.25;
         c.covariance_scale = 2.5;
+        c.max_final_step_m = 0.3;
+        c.max_final_step_deg = 3.0;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -539,6 +555,7 @@ mod tests {
         assert_eq!((g.ground_radius_m, g.object_min_height_m, g.max_iterations), (3.0, 2.0, 8));
         assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg, g.fine_fallback_seeds), (0.2, 1.5, 4));
         assert_eq!((g.max_query_side_px, g.weak_retry_scale, g.covariance_scale), (800, 0.25, 2.5));
+        assert_eq!((g.max_final_step_m, g.max_final_step_deg), (0.3, 3.0));
     }
 
     #[test]

@@ -185,6 +185,12 @@ pub struct LocalizerConfig {
     pub max_center_jump_m: f64,
     /// Not localized when the final heading differs from the prior's by more than this.
     pub max_yaw_jump_deg: f64,
+    /// Not localized ("not converged") when the best estimate came from its track's last
+    /// iteration by a step larger than this (metres) or `max_final_step_deg`: no render was made
+    /// at it, so nothing confirmed it. Such a track does not count as supported, so further
+    /// seeds are still tried. Scale it to the scene (`configs/fountain.cfg`: 0.1 m).
+    pub max_final_step_m: f64,
+    pub max_final_step_deg: f64,
     /// Seed for every random choice (RANSAC), so results are reproducible.
     pub rng_seed: u64,
     /// Threads for rendering (0: all cores). With two or more, the coarse round also scores that
@@ -227,6 +233,8 @@ impl LocalizerConfig {
             height: HeightMode::AboveSurface { height_m: 1.5 },
             max_center_jump_m: 2.0 * seeds.radius_m + 5.0,
             max_yaw_jump_deg: seeds.yaw_range_deg + 30.0,
+            max_final_step_m: 1.0,
+            max_final_step_deg: 5.0,
             seeds,
             iterations: 3,
             max_iterations: 6,
@@ -417,6 +425,8 @@ impl LocalizerConfig {
         nonneg("min_inlier_ratio", self.min_inlier_ratio)?;
         pos("max_center_jump_m", self.max_center_jump_m)?;
         pos("max_yaw_jump_deg", self.max_yaw_jump_deg)?;
+        pos("max_final_step_m", self.max_final_step_m)?;
+        pos("max_final_step_deg", self.max_final_step_deg)?;
         Ok(())
     }
 
@@ -513,6 +523,8 @@ impl LocalizerConfig {
             "min_inlier_ratio" => self.min_inlier_ratio = f()?,
             "max_center_jump_m" => self.max_center_jump_m = f()?,
             "max_yaw_jump_deg" => self.max_yaw_jump_deg = f()?,
+            "max_final_step_m" => self.max_final_step_m = f()?,
+            "max_final_step_deg" => self.max_final_step_deg = f()?,
             "rng_seed" => self.rng_seed = v.parse().map_err(|_| Error::invalid(format!("rng_seed: {v:?}")))?,
             "threads" => self.threads = u()?,
             "max_image_pixels" => self.max_image_pixels = u()?,

@@ -75,6 +75,9 @@ struct Track {
     x3d: Vec<Vector3<f64>>,
     /// The camera of the iteration that found this pose (`x2d` are in its pixels).
     cam: Camera,
+    /// The pose update (metres, degrees) that produced this pose, while no render has been made
+    /// at it yet (the track's last estimate); `None` once a later iteration rendered there.
+    step: Option<(f64, f64)>,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -659,7 +662,11 @@ impl Localizer {
         let fine_thr = cfg.pnp_threshold_px * cfg.fine_scale;
         let low_thr = cfg.pnp_threshold_px * cfg.weak_retry_scale;
         let mut tracks: Vec<Track> = Vec::new();
-        let supported = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio;
+        // An estimate its track reached by a jump of metres in the last iteration was never
+        // rendered at, so nothing has checked it: on unseen towns such jumps were the wrong poses
+        // (8.6 m and 3.0 m from the truth), while correct tracks end with steps below 0.8 m.
+        let unconverged = |t: &Track| t.step.is_some_and(|(m, d)| m > cfg.max_final_step_m || d > cfg.max_final_step_deg);
+        let supported = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio && !unconverged(t);
         for (k, &(_, seed_idx, start, seed_pose)) in starts.iter().enumerate() {
             // Seeds past the `fine_seeds` best are refined only while no track has support: the
             // best coarse score can be a seed from which the fine matcher finds nothing (full
@@ -698,6 +705,9 @@ impl Localizer {
                     let t = Instant::now();
                     let r = Self::render(map, cam_i, &pose, threads)?;
                     st.render_ms = ms(t);
+                    if let Some(b) = best.as_mut().filter(|b| b.pose == pose) {
+                        b.step = None;
+                    }
                     let t = Instant::now();
                     let fr = Self::render_features(self.extractor.as_mut(), &r)?;
                     st.extract_ms = ms(t);
@@ -787,7 +797,16 @@ impl Localizer {
                     // Keep the iteration with the most support: a later render can be worse if the
                     // pose degraded, and the last one is not always the best.
                     if best.as_ref().map_or(true, |b| est.num_inliers >= b.inliers) {
-                        best = Some(Track { seed: seed_idx, pose: est.pose, inliers: est.num_inliers, ratio, x2d, x3d, cam: cam_i.clone() });
+                        best = Some(Track {
+                            seed: seed_idx,
+                            pose: est.pose,
+                            inliers: est.num_inliers,
+                            ratio,
+                            x2d,
+                            x3d,
+                            cam: cam_i.clone(),
+                            step: Some((delta_m, delta_deg)),
+                        });
                     }
                     if it == 0 && est.num_inliers < cfg.min_inliers {
                         if let Some(p) = restart.take() {
@@ -845,7 +864,9 @@ impl Localizer {
         result.times.estimate_ms += ms(t);
         let final_pose = result.best_guess.unwrap_or(best.pose);
 
-        result.outcome = if !supported(best) {
+        result.outcome = if let (true, Some((step_m, step_deg))) = (unconverged(best), best.step) {
+            Err(NotLocalized::NotConverged { step_m, step_deg })
+        } else if !supported(best) {
             Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
         } else if let Some(second) =
             tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64 && supported(s))

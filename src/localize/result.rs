@@ -15,6 +15,9 @@ pub enum NotLocalized {
     SeedsDisagree { distance_m: f64, angle_deg: f64 },
     /// The pose left the prior's plausible range.
     PoseJumped { distance_m: f64, yaw_deg: f64 },
+    /// The best estimate came from a last iteration that moved it farther than
+    /// `max_final_step_m` / `max_final_step_deg`, and no render at it confirmed it.
+    NotConverged { step_m: f64, step_deg: f64 },
 }
 
 impl std::fmt::Display for NotLocalized {
@@ -29,6 +32,9 @@ impl std::fmt::Display for NotLocalized {
             }
             NotLocalized::PoseJumped { distance_m, yaw_deg } => {
                 write!(f, "pose jumped out of the prior's range ({distance_m:.1} m, yaw {yaw_deg:.0} deg)")
+            }
+            NotLocalized::NotConverged { step_m, step_deg } => {
+                write!(f, "not converged (last step {step_m:.2} m, {step_deg:.1} deg)")
             }
         }
     }

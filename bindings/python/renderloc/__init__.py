@@ -81,7 +81,9 @@ class _LocalizerConfig(C.Structure):
                 # added in 0.3.4
                 ("weak_retry_scale", C.c_double),
                 # added in 0.3.7
-                ("covariance_scale", C.c_double)]
+                ("covariance_scale", C.c_double),
+                # added in 0.3.8
+                ("max_final_step_m", C.c_double), ("max_final_step_deg", C.c_double)]
 
 
 class _Result(C.Structure):
@@ -340,7 +342,7 @@ class LocalizerConfig:
 
 
 OUTCOMES = {0: "localized", 1: "not localized: no matches", 2: "not localized: too few inliers", 3: "not localized: seeds disagree",
-            4: "not localized: pose jumped"}
+            4: "not localized: pose jumped", 5: "not localized: not converged"}
 
 
 class Localizer:
