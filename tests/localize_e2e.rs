@@ -336,12 +336,18 @@ fn the_early_stop_never_ends_a_track_after_its_first_iteration() {
     assert!(tracks_seen > 0, "no supported track in the tiny town");
 }
 
-#[test]
-fn the_reported_covariance_is_the_refinement_covariance_times_covariance_scale() {
-    // The scale changes only what is reported: the same poses, the covariance multiplied.
+/// The tiny town's map, its UAV query and that query's RGB pixels (width, height).
+fn tiny_uav_query() -> (&'static Map, &'static renderloc::eval::dataset::QueryItem, Vec<u8>, u32, u32) {
     let (ds, map) = tiny_town();
     let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query in the tiny town");
     let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+    (map, q, rgb, w, h)
+}
+
+#[test]
+fn the_reported_covariance_is_the_refinement_covariance_times_covariance_scale() {
+    // The scale changes only what is reported: the same poses, the covariance multiplied.
+    let (map, q, rgb, w, h) = tiny_uav_query();
     let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
     let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
     let mut run = |scale: f64| {
@@ -366,9 +372,7 @@ fn an_estimate_reached_by_a_final_step_above_max_final_step_is_not_converged() {
     // (no render made at it) cannot count as supported; the UAV query of the tiny town converges
     // onto its final estimate in its last iteration, so it is reported as not converged, with
     // the step that produced it and the estimate kept as the best guess.
-    let (ds, map) = tiny_town();
-    let q = ds.queries.iter().find(|q| q.name.starts_with("uav")).expect("a UAV query in the tiny town");
-    let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+    let (map, q, rgb, w, h) = tiny_uav_query();
     let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
     let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
     let default = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
