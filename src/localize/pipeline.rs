@@ -864,10 +864,11 @@ impl Localizer {
         result.times.estimate_ms += ms(t);
         let final_pose = result.best_guess.unwrap_or(best.pose);
 
-        result.outcome = if let (true, Some((step_m, step_deg))) = (unconverged(best), best.step) {
-            Err(NotLocalized::NotConverged { step_m, step_deg })
-        } else if !supported(best) {
+        // Too few inliers is the first reason; "not converged" only for a track that has them.
+        result.outcome = if best.inliers < cfg.min_inliers || best.ratio < cfg.min_inlier_ratio {
             Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
+        } else if let (true, Some((step_m, step_deg))) = (unconverged(best), best.step) {
+            Err(NotLocalized::NotConverged { step_m, step_deg })
         } else if let Some(second) =
             tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64 && supported(s))
         {
