@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 8
-#define RL_VERSION_STRING "0.3.8"
+#define RL_VERSION_PATCH 9
+#define RL_VERSION_STRING "0.3.9"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -249,6 +249,11 @@ typedef struct rl_localizer_config {
   // `max_final_step_deg` (default 5.0), with no render made at it.
   double max_final_step_m;
   double max_final_step_deg;
+  // The final pose pools the inliers of the best track's renders made within
+  // `pool_within_m` (metres) and `pool_within_deg` of it; 0 in either keeps the best render's
+  // alone. Defaults: 0 / 0 for phones, 1.0 / 2.0 for UAVs.
+  double pool_within_m;
+  double pool_within_deg;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -391,3 +391,32 @@ fn an_estimate_reached_by_a_final_step_above_max_final_step_is_not_converged() {
     assert!(loc.set_config(LocalizerConfig { max_final_step_m: 0.0, ..LocalizerConfig::uav() }).is_err());
     assert!(loc.set_config(LocalizerConfig { max_final_step_deg: f64::NAN, ..LocalizerConfig::uav() }).is_err());
 }
+
+#[test]
+fn the_uav_final_pose_pools_the_inliers_of_the_renders_near_it() {
+    // Pooling changes only the final pose: the same track, inliers and covariance (from the best
+    // render alone); the tiny town's UAV query has more than one render of its track near the
+    // estimate, so the pooled pose differs, by little, and is still within 1 m, 10° of the truth.
+    let (map, q, rgb, w, h) = tiny_uav_query();
+    let (ds, _) = tiny_town();
+    let gt = ds.gt.iter().find(|(n, _)| *n == q.name).map(|(_, p)| *p).expect("a true pose");
+    let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let uav = LocalizerConfig::uav();
+    assert!(uav.pool_within_m > 0.0 && uav.pool_within_deg > 0.0 && LocalizerConfig::phone().pool_within_m == 0.0);
+    let mut loc = Localizer::from_models_dir(uav.clone(), &common::converted_models()).unwrap();
+    let pooled = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
+    loc.set_config(LocalizerConfig { pool_within_m: 0.0, ..uav.clone() }).unwrap();
+    let single = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
+    assert_eq!((pooled.inliers, pooled.covariance), (single.inliers, single.covariance));
+    let (pp, ps) = (pooled.pose().expect("localized pooled"), single.pose().expect("localized alone"));
+    assert!(pp != ps, "no other render was pooled");
+    assert!(pp.center_dist_to(&ps) < 0.5 && pp.angle_deg_to(&ps) < 1.0, "{} m {} deg", pp.center_dist_to(&ps), pp.angle_deg_to(&ps));
+    for p in [pp, ps] {
+        assert!(p.center_dist_to(&gt) < 1.0 && p.angle_deg_to(&gt) < 10.0, "{} m {} deg from the truth", p.center_dist_to(&gt), p.angle_deg_to(&gt));
+    }
+    eprintln!("pooled {:.3} m, alone {:.3} m from the truth", pp.center_dist_to(&gt), ps.center_dist_to(&gt));
+    for bad in [-1.0, f64::NAN] {
+        assert!(loc.set_config(LocalizerConfig { pool_within_m: bad, ..uav.clone() }).is_err());
+        assert!(loc.set_config(LocalizerConfig { pool_within_deg: bad, ..uav.clone() }).is_err());
+    }
+}

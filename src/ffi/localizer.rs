@@ -137,6 +137,12 @@ pub struct rl_localizer_config {
     /// `max_final_step_deg` (default 5.0), with no render made at it.
     pub max_final_step_m: f64,
     pub max_final_step_deg: f64,
+    // Added in 0.3.9.
+    /// The final pose pools the inliers of the best track's renders made within
+    /// `pool_within_m` (metres) and `pool_within_deg` of it; 0 in either keeps the best render's
+    /// alone. Defaults: 0 / 0 for phones, 1.0 / 2.0 for UAVs.
+    pub pool_within_m: f64,
+    pub pool_within_deg: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -246,6 +252,8 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         covariance_scale: c.covariance_scale,
         max_final_step_m: c.max_final_step_m,
         max_final_step_deg: c.max_final_step_deg,
+        pool_within_m: c.pool_within_m,
+        pool_within_deg: c.pool_within_deg,
     }
 }
 
@@ -348,6 +356,8 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.covariance_scale = c.covariance_scale;
     cfg.max_final_step_m = c.max_final_step_m;
     cfg.max_final_step_deg = c.max_final_step_deg;
+    cfg.pool_within_m = c.pool_within_m;
+    cfg.pool_within_deg = c.pool_within_deg;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -543,6 +553,8 @@ mod tests {
         c.covariance_scale = 2.5;
         c.max_final_step_m = 0.3;
         c.max_final_step_deg = 3.0;
+        c.pool_within_m = 0.5;
+        c.pool_within_deg = 1.5;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -556,6 +568,7 @@ mod tests {
         assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg, g.fine_fallback_seeds), (0.2, 1.5, 4));
         assert_eq!((g.max_query_side_px, g.weak_retry_scale, g.covariance_scale), (800, 0.25, 2.5));
         assert_eq!((g.max_final_step_m, g.max_final_step_deg), (0.3, 3.0));
+        assert_eq!((g.pool_within_m, g.pool_within_deg), (0.5, 1.5));
     }
 
     #[test]

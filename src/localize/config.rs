@@ -191,6 +191,14 @@ pub struct LocalizerConfig {
     /// seeds are still tried. Scale it to the scene (`configs/fountain.cfg`: 0.1 m).
     pub max_final_step_m: f64,
     pub max_final_step_deg: f64,
+    /// The final refinement pools the PnP inliers of every iteration of the best track whose
+    /// render was made within `pool_within_m` and `pool_within_deg` of the best estimate (each
+    /// render's 3-D points carry its own misregistration, so their mean is closer than one
+    /// render's); 0 in either keeps the best iteration's inliers alone. Off for phones (views of
+    /// facades metres away: the earlier, farther renders' matches are less precise than the
+    /// last), 1 m / 2° for UAVs (towns of seeds 1, 3: see README).
+    pub pool_within_m: f64,
+    pub pool_within_deg: f64,
     /// Seed for every random choice (RANSAC), so results are reproducible.
     pub rng_seed: u64,
     /// Threads for rendering (0: all cores). With two or more, the coarse round also scores that
@@ -235,6 +243,8 @@ impl LocalizerConfig {
             max_yaw_jump_deg: seeds.yaw_range_deg + 30.0,
             max_final_step_m: 1.0,
             max_final_step_deg: 5.0,
+            pool_within_m: 0.0,
+            pool_within_deg: 0.0,
             seeds,
             iterations: 3,
             max_iterations: 6,
@@ -296,6 +306,8 @@ impl LocalizerConfig {
         // From 20–60 m up, a pose update of 0.1–0.3 m is the jitter of a converged estimate
         // (a fraction of a pixel), not a start still converging.
         c.max_iterations = c.iterations;
+        c.pool_within_m = 1.0;
+        c.pool_within_deg = 2.0;
         c
     }
 
@@ -427,6 +439,8 @@ impl LocalizerConfig {
         pos("max_yaw_jump_deg", self.max_yaw_jump_deg)?;
         pos("max_final_step_m", self.max_final_step_m)?;
         pos("max_final_step_deg", self.max_final_step_deg)?;
+        nonneg("pool_within_m", self.pool_within_m)?;
+        nonneg("pool_within_deg", self.pool_within_deg)?;
         Ok(())
     }
 
@@ -525,6 +539,8 @@ impl LocalizerConfig {
             "max_yaw_jump_deg" => self.max_yaw_jump_deg = f()?,
             "max_final_step_m" => self.max_final_step_m = f()?,
             "max_final_step_deg" => self.max_final_step_deg = f()?,
+            "pool_within_m" => self.pool_within_m = f()?,
+            "pool_within_deg" => self.pool_within_deg = f()?,
             "rng_seed" => self.rng_seed = v.parse().map_err(|_| Error::invalid(format!("rng_seed: {v:?}")))?,
             "threads" => self.threads = u()?,
             "max_image_pixels" => self.max_image_pixels = u()?,

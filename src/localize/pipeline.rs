@@ -78,6 +78,20 @@ struct Track {
     /// The pose update (metres, degrees) that produced this pose, while no render has been made
     /// at it yet (the track's last estimate); `None` once a later iteration rendered there.
     step: Option<(f64, f64)>,
+    /// Whether the track's pass ran at `weak_retry_scale` (its iterations share `cam`).
+    low: bool,
+    /// The inliers of every iteration of the pass that found this pose, with the pose each was
+    /// rendered at (for `pool_within_m`; empty when pooling is off), and which entry is this
+    /// pose's own.
+    pool: Vec<Pooled>,
+    pool_own: usize,
+}
+
+/// One iteration's PnP inliers and the pose its render was made at.
+struct Pooled {
+    rendered_at: Pose,
+    x2d: Vec<Vector2<f64>>,
+    x3d: Vec<Vector3<f64>>,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -693,6 +707,8 @@ impl Localizer {
                     (true, None) => &fq_c,
                 };
                 let mut pose = start;
+                let pooling = cfg.pool_within_m > 0.0 && cfg.pool_within_deg > 0.0;
+                let mut hist: Vec<Pooled> = Vec::new();
                 let mut prev_inliers = 0usize;
                 let mut prev_delta: Option<(f64, f64)> = None;
                 // The coarse estimate of a weakly supported seed can be metres off; when the first
@@ -796,6 +812,10 @@ impl Localizer {
                         l.x2d.iter().zip(&l.x3d).zip(&est.inliers).filter(|(_, &inl)| inl).map(|((a, b), _)| (*a, *b)).unzip();
                     // Keep the iteration with the most support: a later render can be worse if the
                     // pose degraded, and the last one is not always the best.
+                    let own = hist.len();
+                    if pooling {
+                        hist.push(Pooled { rendered_at: pose, x2d: x2d.clone(), x3d: x3d.clone() });
+                    }
                     if best.as_ref().map_or(true, |b| est.num_inliers >= b.inliers) {
                         best = Some(Track {
                             seed: seed_idx,
@@ -806,6 +826,9 @@ impl Localizer {
                             x3d,
                             cam: cam_i.clone(),
                             step: Some((delta_m, delta_deg)),
+                            low,
+                            pool: Vec::new(),
+                            pool_own: own,
                         });
                     }
                     if it == 0 && est.num_inliers < cfg.min_inliers {
@@ -833,6 +856,9 @@ impl Localizer {
                     }
                     prev_delta = Some((delta_m, delta_deg));
                 }
+                if let Some(b) = best.as_mut().filter(|b| b.low == low) {
+                    b.pool = std::mem::take(&mut hist);
+                }
             }
             if let Some(b) = best {
                 tracks.push(b);
@@ -858,6 +884,25 @@ impl Localizer {
                 if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
                     result.best_guess = Some(rr.pose);
                     result.covariance = Some(rr.covariance * cfg.covariance_scale);
+                }
+            }
+            // The pose from the pooled inliers of the renders near the estimate; the covariance
+            // stays the best render's (`covariance_scale` is calibrated on one render's inliers).
+            let near = |p: &Pooled| {
+                p.rendered_at.center_dist_to(&best.pose) <= cfg.pool_within_m && p.rendered_at.angle_deg_to(&best.pose) <= cfg.pool_within_deg
+            };
+            let others: Vec<&Pooled> = best.pool.iter().enumerate().filter(|(i, p)| *i != best.pool_own && near(p)).map(|(_, p)| p).collect();
+            if !others.is_empty() && result.covariance.is_some() {
+                let mut x2d = best.x2d.clone();
+                let mut x3d = best.x3d.clone();
+                for p in others {
+                    x2d.extend_from_slice(&p.x2d);
+                    x3d.extend_from_slice(&p.x3d);
+                }
+                if let Ok(rr) = estimate::refine_pose(&best.pose, &x2d, &x3d, &best.cam, &estimate::RefineOptions::default()) {
+                    if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
+                        result.best_guess = Some(rr.pose);
+                    }
                 }
             }
         }
