@@ -679,8 +679,11 @@ impl Localizer {
         // An estimate its track reached by a jump of metres in the last iteration was never
         // rendered at, so nothing has checked it: on unseen towns such jumps were the wrong poses
         // (8.6 m and 3.0 m from the truth), while correct tracks end with steps below 0.8 m.
-        let unconverged = |t: &Track| t.step.is_some_and(|(m, d)| m > cfg.max_final_step_m || d > cfg.max_final_step_deg);
-        let supported = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio && !unconverged(t);
+        // The step that makes a track unconverged, if one does.
+        let unconverged = |t: &Track| t.step.filter(|&(m, d)| m > cfg.max_final_step_m || d > cfg.max_final_step_deg);
+        let enough = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio;
+        let supported = |t: &Track| enough(t) && unconverged(t).is_none();
+        let pooling = cfg.pool_within_m > 0.0 && cfg.pool_within_deg > 0.0;
         for (k, &(_, seed_idx, start, seed_pose)) in starts.iter().enumerate() {
             // Seeds past the `fine_seeds` best are refined only while no track has support: the
             // best coarse score can be a seed from which the fine matcher finds nothing (full
@@ -707,7 +710,6 @@ impl Localizer {
                     (true, None) => &fq_c,
                 };
                 let mut pose = start;
-                let pooling = cfg.pool_within_m > 0.0 && cfg.pool_within_deg > 0.0;
                 let mut hist: Vec<Pooled> = Vec::new();
                 let mut prev_inliers = 0usize;
                 let mut prev_delta: Option<(f64, f64)> = None;
@@ -879,12 +881,16 @@ impl Localizer {
 
         // Covariance from a final refinement on the inliers.
         let t = Instant::now();
+        // A refinement is kept only when finite and near the estimate it started from.
+        let refine = |x2d: &[Vector2<f64>], x3d: &[Vector3<f64>]| {
+            estimate::refine_pose(&best.pose, x2d, x3d, &best.cam, &estimate::RefineOptions::default())
+                .ok()
+                .filter(|rr| rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0)
+        };
         if best.x2d.len() >= 6 {
-            if let Ok(rr) = estimate::refine_pose(&best.pose, &best.x2d, &best.x3d, &best.cam, &estimate::RefineOptions::default()) {
-                if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
-                    result.best_guess = Some(rr.pose);
-                    result.covariance = Some(rr.covariance * cfg.covariance_scale);
-                }
+            if let Some(rr) = refine(&best.x2d, &best.x3d) {
+                result.best_guess = Some(rr.pose);
+                result.covariance = Some(rr.covariance * cfg.covariance_scale);
             }
             // The pose from the pooled inliers of the renders near the estimate; the covariance
             // stays the best render's (`covariance_scale` is calibrated on one render's inliers).
@@ -899,10 +905,8 @@ impl Localizer {
                     x2d.extend_from_slice(&p.x2d);
                     x3d.extend_from_slice(&p.x3d);
                 }
-                if let Ok(rr) = estimate::refine_pose(&best.pose, &x2d, &x3d, &best.cam, &estimate::RefineOptions::default()) {
-                    if rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0 {
-                        result.best_guess = Some(rr.pose);
-                    }
+                if let Some(rr) = refine(&x2d, &x3d) {
+                    result.best_guess = Some(rr.pose);
                 }
             }
         }
@@ -910,9 +914,9 @@ impl Localizer {
         let final_pose = result.best_guess.unwrap_or(best.pose);
 
         // Too few inliers is the first reason; "not converged" only for a track that has them.
-        result.outcome = if best.inliers < cfg.min_inliers || best.ratio < cfg.min_inlier_ratio {
+        result.outcome = if !enough(best) {
             Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
-        } else if let (true, Some((step_m, step_deg))) = (unconverged(best), best.step) {
+        } else if let Some((step_m, step_deg)) = unconverged(best) {
             Err(NotLocalized::NotConverged { step_m, step_deg })
         } else if let Some(second) =
             tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64 && supported(s))
