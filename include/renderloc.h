@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 9
-#define RL_VERSION_STRING "0.3.9"
+#define RL_VERSION_PATCH 10
+#define RL_VERSION_STRING "0.3.10"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -254,6 +254,10 @@ typedef struct rl_localizer_config {
   // alone. Defaults: 0 / 0 for phones, 1.0 / 2.0 for UAVs.
   double pool_within_m;
   double pool_within_deg;
+  // Standard deviation (degrees) of the prior rotation's tilt, used as a soft gravity prior
+  // by each iteration's and the final refinement; 0 turns it off. Defaults: 1.0 for phones,
+  // 0 for UAVs.
+  double gravity_sigma_deg;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

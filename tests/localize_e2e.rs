@@ -420,3 +420,38 @@ fn the_uav_final_pose_pools_the_inliers_of_the_renders_near_it() {
         assert!(loc.set_config(LocalizerConfig { pool_within_deg: bad, ..uav.clone() }).is_err());
     }
 }
+
+#[test]
+fn a_gravity_prior_holds_the_tilt_of_the_estimate() {
+    // The prior's gravity is used as a soft tilt prior: stated as near-certain, the estimate's
+    // tilt follows it, whether it is the truth's or 2° off it; the image alone gives a third.
+    let (map, q, rgb, w, h) = tiny_uav_query();
+    let (ds, _) = tiny_town();
+    let gt = ds.gt.iter().find(|(n, _)| *n == q.name).map(|(_, p)| *p).expect("a true pose");
+    let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let up = |p: &renderloc::Pose| p.rotation() * nalgebra::Vector3::z();
+    let tilt = |a: &renderloc::Pose, b: &renderloc::Pose| up(a).angle(&up(b)).to_degrees();
+    // The truth's tilt with the prior's centre and a heading 10° off (a turn about world up).
+    let turn = nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::z() * 10f64.to_radians());
+    let level = renderloc::Pose::from_center(&(gt.q * turn), &q.prior.center());
+    let tipped_q = nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::x() * 2f64.to_radians()) * level.q;
+    let tipped = renderloc::Pose::from_center(&tipped_q, &q.prior.center());
+    assert!(tilt(&level, &gt) < 1e-6 && (1.9..=2.0).contains(&tilt(&tipped, &gt)), "{}", tilt(&tipped, &gt));
+    assert_eq!(LocalizerConfig::uav().gravity_sigma_deg, 0.0);
+    assert!(LocalizerConfig::phone().gravity_sigma_deg > 0.0);
+    let held = LocalizerConfig { gravity_sigma_deg: 0.01, ..LocalizerConfig::uav() };
+    let mut loc = Localizer::from_models_dir(held.clone(), &common::converted_models()).unwrap();
+    let mut run = |prior: &renderloc::Pose| loc.localize(&map, &img, &q.camera, prior).unwrap().best_guess.expect("an estimate");
+    let (a, b) = (run(&level), run(&tipped));
+    eprintln!("tilt from the truth: held at the truth {:.4}°, held 2° off {:.3}°", tilt(&a, &gt), tilt(&b, &gt));
+    assert!(tilt(&a, &gt) < 0.05, "{}", tilt(&a, &gt));
+    assert!(tilt(&b, &tipped) < 0.1 && tilt(&b, &gt) > 1.5, "{} {}", tilt(&b, &tipped), tilt(&b, &gt));
+    let free = LocalizerConfig { gravity_sigma_deg: 0.0, ..held.clone() };
+    loc.set_config(free).unwrap();
+    let c = loc.localize(&map, &img, &q.camera, &tipped).unwrap().best_guess.expect("an estimate");
+    eprintln!("tilt from the truth without the prior: {:.3}°", tilt(&c, &gt));
+    assert!(tilt(&c, &gt) < 0.5, "{}", tilt(&c, &gt));
+    for bad in [-1.0, f64::NAN] {
+        assert!(loc.set_config(LocalizerConfig { gravity_sigma_deg: bad, ..held.clone() }).is_err());
+    }
+}

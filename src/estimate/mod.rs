@@ -3,7 +3,8 @@
 //!
 //! Layout (one paper-named solver per file): [`ransac`] (driver, traits, options, stats),
 //! [`sampler`] (uniform, PROSAC, the seeded RNG), [`p3p_lambda_twist`], [`dlt`] (non-minimal PnP),
-//! [`up2p`] (upright 2-point pose), [`refine`] (robust LM with covariance),
+//! [`up2p`] (upright 2-point pose), [`refine`] (robust LM with covariance), [`gravity_prior`] (a
+//! soft tilt prior for it),
 //! [`fundamental_7pt`], [`fundamental_8pt`], [`essential_5pt`], [`sampson`], and the entry points
 //! in [`absolute_pose`], [`upright_pose`] (gravity known) and [`two_view`].
 
@@ -12,6 +13,7 @@ pub mod dlt;
 pub mod essential_5pt;
 pub mod fundamental_7pt;
 pub mod fundamental_8pt;
+pub mod gravity_prior;
 pub mod p3p_lambda_twist;
 pub mod ransac;
 pub mod refine;
@@ -26,7 +28,8 @@ pub use absolute_pose::{
     estimate_absolute_pose, estimate_absolute_pose_scored, AbsolutePoseOptions, AbsolutePoseResult,
 };
 pub use ransac::{RansacOptions, RansacStats};
-pub use refine::{refine_pose, LossKind, RefineOptions, RefineResult};
+pub use gravity_prior::GravityPrior;
+pub use refine::{refine_pose, refine_pose_with_gravity, LossKind, RefineOptions, RefineResult};
 pub use two_view::{estimate_essential, estimate_fundamental, TwoViewResult};
 pub use upright_pose::{estimate_upright_pose, UprightPoseOptions};
 

@@ -11,6 +11,7 @@
 //! Pixels enter through `camera.unproject` and the mean focal length: residuals are reported in
 //! pixels as `f̄·|rᵢ|`, exact for pinhole cameras and a first-order approximation with distortion.
 
+use super::gravity_prior::{GravityPrior, TiltTerm};
 use super::PoseRt;
 use crate::camera::Camera;
 use crate::error::{Error, Result};
@@ -181,8 +182,9 @@ pub(crate) struct RefineCore {
 
 /// Robust cost of `pose`; points behind the camera cost the loss at `behind` (a large residual).
 #[inline]
-fn cost_of(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss) -> f64 {
-    let mut c = 0.0;
+fn cost_of(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss, tilt: Option<&TiltTerm>) -> f64 {
+    // The prior is quadratic (no robust loss: it is one measurement, not a set with outliers).
+    let mut c = tilt.map_or(0.0, |g| g.residual(pose).norm_squared());
     let behind = loss.eval(1e6 * loss.scale * loss.scale).0;
     for (x2, x3) in xs.iter().zip(xw) {
         let pc = pose.r * x3 + pose.t;
@@ -202,9 +204,16 @@ fn normal_equations(
     xs: &[Vector2<f64>],
     xw: &[Vector3<f64>],
     loss: &Loss,
+    tilt: Option<&TiltTerm>,
 ) -> (Matrix6<f64>, Vector6<f64>, f64, usize) {
     let mut h = Matrix6::zeros();
     let mut g = Vector6::zeros();
+    if let Some(term) = tilt {
+        let (r, j) = (term.residual(pose), term.jacobian(pose));
+        let jt = j.transpose();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(jt * j));
+        g.fixed_view_mut::<3, 1>(0, 0).copy_from(&(jt * r));
+    }
     let mut wsq = 0.0;
     let mut used = 0;
     for (x2, x3) in xs.iter().zip(xw) {
@@ -339,17 +348,33 @@ pub(crate) fn refine_core_axis(
     step_tol: f64,
     yaw_axis: Option<&Vector3<f64>>,
 ) -> RefineCore {
+    refine_core_full(init, xs, xw, loss, max_iterations, grad_tol, step_tol, yaw_axis, None)
+}
+
+/// [`refine_core_axis`] with an optional tilt prior term (see [`super::gravity_prior`]).
+#[allow(clippy::too_many_arguments)]
+fn refine_core_full(
+    init: &PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    loss: &Loss,
+    max_iterations: usize,
+    grad_tol: f64,
+    step_tol: f64,
+    yaw_axis: Option<&Vector3<f64>>,
+    tilt: Option<&TiltTerm>,
+) -> RefineCore {
     let mut pose = PoseRt {
         r: orthonormalise(&init.r),
         t: init.t,
     };
-    let mut cost = cost_of(&pose, xs, xw, loss);
+    let mut cost = cost_of(&pose, xs, xw, loss, tilt);
     let initial_cost = cost;
     let mut mu = 1e-4;
     let mut it = 0;
     while it < max_iterations {
         it += 1;
-        let (h, g, _, used) = normal_equations(&pose, xs, xw, loss);
+        let (h, g, _, used) = normal_equations(&pose, xs, xw, loss, tilt);
         let (h, g) = match yaw_axis {
             Some(u) => reduce_to_axis(&h, &g, u),
             None => (h, g),
@@ -377,7 +402,7 @@ pub(crate) fn refine_core_axis(
                 r: Rotation3::from_scaled_axis(w).into_inner() * pose.r,
                 t: pose.t + Vector3::new(d[3], d[4], d[5]),
             };
-            let c = cost_of(&cand, xs, xw, loss);
+            let c = cost_of(&cand, xs, xw, loss, tilt);
             if c <= cost {
                 let rel = (cost - c) / cost.max(1e-300);
                 pose = cand;
@@ -393,7 +418,7 @@ pub(crate) fn refine_core_axis(
             break;
         }
     }
-    let (h, _, wsq, used) = normal_equations(&pose, xs, xw, loss);
+    let (h, _, wsq, used) = normal_equations(&pose, xs, xw, loss, tilt);
     RefineCore {
         pose,
         cost,
@@ -469,6 +494,32 @@ pub fn refine_pose(
     camera: &Camera,
     opts: &RefineOptions,
 ) -> Result<RefineResult> {
+    refine_pose_impl(initial, points2d_px, points3d, camera, opts, None)
+}
+
+/// [`refine_pose`] with a soft prior on the camera's tilt (an IMU's gravity; see
+/// [`super::gravity_prior`]): the maximum a posteriori pose. The covariance is the posterior's,
+/// `σ̂²·(JᵀWJ + J_gᵀJ_g)⁻¹`, so it is tighter in tilt where the prior adds information.
+pub fn refine_pose_with_gravity(
+    initial: &Pose,
+    points2d_px: &[Vector2<f64>],
+    points3d: &[Vector3<f64>],
+    camera: &Camera,
+    opts: &RefineOptions,
+    prior: &GravityPrior,
+) -> Result<RefineResult> {
+    prior.validate()?;
+    refine_pose_impl(initial, points2d_px, points3d, camera, opts, Some(prior))
+}
+
+fn refine_pose_impl(
+    initial: &Pose,
+    points2d_px: &[Vector2<f64>],
+    points3d: &[Vector3<f64>],
+    camera: &Camera,
+    opts: &RefineOptions,
+    prior: Option<&GravityPrior>,
+) -> Result<RefineResult> {
     opts.validate()?;
     check_correspondences(points2d_px, points3d, 3)?;
     if !initial.is_finite() {
@@ -484,7 +535,8 @@ pub fn refine_pose(
         r: initial.rotation(),
         t: initial.t,
     };
-    let core = refine_core(
+    let tilt = prior.map(|p| p.term(f));
+    let core = refine_core_full(
         &init,
         &xs,
         points3d,
@@ -492,6 +544,8 @@ pub fn refine_pose(
         opts.max_iterations,
         opts.gradient_tol,
         opts.step_tol,
+        None,
+        tilt.as_ref(),
     );
     if core.num_used < 3 {
         return Err(Error::Degenerate(format!(
@@ -665,6 +719,71 @@ mod tests {
             assert!(r.covariance[(k, k)] > 0.0 && r.covariance[(k, k)].sqrt() < 0.05);
         }
         assert!((r.covariance - r.covariance.transpose()).amax() < 1e-12);
+    }
+
+    /// A facade 30 m away seen straight on through a narrow lens: the tilt and the height are
+    /// nearly interchangeable, so the image alone leaves the tilt loose.
+    fn facade(seed: u64, noise_px: f64) -> (Pose, Camera, Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+        let mut rng = SplitMix64::new(seed);
+        let cam = Camera::pinhole(640, 480, 2000.0, 2000.0, 320.0, 240.0).unwrap();
+        // Camera looking along world +X, up = world +Z (x_cam = −Y, y_cam = −Z, z_cam = X).
+        let r = Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0);
+        let q = UnitQuaternion::from_matrix(&r);
+        let gt = Pose::new(q, Vector3::new(0.3, -1.5, 0.2));
+        let (mut p2, mut p3) = (Vec::new(), Vec::new());
+        for _ in 0..150 {
+            let px = Vector2::new(rng.uniform() * 640.0, rng.uniform() * 480.0);
+            let b = cam.unproject(&px).unwrap();
+            let pc = b / b.z * (30.0 + 0.3 * (rng.uniform() - 0.5));
+            p3.push(gt.inverse().transform(&pc));
+            p2.push(px + Vector2::new(rng.normal(), rng.normal()) * noise_px);
+        }
+        (gt, cam, p2, p3)
+    }
+
+    fn tilt_deg(a: &Pose, b: &Pose) -> f64 {
+        let (ua, ub) = (a.rotation() * Vector3::z(), b.rotation() * Vector3::z());
+        ua.dot(&ub).clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn a_gravity_prior_keeps_exact_data_exact_and_leaves_yaw_free() {
+        let (gt, cam, p2, p3) = facade(3, 0.0);
+        // The prior's rotation differs from the truth by a turn about world up only.
+        let yawed = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::z() * 0.4), gt.t);
+        let prior = GravityPrior { up_cam: yawed.rotation() * Vector3::z(), sigma_deg: 0.5, pixel_sigma_px: 1.0 };
+        let init = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.01, -0.02, 0.01)), gt.t + Vector3::new(0.2, -0.1, 0.1));
+        let r = refine_pose_with_gravity(&init, &p2, &p3, &cam, &RefineOptions::default(), &prior).unwrap();
+        assert!(r.pose.angle_deg_to(&gt) < 1e-9 && r.pose.center_dist_to(&gt) < 1e-9, "{} {}", r.pose.angle_deg_to(&gt), r.pose.center_dist_to(&gt));
+        let bad = GravityPrior { up_cam: Vector3::zeros(), ..prior };
+        assert!(refine_pose_with_gravity(&init, &p2, &p3, &cam, &RefineOptions::default(), &bad).is_err());
+    }
+
+    #[test]
+    fn a_gravity_prior_fixes_the_tilt_the_image_leaves_loose() {
+        let (mut free, mut held, mut free_m, mut held_m, mut cov_free, mut cov_held) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for seed in 0..12 {
+            let (gt, cam, p2, p3) = facade(100 + seed, 2.0);
+            let opts = RefineOptions::default();
+            let a = refine_pose(&gt, &p2, &p3, &cam, &opts).unwrap();
+            // A sensor 0.3° off the truth, stated as σ = 0.5°.
+            let sensor = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(0.3f64.to_radians(), 0.0, 0.0)), gt.t);
+            let prior = GravityPrior { up_cam: sensor.rotation() * Vector3::z(), sigma_deg: 0.5, pixel_sigma_px: 2.0 };
+            let b = refine_pose_with_gravity(&gt, &p2, &p3, &cam, &opts, &prior).unwrap();
+            free += tilt_deg(&a.pose, &gt);
+            held += tilt_deg(&b.pose, &gt);
+            free_m += a.pose.center_dist_to(&gt);
+            held_m += b.pose.center_dist_to(&gt);
+            cov_free += a.covariance[(0, 0)];
+            cov_held += b.covariance[(0, 0)];
+        }
+        // The image alone: most of a degree of tilt (and decimetres of height); with the prior,
+        // about the sensor's error.
+        assert!(free / 12.0 > 0.6, "the problem is not ill-conditioned: {free}");
+        assert!(held < 0.4 * free && held / 12.0 < 0.4, "tilt {free} -> {held}");
+        assert!(held_m < 0.7 * free_m, "centre {free_m} -> {held_m}");
+        // The posterior covariance is tighter about the camera's x axis (the tilt here).
+        assert!(cov_held < 0.5 * cov_free, "{cov_free} -> {cov_held}");
     }
 
     #[test]

@@ -143,6 +143,11 @@ pub struct rl_localizer_config {
     /// alone. Defaults: 0 / 0 for phones, 1.0 / 2.0 for UAVs.
     pub pool_within_m: f64,
     pub pool_within_deg: f64,
+    // Added in 0.3.10.
+    /// Standard deviation (degrees) of the prior rotation's tilt, used as a soft gravity prior
+    /// by each iteration's and the final refinement; 0 turns it off. Defaults: 1.0 for phones,
+    /// 0 for UAVs.
+    pub gravity_sigma_deg: f64,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -254,6 +259,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         max_final_step_deg: c.max_final_step_deg,
         pool_within_m: c.pool_within_m,
         pool_within_deg: c.pool_within_deg,
+        gravity_sigma_deg: c.gravity_sigma_deg,
     }
 }
 
@@ -358,6 +364,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.max_final_step_deg = c.max_final_step_deg;
     cfg.pool_within_m = c.pool_within_m;
     cfg.pool_within_deg = c.pool_within_deg;
+    cfg.gravity_sigma_deg = c.gravity_sigma_deg;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -555,6 +562,7 @@ mod tests {
         c.max_final_step_deg = 3.0;
         c.pool_within_m = 0.5;
         c.pool_within_deg = 1.5;
+        c.gravity_sigma_deg = 2.5;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -568,7 +576,7 @@ mod tests {
         assert_eq!((g.unconverged_translation_m, g.unconverged_rotation_deg, g.fine_fallback_seeds), (0.2, 1.5, 4));
         assert_eq!((g.max_query_side_px, g.weak_retry_scale, g.covariance_scale), (800, 0.25, 2.5));
         assert_eq!((g.max_final_step_m, g.max_final_step_deg), (0.3, 3.0));
-        assert_eq!((g.pool_within_m, g.pool_within_deg), (0.5, 1.5));
+        assert_eq!((g.pool_within_m, g.pool_within_deg, g.gravity_sigma_deg), (0.5, 1.5, 2.5));
     }
 
     #[test]

@@ -127,7 +127,8 @@ pub struct LocalizerConfig {
     /// independent, but the matches of one render share its misregistration, so it is
     /// overconfident: on the full town and the fountain the centre errors' median squared
     /// Mahalanobis distance was far above the χ²₃ median (see README). The default brings it
-    /// to about that median. Must be finite and > 0.
+    /// to about that median. With `gravity_sigma_deg` set it also weighs the image against the
+    /// tilt prior (by the same deflation). Must be finite and > 0.
     ///
     /// [`LocalizeResult::covariance`]: crate::localize::LocalizeResult::covariance
     pub covariance_scale: f64,
@@ -199,6 +200,13 @@ pub struct LocalizerConfig {
     /// last), 1 m / 2° for UAVs (towns of seeds 1, 3: see README).
     pub pool_within_m: f64,
     pub pool_within_deg: f64,
+    /// A soft prior on the camera's tilt for the refinements: the prior rotation's gravity
+    /// direction with this standard deviation (degrees), weighed against the image by the
+    /// calibrated spread of the inliers' residuals (`covariance_scale`); 0 turns it off. It
+    /// holds each iteration's estimate (the next render's pose) and the final pose. Phone 1° (an
+    /// accelerometer), where a facade seen straight on leaves tilt and height interchangeable;
+    /// UAV off (from above, the image fixes the tilt far better than a sensor).
+    pub gravity_sigma_deg: f64,
     /// Seed for every random choice (RANSAC), so results are reproducible.
     pub rng_seed: u64,
     /// Threads for rendering (0: all cores). With two or more, the coarse round also scores that
@@ -245,6 +253,7 @@ impl LocalizerConfig {
             max_final_step_deg: 5.0,
             pool_within_m: 0.0,
             pool_within_deg: 0.0,
+            gravity_sigma_deg: 1.0,
             seeds,
             iterations: 3,
             max_iterations: 6,
@@ -308,6 +317,9 @@ impl LocalizerConfig {
         c.max_iterations = c.iterations;
         c.pool_within_m = 1.0;
         c.pool_within_deg = 2.0;
+        // Looking down on the ground's relief, the image fixes the tilt to a few hundredths of a
+        // degree; a 1° prior only leaked its own error in (centimetres at 60 m; see README).
+        c.gravity_sigma_deg = 0.0;
         c
     }
 
@@ -441,6 +453,7 @@ impl LocalizerConfig {
         pos("max_final_step_deg", self.max_final_step_deg)?;
         nonneg("pool_within_m", self.pool_within_m)?;
         nonneg("pool_within_deg", self.pool_within_deg)?;
+        nonneg("gravity_sigma_deg", self.gravity_sigma_deg)?;
         Ok(())
     }
 
@@ -541,6 +554,7 @@ impl LocalizerConfig {
             "max_final_step_deg" => self.max_final_step_deg = f()?,
             "pool_within_m" => self.pool_within_m = f()?,
             "pool_within_deg" => self.pool_within_deg = f()?,
+            "gravity_sigma_deg" => self.gravity_sigma_deg = f()?,
             "rng_seed" => self.rng_seed = v.parse().map_err(|_| Error::invalid(format!("rng_seed: {v:?}")))?,
             "threads" => self.threads = u()?,
             "max_image_pixels" => self.max_image_pixels = u()?,

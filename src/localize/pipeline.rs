@@ -94,6 +94,27 @@ struct Pooled {
     x3d: Vec<Vector3<f64>>,
 }
 
+/// The robust refinement of `pose` on its inliers and, when `gravity_sigma_deg` is set, the
+/// maximum a posteriori pose under the prior's tilt `up_cam`. The prior is weighed against the
+/// image by the unconstrained fit's residual spread per coordinate times √`covariance_scale`:
+/// that scale is how much less one render's inliers know than their count says (their errors
+/// are correlated), so the posterior covariance times it is calibrated too. `None` when the
+/// refinement fails or runs off (≥ 1 m from `pose`).
+fn refine_on_inliers(cfg: &LocalizerConfig, up_cam: &Vector3<f64>, pose: &Pose, x2d: &[Vector2<f64>], x3d: &[Vector3<f64>], cam: &Camera) -> Option<estimate::RefineResult> {
+    let keep = |rr: estimate::RefineResult| (rr.pose.is_finite() && rr.pose.center_dist_to(pose) < 1.0).then_some(rr);
+    let opts = estimate::RefineOptions::default();
+    let rr = estimate::refine_pose(pose, x2d, x3d, cam, &opts).ok().and_then(keep)?;
+    if cfg.gravity_sigma_deg <= 0.0 {
+        return Some(rr);
+    }
+    let g = estimate::GravityPrior {
+        up_cam: *up_cam,
+        sigma_deg: cfg.gravity_sigma_deg,
+        pixel_sigma_px: (rr.rms_px * std::f64::consts::FRAC_1_SQRT_2 * cfg.covariance_scale.sqrt()).max(1e-6),
+    };
+    Some(estimate::refine_pose_with_gravity(&rr.pose, x2d, x3d, cam, &opts, &g).ok().and_then(keep).unwrap_or(rr))
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -598,6 +619,8 @@ impl Localizer {
         }
         let t = Instant::now();
         let (prior, prior_on_object) = self.placed_prior(map, prior)?;
+        // World up in the camera as the prior's gravity has it (for `gravity_sigma_deg`).
+        let up_cam = prior.rotation() * Vector3::z();
         times.prior_ms = ms(t);
         let cfg = self.config.clone();
         let threads = cfg.threads;
@@ -793,6 +816,16 @@ impl Localizer {
                         }
                         break;
                     };
+                    let (x2d, x3d): (Vec<_>, Vec<_>) =
+                        l.x2d.iter().zip(&l.x3d).zip(&est.inliers).filter(|(_, &inl)| inl).map(|((a, b), _)| (*a, *b)).unzip();
+                    // With a gravity prior, the next render is made at the pose the prior holds
+                    // (an estimate whose tilt the view leaves loose would otherwise jitter).
+                    let mut est = est;
+                    if cfg.gravity_sigma_deg > 0.0 {
+                        if let Some(rr) = refine_on_inliers(&cfg, &up_cam, &est.pose, &x2d, &x3d, cam_i) {
+                            est.pose = rr.pose;
+                        }
+                    }
                     let delta_m = est.pose.center_dist_to(&pose);
                     let delta_deg = est.pose.angle_deg_to(&pose);
                     result.iterations.push(IterDiag {
@@ -810,8 +843,6 @@ impl Localizer {
                         scale: scale_i,
                     });
                     let ratio = est.num_inliers as f64 / l.x2d.len().max(1) as f64;
-                    let (x2d, x3d): (Vec<_>, Vec<_>) =
-                        l.x2d.iter().zip(&l.x3d).zip(&est.inliers).filter(|(_, &inl)| inl).map(|((a, b), _)| (*a, *b)).unzip();
                     // Keep the iteration with the most support: a later render can be worse if the
                     // pose degraded, and the last one is not always the best.
                     let own = hist.len();
@@ -881,12 +912,7 @@ impl Localizer {
 
         // Covariance from a final refinement on the inliers.
         let t = Instant::now();
-        // A refinement is kept only when finite and near the estimate it started from.
-        let refine = |x2d: &[Vector2<f64>], x3d: &[Vector3<f64>]| {
-            estimate::refine_pose(&best.pose, x2d, x3d, &best.cam, &estimate::RefineOptions::default())
-                .ok()
-                .filter(|rr| rr.pose.is_finite() && rr.pose.center_dist_to(&best.pose) < 1.0)
-        };
+        let refine = |x2d: &[Vector2<f64>], x3d: &[Vector3<f64>]| refine_on_inliers(&cfg, &up_cam, &best.pose, x2d, x3d, &best.cam);
         if best.x2d.len() >= 6 {
             if let Some(rr) = refine(&best.x2d, &best.x3d) {
                 result.best_guess = Some(rr.pose);

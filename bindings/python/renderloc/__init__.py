@@ -85,7 +85,9 @@ class _LocalizerConfig(C.Structure):
                 # added in 0.3.8
                 ("max_final_step_m", C.c_double), ("max_final_step_deg", C.c_double),
                 # added in 0.3.9
-                ("pool_within_m", C.c_double), ("pool_within_deg", C.c_double)]
+                ("pool_within_m", C.c_double), ("pool_within_deg", C.c_double),
+                # added in 0.3.10
+                ("gravity_sigma_deg", C.c_double)]
 
 
 class _Result(C.Structure):
