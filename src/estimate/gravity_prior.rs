@@ -3,8 +3,11 @@
 //!
 //! With `u = R·e_z` (world up in camera axes) and `p` the sensor's up direction, the prior adds
 //! the residual `r_g = w·(u × p)` — `|u × p| = sin` of the tilt error, zero for any turn about
-//! up, so yaw stays free — to the cost `½ Σ ρ(|rᵢ|²) + ½ |r_g|²`. `w = σ_n / σ_tilt` puts it in the
-//! units of one normalised image residual of spread `σ_n`. Under the left update
+//! up, so yaw stays free — to the cost `½ Σ ρ(|rᵢ|²) + ½ ρ_g(|r_g|²)`. `w = σ_n / σ_tilt` puts it in
+//! the units of one normalised image residual of spread `σ_n`. `ρ_g` is Huber at
+//! [`HUBER_SIGMAS`]·σ_n: quadratic for tilt errors within 2σ, linear beyond, so a sensor's bad
+//! reading (a phone accelerating) or a σ stated too small pulls with at most the force of a 2σ
+//! error (town priors with 3° tilt noise under a 1° prior: see README, session 16). Under the left update
 //! `R ← exp([ω]ₓ)·R`, `u ← u + ω × u`, so `∂r_g/∂ω = w·(−(p·u)·I + u·pᵀ)` and `∂r_g/∂t = 0`.
 //!
 //! Why: a view of one facade straight on leaves tilt and height (or tilt and distance) nearly
@@ -16,6 +19,9 @@
 use super::PoseRt;
 use crate::error::{Error, Result};
 use nalgebra::{Matrix3, Vector3};
+
+/// Tilt errors beyond this many σ of the prior are weighed linearly (Huber), not quadratically.
+pub const HUBER_SIGMAS: f64 = 2.0;
 
 /// The sensor's tilt, as a prior for [`super::refine::refine_pose_with_gravity`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -50,9 +56,11 @@ impl GravityPrior {
 
     /// The term in normalised image units for a camera of mean focal length `focal_px`.
     pub(crate) fn term(&self, focal_px: f64) -> TiltTerm {
+        let sigma_n = self.pixel_sigma_px / focal_px;
         TiltTerm {
             up: self.up_cam.normalize(),
-            weight: (self.pixel_sigma_px / focal_px) / self.sigma_deg.to_radians(),
+            weight: sigma_n / self.sigma_deg.to_radians(),
+            loss: super::refine::Loss { kind: super::refine::LossKind::Huber, scale: HUBER_SIGMAS * sigma_n },
         }
     }
 }
@@ -62,6 +70,8 @@ impl GravityPrior {
 pub(crate) struct TiltTerm {
     pub up: Vector3<f64>,
     pub weight: f64,
+    /// `ρ_g` on `|r_g|²`.
+    pub loss: super::refine::Loss,
 }
 
 impl TiltTerm {
@@ -92,10 +102,14 @@ mod tests {
     use super::*;
     use nalgebra::Rotation3;
 
+    fn huber() -> crate::estimate::refine::Loss {
+        crate::estimate::refine::Loss { kind: crate::estimate::refine::LossKind::Huber, scale: 1.0 }
+    }
+
     #[test]
     fn jacobian_matches_finite_differences() {
         let pose = PoseRt { r: Rotation3::from_scaled_axis(Vector3::new(1.2, -0.4, 0.3)).into_inner(), t: Vector3::zeros() };
-        let term = TiltTerm { up: Vector3::new(0.2, -0.9, 0.3).normalize(), weight: 3.0 };
+        let term = TiltTerm { up: Vector3::new(0.2, -0.9, 0.3).normalize(), weight: 3.0, loss: huber() };
         let j = term.jacobian(&pose);
         let r0 = term.residual(&pose);
         let h = 1e-7;
@@ -114,7 +128,7 @@ mod tests {
     fn turning_about_up_leaves_the_residual_unchanged() {
         let pose = PoseRt { r: Rotation3::from_scaled_axis(Vector3::new(1.2, -0.4, 0.3)).into_inner(), t: Vector3::zeros() };
         let up: Vector3<f64> = pose.r.column(2).into();
-        let term = TiltTerm { up, weight: 1.0 };
+        let term = TiltTerm { up, weight: 1.0, loss: huber() };
         // A yaw about world up is R ← R·Rz(θ); its camera-frame axis is u itself.
         let turned = PoseRt { r: Rotation3::from_scaled_axis(up * 0.7).into_inner() * pose.r, t: pose.t };
         assert!(term.residual(&turned).norm() < 1e-12 && term.angle_deg(&turned) < 1e-5);

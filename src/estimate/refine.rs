@@ -183,8 +183,7 @@ pub(crate) struct RefineCore {
 /// Robust cost of `pose`; points behind the camera cost the loss at `behind` (a large residual).
 #[inline]
 fn cost_of(pose: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], loss: &Loss, tilt: Option<&TiltTerm>) -> f64 {
-    // The prior is quadratic (no robust loss: it is one measurement, not a set with outliers).
-    let mut c = tilt.map_or(0.0, |g| g.residual(pose).norm_squared());
+    let mut c = tilt.map_or(0.0, |g| g.loss.eval(g.residual(pose).norm_squared()).0);
     let behind = loss.eval(1e6 * loss.scale * loss.scale).0;
     for (x2, x3) in xs.iter().zip(xw) {
         let pc = pose.r * x3 + pose.t;
@@ -210,9 +209,10 @@ fn normal_equations(
     let mut g = Vector6::zeros();
     if let Some(term) = tilt {
         let (r, j) = (term.residual(pose), term.jacobian(pose));
+        let (_, w) = term.loss.eval(r.norm_squared());
         let jt = j.transpose();
-        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(jt * j));
-        g.fixed_view_mut::<3, 1>(0, 0).copy_from(&(jt * r));
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(jt * j * w));
+        g.fixed_view_mut::<3, 1>(0, 0).copy_from(&(jt * r * w));
     }
     let mut wsq = 0.0;
     let mut used = 0;
@@ -784,6 +784,22 @@ mod tests {
         assert!(held_m < 0.7 * free_m, "centre {free_m} -> {held_m}");
         // The posterior covariance is tighter about the camera's x axis (the tilt here).
         assert!(cov_held < 0.5 * cov_free, "{cov_free} -> {cov_held}");
+    }
+
+    #[test]
+    fn a_gravity_prior_far_off_pulls_with_bounded_force() {
+        // A sensor 10° off, stated as σ = 0.5° (20σ), on the loose facade: quadratic, the prior
+        // would win (~8° off the truth); Huber beyond 2σ bounds its pull, and the image keeps
+        // the tilt (0.54° off the truth on average, measured).
+        let mut off = 0.0;
+        for seed in 0..6 {
+            let (gt, cam, p2, p3) = facade(200 + seed, 2.0);
+            let sensor = Pose::new(gt.q * UnitQuaternion::from_scaled_axis(Vector3::new(10f64.to_radians(), 0.0, 0.0)), gt.t);
+            let prior = GravityPrior { up_cam: sensor.rotation() * Vector3::z(), sigma_deg: 0.5, pixel_sigma_px: 2.0 };
+            let b = refine_pose_with_gravity(&gt, &p2, &p3, &cam, &RefineOptions::default(), &prior).unwrap();
+            off += tilt_deg(&b.pose, &gt) / 6.0;
+        }
+        assert!(off < 2.0, "mean tilt error {off}° with a prior 10° off");
     }
 
     #[test]
