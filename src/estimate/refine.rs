@@ -249,7 +249,7 @@ pub(crate) fn refine_core(
     grad_tol: f64,
     step_tol: f64,
 ) -> RefineCore {
-    refine_core_axis(init, xs, xw, loss, max_iterations, grad_tol, step_tol, None)
+    refine_core_axis(init, xs, xw, loss, max_iterations, grad_tol, step_tol, None, None)
 }
 
 /// Maps the 6-DoF normal equations `(H, g)` onto `(δθ, δt)` when the rotation may only turn
@@ -313,7 +313,7 @@ pub(crate) fn polish_on_inliers(
     let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) =
         inliers.iter().enumerate().filter(|(_, &b)| b).map(|(i, _)| (xs[i], xw[i])).unzip();
     let loss = Loss { kind: opts.loss, scale: opts.loss_scale_px / focal };
-    let c = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis);
+    let c = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis, None);
     if c.num_used >= min_used {
         *model = c.pose;
         let cnt = mark_inliers(model, xs, xw, th_sq, inliers);
@@ -336,24 +336,9 @@ fn mark_inliers(model: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], th_sq:
 /// [`refine_core`] with an optional rotation axis `yaw_axis` (unit, camera frame): when given,
 /// only the rotation about that axis and the translation are refined (4 DoF), which keeps a
 /// known gravity direction (the axis is world up in camera coordinates, `R·e_z`, which turning
-/// about it leaves fixed).
+/// about it leaves fixed), and an optional tilt prior term `tilt` (see [`super::gravity_prior`]).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn refine_core_axis(
-    init: &PoseRt,
-    xs: &[Vector2<f64>],
-    xw: &[Vector3<f64>],
-    loss: &Loss,
-    max_iterations: usize,
-    grad_tol: f64,
-    step_tol: f64,
-    yaw_axis: Option<&Vector3<f64>>,
-) -> RefineCore {
-    refine_core_full(init, xs, xw, loss, max_iterations, grad_tol, step_tol, yaw_axis, None)
-}
-
-/// [`refine_core_axis`] with an optional tilt prior term (see [`super::gravity_prior`]).
-#[allow(clippy::too_many_arguments)]
-fn refine_core_full(
     init: &PoseRt,
     xs: &[Vector2<f64>],
     xw: &[Vector3<f64>],
@@ -536,7 +521,7 @@ fn refine_pose_impl(
         t: initial.t,
     };
     let tilt = prior.map(|p| p.term(f));
-    let core = refine_core_full(
+    let core = refine_core_axis(
         &init,
         &xs,
         points3d,

@@ -137,6 +137,7 @@ impl Estimator for UprightEstimator<'_> {
             1e-16,
             1e-12,
             Some(&self.up),
+            None,
         );
         if c.num_used < 2 {
             return None;

@@ -822,9 +822,15 @@ impl Localizer {
                     // (an estimate whose tilt the view leaves loose would otherwise jitter).
                     let mut est = est;
                     if cfg.gravity_sigma_deg > 0.0 {
+                        let t = Instant::now();
                         if let Some(rr) = refine_on_inliers(&cfg, &up_cam, &est.pose, &x2d, &x3d, cam_i) {
                             est.pose = rr.pose;
                         }
+                        // Timed into the estimate stage (the stages were added up above).
+                        let dt = ms(t);
+                        st.estimate_ms += dt;
+                        st.total_ms += dt;
+                        result.times.estimate_ms += dt;
                     }
                     let delta_m = est.pose.center_dist_to(&pose);
                     let delta_deg = est.pose.angle_deg_to(&pose);
