@@ -4,10 +4,11 @@
 //!   homography) and on fountain query → nearest map image pairs (query depth + GT poses give the
 //!   true correspondence): matches, share consistent with the ground truth, time.
 //! - Speed at 640×480: the XFeat backbone and LighterGlue at 512 keypoints in tract and in
-//!   onnxruntime (a child venv Python, the same ONNX files and inputs, the same thread count),
-//!   with ratios of the medians and of the fastest runs (less sensitive to other load on a shared
-//!   machine); tract is timed before and after onnxruntime and all its samples pooled. Output
-//!   parity: heatmap, LighterGlue log-scores, probabilities and the matches both give.
+//!   onnxruntime (a child venv Python, the same ONNX files and inputs, the same thread count).
+//!   The two alternate run by run (tract, onnxruntime, tract, …, a short pause between runs so
+//!   neither's idle worker threads spin into the other's time), so a drift in the machine's load
+//!   falls on both alike; printed: medians, fastest runs, and the median of the per-pair ratios.
+//!   Output parity: heatmap, LighterGlue log-scores, probabilities and the matches both give.
 //! - Peak memory of the matching stage (load both models, extract two 640×480 images, match)
 //!   as VmHWM of a child process that does only that.
 
@@ -101,27 +102,21 @@ fn write_f32(path: &Path, v: &[f32]) -> renderloc::Result<()> {
 #[allow(dead_code)]
 const ORT_SCRIPT: &str = r#"
 import sys, time, numpy as np, onnxruntime as ort
-bb, lg, d, threads, reps, m, n, h, w = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]), int(sys.argv[8]), int(sys.argv[9])
+bb, lg, d, threads, m, n, h, w = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]), int(sys.argv[8])
 def sess(p):
     o = ort.SessionOptions(); o.intra_op_num_threads = threads; o.inter_op_num_threads = 1
     o.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     return ort.InferenceSession(p, o, providers=["CPUExecutionProvider"])
 def f(name, shape): return np.fromfile(f"{d}/{name}.f32", dtype="<f4").reshape(shape)
-def timed(s, feed):
-    for _ in range(2): out = s.run(None, feed)
-    t = []
-    for _ in range(reps):
-        t0 = time.perf_counter(); out = s.run(None, feed); t.append((time.perf_counter() - t0) * 1e3)
-    return (float(np.median(t)), float(np.min(t))), out
-s = sess(bb)
-ms, out = timed(s, {"image": f("image", (1, 1, h, w))})
-names = [o.name for o in s.get_outputs()]
+sb = sess(bb)
+feed_b = {"image": f("image", (1, 1, h, w))}
+for _ in range(2): out = sb.run(None, feed_b)
+names = [o.name for o in sb.get_outputs()]
 heat = out[names.index("heatmap")]
-print("ort_backbone_ms", *ms)
 print("backbone_heatmap_maxdiff", float(np.abs(heat - f("tract_heatmap", heat.shape)).max()))
-s = sess(lg)
-ms, out = timed(s, {"kpts0": f("kpts0", (1, m, 2)), "kpts1": f("kpts1", (1, n, 2)), "desc0": f("desc0", (1, m, 64)), "desc1": f("desc1", (1, n, 64))})
-print("ort_lighterglue_ms", *ms)
+sl = sess(lg)
+feed_l = {"kpts0": f("kpts0", (1, m, 2)), "kpts1": f("kpts1", (1, n, 2)), "desc0": f("desc0", (1, m, 64)), "desc1": f("desc1", (1, n, 64))}
+for _ in range(2): out = sl.run(None, feed_l)
 ts = f("tract_scores", out[0].shape)
 print("lighterglue_scores_maxdiff", float(np.abs(out[0] - ts).max()))
 # log-scores of hopeless pairs (≈ −20) carry large absolute rounding; probabilities and matches are what count
@@ -132,6 +127,14 @@ def matches(s):
     return set(zip(r[ok].tolist(), i[ok].tolist()))
 a, b = matches(out[0]), matches(ts)
 print("lighterglue_matches", len(a), len(b), len(a & b))
+print("ready", flush=True)
+# one timed run per request line ("bb" / "lg"), answered with its time in ms
+for line in sys.stdin:
+    k = line.strip()
+    if k not in ("bb", "lg"): break
+    s, feed = (sb, feed_b) if k == "bb" else (sl, feed_l)
+    t0 = time.perf_counter(); s.run(None, feed); t = (time.perf_counter() - t0) * 1e3
+    print(t, flush=True)
 "#;
 
 #[cfg(feature = "learned")]
@@ -369,36 +372,20 @@ mod learned {
         let f0 = xf.extract(&i0.view()?)?;
         let f1 = xf.extract(&i1.view()?)?;
         let scores = lg.log_assignment(&f0, &f1)?;
-        let mut tb = vec![];
-        let mut tl = vec![];
-        let timed = |xf: &mut XFeat, lg: &mut LighterGlue, tb: &mut Vec<f64>, tl: &mut Vec<f64>| -> Result<()> {
-            for _ in 0..a.reps {
-                let t = Instant::now();
-                xf.backbone(&prep)?;
-                tb.push(ms(t));
-            }
-            for _ in 0..a.reps {
-                let t = Instant::now();
-                lg.log_assignment(&f0, &f1)?;
-                tl.push(ms(t));
-            }
-            Ok(())
-        };
-        timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
-        // The localizer runs LighterGlue on a plan optimised for its usual keypoint counts; the
-        // symbolic plan (any size) is timed first for reference, then the shaped one is used.
-        let lg_symbolic = median(&mut tl.clone());
-        tl.clear();
+        // The symbolic plan (any size) timed for reference; the localizer runs LighterGlue on a
+        // plan optimised for its usual keypoint counts, which is what is compared below.
+        let mut tsym = vec![];
+        for _ in 0..a.reps {
+            let t = Instant::now();
+            lg.log_assignment(&f0, &f1)?;
+            tsym.push(ms(t));
+        }
+        let lg_symbolic = median(&mut tsym);
         let t = Instant::now();
         lg.prepare_shape(f0.len(), f1.len())?;
         let shape_ms = ms(t);
         let shaped_scores = lg.log_assignment(&f0, &f1)?;
         let shaped_diff = scores.iter().zip(&shaped_scores).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
-        for _ in 0..a.reps {
-            let t = Instant::now();
-            lg.log_assignment(&f0, &f1)?;
-            tl.push(ms(t));
-        }
         let mut post = vec![];
         for _ in 0..a.reps {
             let t = Instant::now();
@@ -413,74 +400,59 @@ mod learned {
         println!(
             "  tract: backbone model load {load_bb:.0} ms, first run (incl. optimisation) {first:.0} ms; LighterGlue load+optimise {load_lg:.0} ms"
         );
-        let ort = if a.no_ort {
+        let mut ort = if a.no_ort {
             None
         } else {
-            let dir = std::env::temp_dir().join(format!("renderloc-bench-match-{}", std::process::id()));
-            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-            write_f32(&dir.join("image.f32"), &prep.data)?;
-            write_f32(&dir.join("tract_heatmap.f32"), &out.heatmap)?;
-            write_f32(&dir.join("kpts0.f32"), &normalize_keypoints(&f0))?;
-            write_f32(&dir.join("kpts1.f32"), &normalize_keypoints(&f1))?;
-            write_f32(&dir.join("desc0.f32"), &f0.descriptors)?;
-            write_f32(&dir.join("desc1.f32"), &f1.descriptors)?;
-            write_f32(&dir.join("tract_scores.f32"), &scores)?;
-            let py = a
-                .python
-                .clone()
-                .or_else(|| std::env::var_os("RENDERLOC_PYTHON").map(PathBuf::from))
-                .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
-            let args: Vec<String> = vec![
-                m.backbone.display().to_string(),
-                m.lighterglue.display().to_string(),
-                dir.display().to_string(),
-                a.threads.to_string(),
-                a.reps.to_string(),
-                f0.len().to_string(),
-                f1.len().to_string(),
-                prep.height.to_string(),
-                prep.width.to_string(),
-            ];
-            let r = std::process::Command::new(&py).arg("-c").arg(ORT_SCRIPT).args(&args).output();
-            let _ = std::fs::remove_dir_all(&dir);
-            match r {
-                Ok(o) if o.status.success() => {
-                    let text = String::from_utf8_lossy(&o.stdout).to_string();
-                    let nth = |k: &str, i: usize| -> f64 {
-                        text.lines()
-                            .find(|l| l.starts_with(k))
-                            .and_then(|l| l.split_whitespace().nth(i))
-                            .and_then(|v| v.parse().ok())
-                            .unwrap_or(f64::NAN)
-                    };
-                    let get = |k: &str| nth(k, 1);
-                    Some((
-                        [get("ort_backbone_ms"), nth("ort_backbone_ms", 2)],
-                        [get("ort_lighterglue_ms"), nth("ort_lighterglue_ms", 2)],
-                        get("backbone_heatmap_maxdiff"),
-                        get("lighterglue_scores_maxdiff"),
-                        get("lighterglue_prob_maxdiff"),
-                        [nth("lighterglue_matches", 1), nth("lighterglue_matches", 2), nth("lighterglue_matches", 3)],
-                    ))
-                }
-                Ok(o) => {
-                    println!(
-                        "  onnxruntime failed: {}",
-                        String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
-                    );
-                    None
-                }
+            let files = OrtInputs {
+                image: &prep.data,
+                heatmap: &out.heatmap,
+                kpts0: normalize_keypoints(&f0),
+                kpts1: normalize_keypoints(&f1),
+                desc0: &f0.descriptors,
+                desc1: &f1.descriptors,
+                scores: &scores,
+            };
+            let dims = [f0.len(), f1.len(), prep.height as usize, prep.width as usize];
+            match OrtChild::start(a, m, &files, dims) {
+                Ok(c) => Some(c),
                 Err(e) => {
-                    println!("  onnxruntime: cannot run {}: {e}", py.display());
+                    println!("  onnxruntime: {e}");
                     None
                 }
             }
         };
-        // tract again after onnxruntime, samples pooled (load drifts on a shared machine)
-        timed(&mut xf, &mut lg, &mut tb, &mut tl)?;
+        // Alternating runs: tract, pause, onnxruntime, pause, … (see the module comment).
+        let pause = || std::thread::sleep(std::time::Duration::from_millis(25));
+        let (mut tb, mut ob, mut tl, mut ol) = (vec![], vec![], vec![], vec![]);
+        for which in ["bb", "lg"] {
+            for _ in 0..a.reps {
+                let t = Instant::now();
+                if which == "bb" {
+                    xf.backbone(&prep)?;
+                    tb.push(ms(t));
+                } else {
+                    lg.log_assignment(&f0, &f1)?;
+                    tl.push(ms(t));
+                }
+                pause();
+                if let Some(c) = ort.as_mut() {
+                    match c.time(which) {
+                        Ok(v) if which == "bb" => ob.push(v),
+                        Ok(v) => ol.push(v),
+                        Err(e) => {
+                            println!("  onnxruntime failed: {e}");
+                            ort = None;
+                        }
+                    }
+                    pause();
+                }
+            }
+        }
         let fastest = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        // Per-pair ratios: each tract run against the onnxruntime run right after it.
+        let pair_ratio = |t: &[f64], o: &[f64]| median(&mut t.iter().zip(o).map(|(t, o)| t / o).collect::<Vec<_>>());
         let (bmin, lmin) = (fastest(&tb), fastest(&tl));
-        let (mb, ml, mp) = (median(&mut tb), median(&mut tl), median(&mut post));
+        let (mb, ml, mp) = (median(&mut tb.clone()), median(&mut tl.clone()), median(&mut post));
         println!(
             "  tract backbone {mb:.1} ms (fastest {bmin:.1}), sparse post-processing {mp:.1} ms; LighterGlue {}×{} \
              keypoints {ml:.1} ms (fastest {lmin:.1})",
@@ -493,26 +465,146 @@ mod learned {
             f0.len(),
             f1.len()
         );
-        if let Some((ob, ol, db, dl, dp, nm)) = ort {
+        if let Some(c) = ort.filter(|_| ob.len() == a.reps && ol.len() == a.reps) {
+            let (mob, mol) = (median(&mut ob.clone()), median(&mut ol.clone()));
             println!(
-                "  onnxruntime backbone {:.1} ms (fastest {:.1}); LighterGlue {:.1} ms (fastest {:.1})",
-                ob[0], ob[1], ol[0], ol[1]
+                "  onnxruntime backbone {mob:.1} ms (fastest {:.1}); LighterGlue {mol:.1} ms (fastest {:.1})",
+                fastest(&ob),
+                fastest(&ol)
             );
             println!(
-                "  ratio tract/onnxruntime (median; fastest, the less load-sensitive one): backbone {:.2}×; {:.2}× \
-                 (goal ≤ 1.5×), LighterGlue@512 {:.2}×; {:.2}× (goal ≤ 1.5×)",
-                mb / ob[0],
-                bmin / ob[1],
-                ml / ol[0],
-                lmin / ol[1]
+                "  ratio tract/onnxruntime, alternating runs (median of the per-pair ratios; of the medians; of the fastest): \
+                 backbone {:.2}×; {:.2}×; {:.2}× (goal ≤ 1.5×), LighterGlue@512 {:.2}×; {:.2}×; {:.2}× (goal ≤ 1.5×)",
+                pair_ratio(&tb, &ob),
+                mb / mob,
+                bmin / fastest(&ob),
+                pair_ratio(&tl, &ol),
+                ml / mol,
+                lmin / fastest(&ol)
             );
             println!(
-                "  tract vs onnxruntime outputs: heatmap max |Δ| {db:.2e}; LighterGlue log-scores max |Δ| {dl:.2e}, \
-                 probabilities max |Δ| {dp:.2e}, matches {} (onnxruntime) / {} (tract), {} shared",
-                nm[0], nm[1], nm[2]
+                "  tract vs onnxruntime outputs: heatmap max |Δ| {:.2e}; LighterGlue log-scores max |Δ| {:.2e}, \
+                 probabilities max |Δ| {:.2e}, matches {} (onnxruntime) / {} (tract), {} shared",
+                c.heatmap_diff, c.scores_diff, c.prob_diff, c.matches[0], c.matches[1], c.matches[2]
             );
         }
         Ok(())
+    }
+
+    /// What the onnxruntime child is given: the tract run's inputs and outputs.
+    struct OrtInputs<'a> {
+        image: &'a [f32],
+        heatmap: &'a [f32],
+        kpts0: Vec<f32>,
+        kpts1: Vec<f32>,
+        desc0: &'a [f32],
+        desc1: &'a [f32],
+        scores: &'a [f32],
+    }
+
+    /// The onnxruntime child (`ORT_SCRIPT`): its parity figures, then one timed run per request.
+    struct OrtChild {
+        child: std::process::Child,
+        stdin: std::process::ChildStdin,
+        lines: std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
+        heatmap_diff: f64,
+        scores_diff: f64,
+        prob_diff: f64,
+        matches: [f64; 3],
+    }
+
+    impl OrtChild {
+        fn start(a: &Args, m: &Models, inp: &OrtInputs, dims: [usize; 4]) -> std::result::Result<Self, String> {
+            use std::io::BufRead;
+            use std::process::{Command, Stdio};
+            let dir = std::env::temp_dir().join(format!("renderloc-bench-match-{}", std::process::id()));
+            let write = || -> Result<()> {
+                std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+                write_f32(&dir.join("image.f32"), inp.image)?;
+                write_f32(&dir.join("tract_heatmap.f32"), inp.heatmap)?;
+                write_f32(&dir.join("kpts0.f32"), &inp.kpts0)?;
+                write_f32(&dir.join("kpts1.f32"), &inp.kpts1)?;
+                write_f32(&dir.join("desc0.f32"), inp.desc0)?;
+                write_f32(&dir.join("desc1.f32"), inp.desc1)?;
+                write_f32(&dir.join("tract_scores.f32"), inp.scores)
+            };
+            let started = write().map_err(|e| e.to_string()).and_then(|()| {
+                let py = a
+                    .python
+                    .clone()
+                    .or_else(|| std::env::var_os("RENDERLOC_PYTHON").map(PathBuf::from))
+                    .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+                let mut cmd = Command::new(&py);
+                cmd.arg("-c").arg(ORT_SCRIPT).arg(&m.backbone).arg(&m.lighterglue).arg(&dir).arg(a.threads.to_string());
+                for d in dims {
+                    cmd.arg(d.to_string());
+                }
+                let mut child = cmd
+                    .stdin(Stdio::piped())
+                    .stdout(Stdio::piped())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .map_err(|e| format!("cannot run {}: {e}", py.display()))?;
+                let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
+                    let _ = child.kill();
+                    return Err("no pipes to the child".to_string());
+                };
+                Ok((child, stdin, std::io::BufReader::new(stdout).lines()))
+            });
+            let mut c = match started {
+                Ok((child, stdin, lines)) => {
+                    OrtChild { child, stdin, lines, heatmap_diff: f64::NAN, scores_diff: f64::NAN, prob_diff: f64::NAN, matches: [f64::NAN; 3] }
+                }
+                Err(e) => {
+                    let _ = std::fs::remove_dir_all(&dir);
+                    return Err(e);
+                }
+            };
+            // Parity figures up to "ready"; the child has read its input files by then.
+            let ready = loop {
+                let Some(Ok(line)) = c.lines.next() else { break false };
+                let v: Vec<&str> = line.split_whitespace().collect();
+                let num = |i: usize| v.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(f64::NAN);
+                match v.first().copied() {
+                    Some("ready") => break true,
+                    Some("backbone_heatmap_maxdiff") => c.heatmap_diff = num(1),
+                    Some("lighterglue_scores_maxdiff") => c.scores_diff = num(1),
+                    Some("lighterglue_prob_maxdiff") => c.prob_diff = num(1),
+                    Some("lighterglue_matches") => c.matches = [num(1), num(2), num(3)],
+                    _ => {}
+                }
+            };
+            let _ = std::fs::remove_dir_all(&dir);
+            if !ready {
+                let _ = c.child.kill();
+                let mut err = String::new();
+                if let Some(mut e) = c.child.stderr.take() {
+                    let _ = std::io::Read::read_to_string(&mut e, &mut err);
+                }
+                let _ = c.child.wait();
+                return Err(format!("failed: {}", err.lines().last().unwrap_or("no output")));
+            }
+            Ok(c)
+        }
+
+        /// One timed onnxruntime run of the backbone ("bb") or LighterGlue ("lg"), in ms.
+        fn time(&mut self, which: &str) -> std::result::Result<f64, String> {
+            use std::io::Write;
+            writeln!(self.stdin, "{which}").and_then(|()| self.stdin.flush()).map_err(|e| e.to_string())?;
+            match self.lines.next() {
+                Some(Ok(l)) => l.trim().parse::<f64>().map_err(|_| format!("unexpected reply {l:?}")),
+                _ => Err("the child stopped".to_string()),
+            }
+        }
+    }
+
+    impl Drop for OrtChild {
+        fn drop(&mut self) {
+            use std::io::Write;
+            let _ = writeln!(self.stdin, "quit");
+            let _ = self.stdin.flush();
+            let _ = self.child.wait();
+        }
     }
 
     fn memory_child(a: &Args, shared: &Path, m: &Models) -> Result<()> {
