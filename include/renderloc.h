@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 10
-#define RL_VERSION_STRING "0.3.10"
+#define RL_VERSION_PATCH 11
+#define RL_VERSION_STRING "0.3.11"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -67,6 +67,10 @@
 // The best estimate's last step was larger than `max_final_step_m` / `max_final_step_deg` and
 // no render confirmed it (added in 0.3.8).
 #define RL_NOT_LOCALIZED_NOT_CONVERGED 5
+
+// The best estimate had fewer than `confirm_below_inliers` inliers and the render made at it
+// found fewer than `min_inliers` (added in 0.3.11).
+#define RL_NOT_LOCALIZED_NOT_CONFIRMED 6
 
 // Maximum number of camera parameters (FULL_OPENCV has 12).
 #define RL_CAMERA_MAX_PARAMS 16
@@ -258,6 +262,10 @@ typedef struct rl_localizer_config {
   // by each iteration's and the final refinement; 0 turns it off. Defaults: 1.0 for phones,
   // 0 for UAVs.
   double gravity_sigma_deg;
+  // Not localized (`RL_NOT_LOCALIZED_NOT_CONFIRMED`) when the best estimate has fewer inliers
+  // than this and the render made at it found fewer than `min_inliers`; 0 turns it off, else
+  // ≥ `min_inliers` (default 60).
+  uint32_t confirm_below_inliers;
 } rl_localizer_config;
 
 // A borrowed 8-bit image (not copied where avoidable): `height` rows of `stride_bytes` bytes.

@@ -393,6 +393,28 @@ fn an_estimate_reached_by_a_final_step_above_max_final_step_is_not_converged() {
 }
 
 #[test]
+fn an_estimate_its_own_render_supports_is_confirmed_however_weak_the_rule_calls_it() {
+    // With `confirm_below_inliers` above any inlier count every estimate counts as weak, so the
+    // rule rests on the render made at the best estimate alone: the tiny town's UAV query is
+    // rendered at its estimate and matched there with hundreds of inliers, so nothing changes.
+    // (The rule's cases: `config::tests::a_weak_estimate_needs_the_support_of_its_own_render`;
+    // where it fires: the README's town figures.)
+    let (map, q, rgb, w, h) = tiny_uav_query();
+    let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
+    let default = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
+    let p0 = default.pose().expect("localized");
+    // a render was made at the reported estimate, with support there
+    assert!(default.iterations.len() >= 2 && default.iterations.iter().skip(1).any(|it| it.inliers >= 30));
+    loc.set_config(LocalizerConfig { confirm_below_inliers: usize::MAX, ..LocalizerConfig::uav() }).unwrap();
+    let strict = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
+    let p1 = strict.pose().expect("still localized");
+    assert_eq!((p0.q, p0.t), (p1.q, p1.t));
+    assert_eq!(strict.inliers, default.inliers);
+    assert!(loc.set_config(LocalizerConfig { confirm_below_inliers: 5, ..LocalizerConfig::uav() }).is_err());
+}
+
+#[test]
 fn the_uav_final_pose_pools_the_inliers_of_the_renders_near_it() {
     // Pooling changes only the final pose: the same track, inliers and covariance (from the best
     // render alone); the tiny town's UAV query has more than one render of its track near the

@@ -148,6 +148,11 @@ pub struct rl_localizer_config {
     /// by each iteration's and the final refinement; 0 turns it off. Defaults: 1.0 for phones,
     /// 0 for UAVs.
     pub gravity_sigma_deg: f64,
+    // Added in 0.3.11.
+    /// Not localized (`RL_NOT_LOCALIZED_NOT_CONFIRMED`) when the best estimate has fewer inliers
+    /// than this and the render made at it found fewer than `min_inliers`; 0 turns it off, else
+    /// ≥ `min_inliers` (default 60).
+    pub confirm_below_inliers: u32,
 }
 
 fn matcher_id(m: MatcherKind) -> i32 {
@@ -260,6 +265,7 @@ fn config_from(c: &LocalizerConfig, profile: i32) -> rl_localizer_config {
         pool_within_m: c.pool_within_m,
         pool_within_deg: c.pool_within_deg,
         gravity_sigma_deg: c.gravity_sigma_deg,
+        confirm_below_inliers: u32::try_from(c.confirm_below_inliers).unwrap_or(u32::MAX),
     }
 }
 
@@ -365,6 +371,7 @@ unsafe fn read_config(p: *const rl_localizer_config) -> FfiResult<(LocalizerConf
     cfg.pool_within_m = c.pool_within_m;
     cfg.pool_within_deg = c.pool_within_deg;
     cfg.gravity_sigma_deg = c.gravity_sigma_deg;
+    cfg.confirm_below_inliers = c.confirm_below_inliers as usize;
     cfg.validate()?;
     let dir = if c.models_dir.is_null() { None } else { Some(arg_str(c.models_dir, "models_dir")?.to_string()) };
     Ok((cfg, dir))
@@ -417,6 +424,9 @@ pub const RL_NOT_LOCALIZED_POSE_JUMPED: i32 = 4;
 /// The best estimate's last step was larger than `max_final_step_m` / `max_final_step_deg` and
 /// no render confirmed it (added in 0.3.8).
 pub const RL_NOT_LOCALIZED_NOT_CONVERGED: i32 = 5;
+/// The best estimate had fewer than `confirm_below_inliers` inliers and the render made at it
+/// found fewer than `min_inliers` (added in 0.3.11).
+pub const RL_NOT_LOCALIZED_NOT_CONFIRMED: i32 = 6;
 
 /// The result of `rl_localize`. Set `struct_size = sizeof(rl_result)` before the call.
 #[repr(C)]
@@ -476,6 +486,7 @@ pub unsafe extern "C" fn rl_localize(
             Err(NotLocalized::SeedsDisagree { .. }) => (RL_NOT_LOCALIZED_SEEDS_DISAGREE, r.prior),
             Err(NotLocalized::PoseJumped { .. }) => (RL_NOT_LOCALIZED_POSE_JUMPED, r.prior),
             Err(NotLocalized::NotConverged { .. }) => (RL_NOT_LOCALIZED_NOT_CONVERGED, r.prior),
+            Err(NotLocalized::NotConfirmed { .. }) => (RL_NOT_LOCALIZED_NOT_CONFIRMED, r.prior),
         };
         let mut cov = [0.0; 36];
         if let Some(c) = &r.covariance {
@@ -563,6 +574,7 @@ mod tests {
         c.pool_within_m = 0.5;
         c.pool_within_deg = 1.5;
         c.gravity_sigma_deg = 2.5;
+        c.confirm_below_inliers = 50;
         // SAFETY: as above.
         let (g, _) = unsafe { read_config(&c) }.map_err(|e| e.message).unwrap();
         assert_eq!(g.refine_matcher, RefineMatcher::Fine);
@@ -577,6 +589,7 @@ mod tests {
         assert_eq!((g.max_query_side_px, g.weak_retry_scale, g.covariance_scale), (800, 0.25, 2.5));
         assert_eq!((g.max_final_step_m, g.max_final_step_deg), (0.3, 3.0));
         assert_eq!((g.pool_within_m, g.pool_within_deg, g.gravity_sigma_deg), (0.5, 1.5, 2.5));
+        assert_eq!(g.confirm_below_inliers, 50);
     }
 
     #[test]

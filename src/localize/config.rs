@@ -192,6 +192,12 @@ pub struct LocalizerConfig {
     /// seeds are still tried. Scale it to the scene (`configs/fountain.cfg`: 0.1 m).
     pub max_final_step_m: f64,
     pub max_final_step_deg: f64,
+    /// Not localized ("not confirmed") when the best estimate has fewer inliers than this and
+    /// the render made at it found fewer than `min_inliers`: a weak estimate that its own render
+    /// does not reproduce (on the towns, the wrong poses reported as localized had 32–39 inliers
+    /// and their renders 18–27, the correct ones ≥ 61). Such a track does not count as
+    /// supported, so further seeds are still tried. 0 turns it off; else ≥ `min_inliers`.
+    pub confirm_below_inliers: usize,
     /// The final refinement pools the PnP inliers of every iteration of the best track whose
     /// render was made within `pool_within_m` and `pool_within_deg` of the best estimate (each
     /// render's 3-D points carry its own misregistration, so their mean is closer than one
@@ -224,6 +230,13 @@ pub const MAX_SEEDS: usize = 1000;
 pub const MAX_KEYPOINTS_CAP: usize = 16384;
 
 impl LocalizerConfig {
+    /// The "not confirmed" rule (`confirm_below_inliers`): for a best estimate with `inliers`
+    /// whose own render found `at_estimate` inliers (`None`: no render was made at it), the
+    /// inliers found there when they do not confirm it.
+    pub fn not_confirmed(&self, inliers: usize, at_estimate: Option<usize>) -> Option<usize> {
+        at_estimate.filter(|&n| self.confirm_below_inliers > 0 && inliers < self.confirm_below_inliers && n < self.min_inliers)
+    }
+
     /// Guided-matching options for images of `width × height` at the fine scale.
     pub fn guided_options(&self, width: u32, height: u32) -> crate::features::GuidedOptions {
         crate::features::GuidedOptions {
@@ -251,6 +264,7 @@ impl LocalizerConfig {
             max_yaw_jump_deg: seeds.yaw_range_deg + 30.0,
             max_final_step_m: 1.0,
             max_final_step_deg: 5.0,
+            confirm_below_inliers: 60,
             pool_within_m: 0.0,
             pool_within_deg: 0.0,
             gravity_sigma_deg: 1.0,
@@ -374,6 +388,12 @@ impl LocalizerConfig {
             return Err(Error::invalid(format!(
                 "seed_stop_inliers must be 0 or ≥ min_inliers ({}), got {}",
                 self.min_inliers, self.seed_stop_inliers
+            )));
+        }
+        if self.confirm_below_inliers != 0 && self.confirm_below_inliers < self.min_inliers {
+            return Err(Error::invalid(format!(
+                "confirm_below_inliers must be 0 or ≥ min_inliers ({}), got {}",
+                self.min_inliers, self.confirm_below_inliers
             )));
         }
         if self.weak_retry_scale != 0.0 && !(self.weak_retry_scale > 0.0 && self.weak_retry_scale < self.fine_scale) {
@@ -526,6 +546,7 @@ impl LocalizerConfig {
             "fallback_seeds" => self.fallback_seeds = u()?,
             "fallback_expand" => self.fallback_expand = f()?,
             "seed_stop_inliers" => self.seed_stop_inliers = u()?,
+            "confirm_below_inliers" => self.confirm_below_inliers = u()?,
             "covariance_scale" => self.covariance_scale = f()?,
             "max_keypoints" => self.max_keypoints = u()?,
             "max_query_side_px" => self.max_query_side_px = u()?,
@@ -572,6 +593,28 @@ impl Default for LocalizerConfig {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_weak_estimate_needs_the_support_of_its_own_render() {
+        let c = LocalizerConfig::phone();
+        assert_eq!((c.min_inliers, c.confirm_below_inliers), (30, 60));
+        // weak, and its render found too little: not confirmed, with what that render found
+        assert_eq!(c.not_confirmed(39, Some(18)), Some(18));
+        assert_eq!(c.not_confirmed(59, Some(0)), Some(0));
+        // the render supports it, or it is strong enough on its own, or no render was made at it
+        assert_eq!(c.not_confirmed(39, Some(30)), None);
+        assert_eq!(c.not_confirmed(60, Some(5)), None);
+        assert_eq!(c.not_confirmed(39, None), None);
+        // off
+        let off = LocalizerConfig { confirm_below_inliers: 0, ..LocalizerConfig::phone() };
+        assert_eq!(off.not_confirmed(39, Some(0)), None);
+        // must be 0 or at least min_inliers, and it reads from config files
+        assert!(LocalizerConfig { confirm_below_inliers: 29, ..LocalizerConfig::phone() }.validate().is_err());
+        let mut f = LocalizerConfig::phone();
+        f.apply_text("confirm_below_inliers = 45\n", "cfg").unwrap();
+        assert_eq!(f.confirm_below_inliers, 45);
+        assert!(f.apply_text("confirm_below_inliers = -1\n", "cfg").is_err());
+    }
+
     use super::*;
 
     #[test]

@@ -78,6 +78,8 @@ struct Track {
     /// The pose update (metres, degrees) that produced this pose, while no render has been made
     /// at it yet (the track's last estimate); `None` once a later iteration rendered there.
     step: Option<(f64, f64)>,
+    /// The inliers of the iteration rendered at this pose, once one was (0 when it failed).
+    seen: Option<usize>,
     /// Whether the track's pass ran at `weak_retry_scale` (its iterations share `cam`).
     low: bool,
     /// The inliers of every iteration of the pass that found this pose, with the pose each was
@@ -705,7 +707,9 @@ impl Localizer {
         // The step that makes a track unconverged, if one does.
         let unconverged = |t: &Track| t.step.filter(|&(m, d)| m > cfg.max_final_step_m || d > cfg.max_final_step_deg);
         let enough = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio;
-        let supported = |t: &Track| enough(t) && unconverged(t).is_none();
+        // A weak estimate whose own render found no support is not confirmed (its inliers, those there).
+        let unconfirmed = |t: &Track| cfg.not_confirmed(t.inliers, t.seen);
+        let supported = |t: &Track| enough(t) && unconverged(t).is_none() && unconfirmed(t).is_none();
         let pooling = cfg.pool_within_m > 0.0 && cfg.pool_within_deg > 0.0;
         for (k, &(_, seed_idx, start, seed_pose)) in starts.iter().enumerate() {
             // Seeds past the `fine_seeds` best are refined only while no track has support: the
@@ -746,7 +750,9 @@ impl Localizer {
                     let t = Instant::now();
                     let r = Self::render(map, cam_i, &pose, threads)?;
                     st.render_ms = ms(t);
-                    if let Some(b) = best.as_mut().filter(|b| b.pose == pose) {
+                    // This iteration renders at the track's best estimate: what it finds confirms it or not.
+                    let at_best = best.as_ref().is_some_and(|b| b.pose == pose);
+                    if let Some(b) = best.as_mut().filter(|_| at_best) {
                         b.step = None;
                     }
                     let t = Instant::now();
@@ -795,6 +801,9 @@ impl Localizer {
                     }
                     st.total_ms = ms(t_it);
                     result.times.add_stages(&st);
+                    if let Some(b) = best.as_mut().filter(|_| at_best) {
+                        b.seen = Some(est.as_ref().map_or(0, |e| e.num_inliers));
+                    }
                     let Ok(est) = est else {
                         result.iterations.push(IterDiag {
                             from_seed: seed_idx,
@@ -865,6 +874,7 @@ impl Localizer {
                             x3d,
                             cam: cam_i.clone(),
                             step: Some((delta_m, delta_deg)),
+                            seen: None,
                             low,
                             pool: Vec::new(),
                             pool_own: own,
@@ -950,6 +960,8 @@ impl Localizer {
             Err(NotLocalized::TooFewInliers { inliers: best.inliers, ratio: best.ratio })
         } else if let Some((step_m, step_deg)) = unconverged(best) {
             Err(NotLocalized::NotConverged { step_m, step_deg })
+        } else if let Some(n) = unconfirmed(best) {
+            Err(NotLocalized::NotConfirmed { inliers: best.inliers, inliers_at_estimate: n })
         } else if let Some(second) =
             tracks.get(1).filter(|s| s.inliers as f64 >= 0.8 * best.inliers as f64 && supported(s))
         {

@@ -18,6 +18,9 @@ pub enum NotLocalized {
     /// The best estimate came from a last iteration that moved it farther than
     /// `max_final_step_m` / `max_final_step_deg`, and no render at it confirmed it.
     NotConverged { step_m: f64, step_deg: f64 },
+    /// The best estimate had fewer than `confirm_below_inliers` inliers and the render made at
+    /// it found only `inliers_at_estimate` (below `min_inliers`).
+    NotConfirmed { inliers: usize, inliers_at_estimate: usize },
 }
 
 impl std::fmt::Display for NotLocalized {
@@ -35,6 +38,9 @@ impl std::fmt::Display for NotLocalized {
             }
             NotLocalized::NotConverged { step_m, step_deg } => {
                 write!(f, "not converged (last step {step_m:.2} m, {step_deg:.1} deg)")
+            }
+            NotLocalized::NotConfirmed { inliers, inliers_at_estimate } => {
+                write!(f, "not confirmed ({inliers} inliers, {inliers_at_estimate} in the render at the estimate)")
             }
         }
     }

@@ -87,7 +87,7 @@ class _LocalizerConfig(C.Structure):
                 # added in 0.3.9
                 ("pool_within_m", C.c_double), ("pool_within_deg", C.c_double),
                 # added in 0.3.10
-                ("gravity_sigma_deg", C.c_double)]
+                ("gravity_sigma_deg", C.c_double), ("confirm_below_inliers", C.c_uint32)]
 
 
 class _Result(C.Structure):
@@ -346,7 +346,7 @@ class LocalizerConfig:
 
 
 OUTCOMES = {0: "localized", 1: "not localized: no matches", 2: "not localized: too few inliers", 3: "not localized: seeds disagree",
-            4: "not localized: pose jumped", 5: "not localized: not converged"}
+            4: "not localized: pose jumped", 5: "not localized: not converged", 6: "not localized: not confirmed"}
 
 
 class Localizer:
