@@ -393,25 +393,39 @@ fn an_estimate_reached_by_a_final_step_above_max_final_step_is_not_converged() {
 }
 
 #[test]
-fn an_estimate_its_own_render_supports_is_confirmed_however_weak_the_rule_calls_it() {
-    // With `confirm_below_inliers` above any inlier count every estimate counts as weak, so the
-    // rule rests on the render made at the best estimate alone: the tiny town's UAV query is
-    // rendered at its estimate and matched there with hundreds of inliers, so nothing changes.
-    // (The rule's cases: `config::tests::a_weak_estimate_needs_the_support_of_its_own_render`;
-    // where it fires: the README's town figures.)
-    let (map, q, rgb, w, h) = tiny_uav_query();
-    let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
-    let mut loc = Localizer::from_models_dir(LocalizerConfig::uav(), &common::converted_models()).unwrap();
-    let default = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
-    let p0 = default.pose().expect("localized");
-    // a render was made at the reported estimate, with support there
-    assert!(default.iterations.len() >= 2 && default.iterations.iter().skip(1).any(|it| it.inliers >= 30));
-    loc.set_config(LocalizerConfig { confirm_below_inliers: usize::MAX, ..LocalizerConfig::uav() }).unwrap();
-    let strict = loc.localize(&map, &img, &q.camera, &q.prior).unwrap();
-    let p1 = strict.pose().expect("still localized");
-    assert_eq!((p0.q, p0.t), (p1.q, p1.t));
-    assert_eq!(strict.inliers, default.inliers);
-    assert!(loc.set_config(LocalizerConfig { confirm_below_inliers: 5, ..LocalizerConfig::uav() }).is_err());
+fn the_render_at_the_best_estimate_is_what_confirms_it() {
+    // The evidence `confirm_below_inliers` reads, on every tiny-town query: when the best
+    // iteration (most inliers, ties to the later) is followed by another of its track, that one
+    // was rendered at its estimate and its inliers are `inliers_at_estimate`; when it is its
+    // track's last, no render was made at it (`None`), and the rule cannot apply. With the
+    // threshold above any count every estimate counts as weak, so the outcome then rests on
+    // that render alone: unchanged where it found ≥ `min_inliers` or none was made.
+    // (The rule's cases: `config::tests::a_weak_estimate_needs_the_support_of_its_own_render`.)
+    let (ds, map) = tiny_town();
+    let mut checked = 0;
+    for q in &ds.queries {
+        let base = if q.name.starts_with("uav") { LocalizerConfig::uav() } else { LocalizerConfig::phone() };
+        let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+        let img = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+        let mut loc = Localizer::from_models_dir(base.clone(), &common::converted_models()).unwrap();
+        let default = loc.localize(map, &img, &q.camera, &q.prior).unwrap();
+        let Some(p0) = default.pose().copied() else { continue };
+        let its = &default.iterations;
+        let k = (0..its.len()).filter(|&i| its[i].inliers == default.inliers).last().expect("the best iteration");
+        let next = its.get(k + 1).filter(|n| n.from_seed == its[k].from_seed && n.scale == its[k].scale);
+        assert_eq!(default.inliers_at_estimate, next.map(|n| n.inliers), "{}: {its:?}", q.name);
+        // A localized result obeys the rule.
+        assert_eq!(base.not_confirmed(default.inliers, default.inliers_at_estimate), None, "{}", q.name);
+        if default.inliers_at_estimate.is_none_or(|n| n >= base.min_inliers) {
+            loc.set_config(LocalizerConfig { confirm_below_inliers: usize::MAX, ..base.clone() }).unwrap();
+            let strict = loc.localize(map, &img, &q.camera, &q.prior).unwrap();
+            let p1 = strict.pose().expect("still localized");
+            assert_eq!((p0.q, p0.t), (p1.q, p1.t), "{}", q.name);
+        }
+        checked += 1;
+        assert!(loc.set_config(LocalizerConfig { confirm_below_inliers: 5, ..base }).is_err());
+    }
+    assert!(checked >= 2, "only {checked} tiny-town queries localized");
 }
 
 #[test]

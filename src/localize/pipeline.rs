@@ -680,6 +680,7 @@ impl Localizer {
             prior,
             best_guess: None,
             inliers: 0,
+            inliers_at_estimate: None,
             inlier_ratio: 0.0,
             confidence: 0.0,
             covariance: None,
@@ -920,6 +921,7 @@ impl Localizer {
         };
         result.best_guess = Some(best.pose);
         result.inliers = best.inliers;
+        result.inliers_at_estimate = best.seen;
         result.inlier_ratio = best.ratio;
         result.confidence = confidence(best.inliers, best.ratio);
         // Back to the caller's pixels (the track's camera is the working query's, scaled).

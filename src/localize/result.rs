@@ -113,6 +113,10 @@ pub struct LocalizeResult {
     pub best_guess: Option<Pose>,
     pub inliers: usize,
     pub inlier_ratio: f64,
+    /// The PnP inliers of the iteration rendered at the best estimate (the evidence that
+    /// confirms it, `LocalizerConfig::confirm_below_inliers`); `None` when no render was made
+    /// at it (it came from its track's last iteration).
+    pub inliers_at_estimate: Option<usize>,
     /// In [0, 1]: grows with inliers and inlier ratio (documented heuristic, see `confidence`).
     pub confidence: f64,
     /// Covariance of the final refinement (rotation [rad²] then translation [m²]), if computed,
