@@ -194,8 +194,8 @@ pub struct LocalizerConfig {
     pub max_final_step_deg: f64,
     /// Not localized ("not confirmed") when the best estimate has fewer inliers than this and
     /// the render made at it found fewer than `min_inliers`: a weak estimate that its own render
-    /// does not reproduce (on the towns, the wrong poses reported as localized had 32–39 inliers
-    /// and their renders 18–27, the correct ones ≥ 61). Such a track does not count as
+    /// does not reproduce (on the towns, three wrong poses reported as localized had 32–39
+    /// inliers and their renders 18–27; the correct ones had ≥ 55). Such a track does not count as
     /// supported, so further seeds are still tried. 0 turns it off; else ≥ `min_inliers`.
     pub confirm_below_inliers: usize,
     /// The final refinement pools the PnP inliers of every iteration of the best track whose
@@ -593,6 +593,8 @@ impl Default for LocalizerConfig {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn a_weak_estimate_needs_the_support_of_its_own_render() {
         let c = LocalizerConfig::phone();
@@ -614,8 +616,6 @@ mod tests {
         assert_eq!(f.confirm_below_inliers, 45);
         assert!(f.apply_text("confirm_below_inliers = -1\n", "cfg").is_err());
     }
-
-    use super::*;
 
     #[test]
     fn profiles_validate_and_config_text_applies() {

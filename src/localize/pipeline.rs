@@ -66,6 +66,24 @@ impl Coarse {
 }
 
 /// What one seed's fine refinement reached.
+/// A track's best pose is either unseen — only the update (metres, degrees) that produced it
+/// is known (its track's last estimate) — or a later iteration rendered there and found this
+/// many inliers (0 when it failed).
+#[derive(Clone, Copy)]
+enum Check {
+    Step(f64, f64),
+    Rendered(usize),
+}
+
+impl Check {
+    fn rendered(self) -> Option<usize> {
+        match self {
+            Check::Rendered(n) => Some(n),
+            Check::Step(..) => None,
+        }
+    }
+}
+
 struct Track {
     seed: usize,
     pose: Pose,
@@ -75,11 +93,8 @@ struct Track {
     x3d: Vec<Vector3<f64>>,
     /// The camera of the iteration that found this pose (`x2d` are in its pixels).
     cam: Camera,
-    /// The pose update (metres, degrees) that produced this pose, while no render has been made
-    /// at it yet (the track's last estimate); `None` once a later iteration rendered there.
-    step: Option<(f64, f64)>,
-    /// The inliers of the iteration rendered at this pose, once one was (0 when it failed).
-    seen: Option<usize>,
+    /// What has checked this pose so far.
+    check: Check,
     /// Whether the track's pass ran at `weak_retry_scale` (its iterations share `cam`).
     low: bool,
     /// The inliers of every iteration of the pass that found this pose, with the pose each was
@@ -706,10 +721,13 @@ impl Localizer {
         // rendered at, so nothing has checked it: on unseen towns such jumps were the wrong poses
         // (8.6 m and 3.0 m from the truth), while correct tracks end with steps below 0.8 m.
         // The step that makes a track unconverged, if one does.
-        let unconverged = |t: &Track| t.step.filter(|&(m, d)| m > cfg.max_final_step_m || d > cfg.max_final_step_deg);
+        let unconverged = |t: &Track| match t.check {
+            Check::Step(m, d) if m > cfg.max_final_step_m || d > cfg.max_final_step_deg => Some((m, d)),
+            _ => None,
+        };
         let enough = |t: &Track| t.inliers >= cfg.min_inliers && t.ratio >= cfg.min_inlier_ratio;
         // A weak estimate whose own render found no support is not confirmed (its inliers, those there).
-        let unconfirmed = |t: &Track| cfg.not_confirmed(t.inliers, t.seen);
+        let unconfirmed = |t: &Track| cfg.not_confirmed(t.inliers, t.check.rendered());
         let supported = |t: &Track| enough(t) && unconverged(t).is_none() && unconfirmed(t).is_none();
         let pooling = cfg.pool_within_m > 0.0 && cfg.pool_within_deg > 0.0;
         for (k, &(_, seed_idx, start, seed_pose)) in starts.iter().enumerate() {
@@ -753,9 +771,6 @@ impl Localizer {
                     st.render_ms = ms(t);
                     // This iteration renders at the track's best estimate: what it finds confirms it or not.
                     let at_best = best.as_ref().is_some_and(|b| b.pose == pose);
-                    if let Some(b) = best.as_mut().filter(|_| at_best) {
-                        b.step = None;
-                    }
                     let t = Instant::now();
                     let fr = Self::render_features(self.extractor.as_mut(), &r)?;
                     st.extract_ms = ms(t);
@@ -803,7 +818,7 @@ impl Localizer {
                     st.total_ms = ms(t_it);
                     result.times.add_stages(&st);
                     if let Some(b) = best.as_mut().filter(|_| at_best) {
-                        b.seen = Some(est.as_ref().map_or(0, |e| e.num_inliers));
+                        b.check = Check::Rendered(est.as_ref().map_or(0, |e| e.num_inliers));
                     }
                     let Ok(est) = est else {
                         result.iterations.push(IterDiag {
@@ -874,8 +889,7 @@ impl Localizer {
                             x2d,
                             x3d,
                             cam: cam_i.clone(),
-                            step: Some((delta_m, delta_deg)),
-                            seen: None,
+                            check: Check::Step(delta_m, delta_deg),
                             low,
                             pool: Vec::new(),
                             pool_own: own,
@@ -921,7 +935,7 @@ impl Localizer {
         };
         result.best_guess = Some(best.pose);
         result.inliers = best.inliers;
-        result.inliers_at_estimate = best.seen;
+        result.inliers_at_estimate = best.check.rendered();
         result.inlier_ratio = best.ratio;
         result.confidence = confidence(best.inliers, best.ratio);
         // Back to the caller's pixels (the track's camera is the working query's, scaled).
