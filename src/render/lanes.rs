@@ -29,6 +29,9 @@ pub(crate) struct TexLanes<'a> {
     pub uvs: &'a [[f32; 2]],
     pub mipmaps: bool,
     pub trilinear: bool,
+    /// Lanes that carry rays (the packet width, 8 or 16): the fetch and the AVX2 steps stop
+    /// there. An 8-wide packet used to fetch, prefetch and sample 8 idle lanes as well.
+    pub width: usize,
 }
 
 /// log2 to about ±0.005 (exponent plus a quadratic on the mantissa): enough to pick a mip level.
@@ -66,7 +69,17 @@ impl TexLanes<'_> {
         false
     }
 
-    /// Packed texture colours of all 16 lanes into `out` (lanes without a hit compute garbage
+    /// Halves of 8 lanes that carry rays.
+    #[inline(always)]
+    fn halves(&self) -> usize {
+        if self.width <= 8 {
+            1
+        } else {
+            2
+        }
+    }
+
+    /// Packed texture colours of the lanes into `out` (lanes without a hit compute garbage
     /// from clamped indices, for the caller to ignore). `avx2` must come from [`Self::avx2_ok`].
     /// The renderer runs the same steps a tile at a time (fetch, taps, samples).
     #[cfg(test)]
@@ -85,7 +98,7 @@ impl TexLanes<'_> {
             *c = [[0.0; 16]; 6];
             return;
         };
-        for k in 0..16 {
+        for k in 0..self.width.min(16) {
             let tc = self.tris[(s.prim_id[k] as usize).min(lt)];
             for j in 0..3 {
                 let p = self.uvs[(tc[j] as usize).min(lu)];
@@ -140,7 +153,7 @@ impl TexLanes<'_> {
         use std::arch::x86_64::*;
         let ch = self.chain;
         let last = _mm256_set1_epi32((ch.texels.len() - 1) as i32);
-        for h in 0..2 {
+        for h in 0..self.halves() {
             let o = 8 * h;
             let (tu, tv, l) = self.uv_level_avx2(g, c, o);
             let res = if self.trilinear {
@@ -220,7 +233,7 @@ impl TexLanes<'_> {
         use std::arch::x86_64::*;
         let ch = self.chain;
         let last = _mm256_set1_epi32((ch.texels.len() - 1) as i32);
-        for h in 0..2 {
+        for h in 0..self.halves() {
             let o = 8 * h;
             let (tu, tv, l) = self.uv_level_avx2(g, c, o);
             let li = _mm256_cvttps_epi32(_mm256_add_ps(l, _mm256_set1_ps(0.5)));
@@ -230,7 +243,7 @@ impl TexLanes<'_> {
             }
         }
         let base = ch.texels.as_ptr();
-        for k in 0..16 {
+        for k in 0..8 * self.halves() {
             // Rows y0 and y1 (x1 is almost always on x0's line).
             _mm_prefetch::<_MM_HINT_T0>(base.add(taps.0[0][k] as usize) as *const i8);
             _mm_prefetch::<_MM_HINT_T0>(base.add(taps.0[2][k] as usize) as *const i8);
@@ -254,7 +267,7 @@ impl TexLanes<'_> {
     #[target_feature(enable = "avx2")]
     unsafe fn sample_taps_avx2(&self, taps: &Taps, out: &mut [u32; 16]) {
         use std::arch::x86_64::*;
-        for h in 0..2 {
+        for h in 0..self.halves() {
             let o = 8 * h;
             let mut t = [_mm256_setzero_si256(); 6];
             for (j, v) in t.iter_mut().enumerate() {
@@ -443,7 +456,7 @@ mod tests {
         let mut tapped = 0;
         for mipmaps in [false, true] {
             for trilinear in [false, true] {
-                let tl = TexLanes { chain: &chain, texels: (n * n) as f32, tris: &tris, uvs: &uvs, mipmaps, trilinear };
+                let tl = TexLanes { chain: &chain, texels: (n * n) as f32, tris: &tris, uvs: &uvs, mipmaps, trilinear, width: 16 };
                 if !tl.avx2_ok() {
                     continue;
                 }
@@ -476,6 +489,15 @@ mod tests {
                         assert_eq!(a, d, "taps, mipmaps {mipmaps}");
                         tapped += 1;
                     }
+                    // An 8-wide packet: its 8 lanes as above, the idle ones left alone.
+                    let half = TexLanes { width: 8, ..tl };
+                    let mut h = [7u32; 16];
+                    half.shade(&g, true, &mut h);
+                    assert_eq!(h[..8], a[..8], "8 lanes, mipmaps {mipmaps} trilinear {trilinear}");
+                    assert!(h[8..].iter().all(|&x| x == 7));
+                    let mut c8 = [[-1f32; 16]; 6];
+                    half.fetch(&s, &mut c8);
+                    assert!((0..6).all(|j| c8[j][..8] == c[j][..8] && c8[j][8..].iter().all(|&x| x == -1.0)));
                     checked += 1;
                 }
             }

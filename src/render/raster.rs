@@ -468,8 +468,8 @@ impl ShadeCtx<'_> {
         let Scratch { rgb, len, dot, corners, taps } = sc;
         for k in 0..n {
             let s = &t.hits[k];
-            // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over all lanes.
-            for l in 0..16 {
+            // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over the packet's lanes.
+            for l in 0..t.width.min(16) {
                 len[k][l] = (s.ng_x[l] * s.ng_x[l] + s.ng_y[l] * s.ng_y[l] + s.ng_z[l] * s.ng_z[l]).sqrt().max(f32::MIN_POSITIVE);
                 dot[k][l] = s.ng_x[l] * s.dir_x[l] + s.ng_y[l] * s.dir_y[l] + s.ng_z[l] * s.dir_z[l];
             }
@@ -501,7 +501,7 @@ impl ShadeCtx<'_> {
             // per-lane branch costs more than the whole select).
             let (mut tri, mut depth, mut col) = ([0u32; 16], [0f32; 16], [0u32; 16]);
             let bg = pack(self.background);
-            for k in 0..16 {
+            for k in 0..width.min(16) {
                 let hit = mask >> k & 1 != 0;
                 tri[k] = if hit { s.prim_id[k] } else { u32::MAX };
                 depth[k] = if hit { s.t[k] * scale[k] } else { f32::NAN };
@@ -615,6 +615,7 @@ impl<'a> Shader<'a> {
                     uvs: &mesh.texcoords,
                     mipmaps: req.mipmaps,
                     trilinear: req.trilinear,
+                    width: 16,
                 };
                 Some(Tex { chain, texels, avx2: lanes.avx2_ok() })
             })
@@ -675,7 +676,7 @@ impl<'a> Shader<'a> {
             let s = &t.hits[k];
             tex[k] = self.shared_texture(s, s.hits);
             if let Some(x) = tex[k] {
-                self.lanes(x).fetch(s, &mut corners[k]);
+                self.lanes(x, t.width).fetch(s, &mut corners[k]);
             }
         }
         // Texel addresses and their prefetch for the whole tile, then the samples.
@@ -683,7 +684,7 @@ impl<'a> Shader<'a> {
         for k in 0..n {
             if let Some(x) = tex[k] {
                 let g = LaneGeometry { s: &t.hits[k], angle: &t.angle[k], len: &len[k], dot: &dot[k] };
-                tapped[k] = self.lanes(x).taps(&g, &corners[k], x.avx2, &mut taps[k]);
+                tapped[k] = self.lanes(x, t.width).taps(&g, &corners[k], x.avx2, &mut taps[k]);
             }
         }
         for k in 0..n {
@@ -700,16 +701,16 @@ impl<'a> Shader<'a> {
             };
             if tapped[k] {
                 // SAFETY: `taps` returned true for this packet's lanes.
-                unsafe { self.lanes(x).sample_taps(&taps[k], &mut rgb[k]) };
+                unsafe { self.lanes(x, t.width).sample_taps(&taps[k], &mut rgb[k]) };
             } else {
                 let g = LaneGeometry { s, angle: &t.angle[k], len: &len[k], dot: &dot[k] };
-                self.lanes(x).shade_fetched(&g, &corners[k], x.avx2, &mut rgb[k]);
+                self.lanes(x, t.width).shade_fetched(&g, &corners[k], x.avx2, &mut rgb[k]);
             }
         }
     }
 
     #[inline(always)]
-    fn lanes(&self, tex: Tex<'a>) -> TexLanes<'a> {
+    fn lanes(&self, tex: Tex<'a>, width: usize) -> TexLanes<'a> {
         TexLanes {
             chain: tex.chain,
             texels: tex.texels,
@@ -717,6 +718,7 @@ impl<'a> Shader<'a> {
             uvs: &self.mesh.texcoords,
             mipmaps: self.mipmaps,
             trilinear: self.trilinear,
+            width,
         }
     }
 
