@@ -507,6 +507,9 @@ mod learned {
         child: std::process::Child,
         stdin: std::process::ChildStdin,
         lines: std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
+        /// Drains the child's stderr as it comes (a full pipe would block onnxruntime's warnings,
+        /// and so the child) and returns its last line, for the error message when it fails.
+        stderr: Option<std::thread::JoinHandle<String>>,
         heatmap_diff: f64,
         scores_diff: f64,
         prob_diff: f64,
@@ -545,16 +548,33 @@ mod learned {
                     .stderr(Stdio::piped())
                     .spawn()
                     .map_err(|e| format!("cannot run {}: {e}", py.display()))?;
-                let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
+                let (Some(stdin), Some(stdout), Some(err)) = (child.stdin.take(), child.stdout.take(), child.stderr.take()) else {
                     let _ = child.kill();
+                    let _ = child.wait();
                     return Err("no pipes to the child".to_string());
                 };
-                Ok((child, stdin, std::io::BufReader::new(stdout).lines()))
+                let stderr = std::thread::spawn(move || {
+                    let mut last = String::new();
+                    for line in std::io::BufReader::new(err).lines().map_while(|l| l.ok()) {
+                        if !line.trim().is_empty() {
+                            last = line;
+                        }
+                    }
+                    last
+                });
+                Ok((child, stdin, std::io::BufReader::new(stdout).lines(), stderr))
             });
             let mut c = match started {
-                Ok((child, stdin, lines)) => {
-                    OrtChild { child, stdin, lines, heatmap_diff: f64::NAN, scores_diff: f64::NAN, prob_diff: f64::NAN, matches: [f64::NAN; 3] }
-                }
+                Ok((child, stdin, lines, stderr)) => OrtChild {
+                    child,
+                    stdin,
+                    lines,
+                    stderr: Some(stderr),
+                    heatmap_diff: f64::NAN,
+                    scores_diff: f64::NAN,
+                    prob_diff: f64::NAN,
+                    matches: [f64::NAN; 3],
+                },
                 Err(e) => {
                     let _ = std::fs::remove_dir_all(&dir);
                     return Err(e);
@@ -577,12 +597,9 @@ mod learned {
             let _ = std::fs::remove_dir_all(&dir);
             if !ready {
                 let _ = c.child.kill();
-                let mut err = String::new();
-                if let Some(mut e) = c.child.stderr.take() {
-                    let _ = std::io::Read::read_to_string(&mut e, &mut err);
-                }
                 let _ = c.child.wait();
-                return Err(format!("failed: {}", err.lines().last().unwrap_or("no output")));
+                let last = c.stderr.take().and_then(|h| h.join().ok()).unwrap_or_default();
+                return Err(format!("failed: {}", if last.is_empty() { "no output" } else { last.as_str() }));
             }
             Ok(c)
         }
@@ -604,6 +621,10 @@ mod learned {
             let _ = writeln!(self.stdin, "quit");
             let _ = self.stdin.flush();
             let _ = self.child.wait();
+            // The child has exited, so its stderr is at its end.
+            if let Some(h) = self.stderr.take() {
+                let _ = h.join();
+            }
         }
     }
 
