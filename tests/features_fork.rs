@@ -68,3 +68,36 @@ fn features_forks_match_the_parent_and_share_its_plans() {
     // Bad fork options are errors.
     assert!(parent.fork(0).is_err());
 }
+
+/// Several two-thread extractors at once share one tract pool. A run goes into the pool's
+/// workers when no other run is there, and the others run from their own threads meanwhile: no
+/// run may be stolen into a worker that is inside another run's matrix product (without the
+/// one-run slot, "RefCell already borrowed" aborted this test in six runs of six).
+#[test]
+fn concurrent_two_thread_extractors_share_the_pool_safely() {
+    let path = common::shared().join("models/xfeat_backbone_dyn.onnx");
+    let opts = XFeatOptions { max_keypoints: 256, threads: 2, ..Default::default() };
+    let (w, h) = (320u32, 224u32);
+    let imgs: Vec<Vec<u8>> = (0..3).map(|k| texture(w as usize, h as usize, 31 + k)).collect();
+    let mut reference = XFeat::new(&path, opts.clone()).unwrap();
+    let want: Vec<Features> = imgs.iter().map(|im| extract(&mut reference, im, w, h)).collect();
+    let got: Vec<Vec<(usize, Features)>> = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..4)
+            .map(|t| {
+                let (imgs, path, opts) = (&imgs, &path, opts.clone());
+                s.spawn(move || {
+                    let mut x = XFeat::new(path, opts).unwrap();
+                    (0..12).map(|k| ((k + t) % imgs.len(), ())).map(|(i, ())| (i, extract(&mut x, &imgs[i], w, h))).collect()
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let mut n = 0;
+    for (i, f) in got.into_iter().flatten() {
+        assert_eq!(f.keypoints, want[i].keypoints, "image {i}");
+        assert_eq!(f.descriptors, want[i].descriptors, "image {i}");
+        n += 1;
+    }
+    assert_eq!(n, 48);
+}

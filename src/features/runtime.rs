@@ -148,10 +148,44 @@ pub(crate) fn optimise(what: &str, model: InferenceModel) -> Result<Plan> {
     })
 }
 
+/// Runs `f` (a whole tract run) on a worker of `exec`'s pool when no other run is there, else
+/// on the calling thread (directly when single-threaded).
+///
+/// tract's parallel ops each `install` their work into the pool. Called from outside the pool,
+/// every such op hands its work to the pool's threads and puts the caller to sleep until they
+/// are done, then wakes it for the next op: two thread switches per parallel node, a few
+/// hundred per backbone run. From inside one of the pool's workers, rayon runs each `install`
+/// in place and the worker takes part in the op's chunks, the other worker stealing the rest.
+///
+/// One such run at a time, process-wide: a worker waiting inside an op steals queued jobs, and
+/// a second whole run stolen there would enter tract's matmul on a thread whose per-thread
+/// scratch the first still holds ("RefCell already borrowed", then an abort). Runs that find
+/// the slot taken go the old way, from their own thread; what the pool's workers can steal
+/// from those are op chunks, which take no such scratch. A `try_lock`, so a thread already
+/// inside a run (a caller's rayon worker stealing its next job) never waits on itself.
+fn in_pool<T: Send>(exec: &multithread::Executor, f: impl FnOnce() -> T + Send) -> T {
+    static SLOT: Mutex<()> = Mutex::new(());
+    match exec {
+        multithread::Executor::MultiThread(pool) if pool.current_num_threads() > 1 => {
+            let guard = match SLOT.try_lock() {
+                Ok(g) => Some(g),
+                // A panic inside an earlier run (caught by `no_panic`) leaves the slot usable.
+                Err(std::sync::TryLockError::Poisoned(p)) => Some(p.into_inner()),
+                Err(std::sync::TryLockError::WouldBlock) => None,
+            };
+            match guard {
+                Some(_held) => pool.install(f),
+                None => f(),
+            }
+        }
+        _ => f(),
+    }
+}
+
 /// Runs a plan on the executor.
 pub(crate) fn run(what: &str, plan: &Plan, exec: &multithread::Executor, inputs: TVec<TValue>) -> Result<TVec<TValue>> {
     no_panic(what, || {
-        multithread::multithread_tract_scope(exec.clone(), || plan.run(inputs))
+        in_pool(exec, || multithread::multithread_tract_scope(exec.clone(), || plan.run(inputs)))
             .map_err(|e| model_err(format!("{what}: running"), e))
     })
 }
@@ -183,12 +217,15 @@ pub(crate) fn profile(
         let mut times = vec![0f64; model.nodes().len()];
         let mut state = plan.spawn().map_err(|e| model_err(what, e))?;
         for _ in 0..reps.max(1) {
-            multithread::multithread_tract_scope(exec.clone(), || {
-                state.run_plan_with_eval(inputs.clone(), |ctx, st, node, input| {
-                    let t = std::time::Instant::now();
-                    let r = tract_onnx::tract_core::plan::eval(ctx, st, node, input);
-                    times[node.id] += t.elapsed().as_secs_f64() * 1e3;
-                    r
+            // In the pool, as `run` does, so that the figures are those of a run.
+            in_pool(exec, || {
+                multithread::multithread_tract_scope(exec.clone(), || {
+                    state.run_plan_with_eval(inputs.clone(), |ctx, st, node, input| {
+                        let t = std::time::Instant::now();
+                        let r = tract_onnx::tract_core::plan::eval(ctx, st, node, input);
+                        times[node.id] += t.elapsed().as_secs_f64() * 1e3;
+                        r
+                    })
                 })
             })
             .map_err(|e| model_err(what, e))?;
