@@ -42,7 +42,7 @@ pub struct Args {
     /// Skip the onnxruntime comparison.
     #[arg(long)]
     no_ort: bool,
-    /// Also print the slowest backbone nodes in tract.
+    /// Also print the slowest backbone and LighterGlue nodes, in tract and (by its own profiler) in onnxruntime.
     #[arg(long)]
     profile: bool,
     /// Internal: run only the matching stage and print VmHWM.
@@ -128,11 +128,38 @@ def matches(s):
 a, b = matches(out[0]), matches(ts)
 print("lighterglue_matches", len(a), len(b), len(a & b))
 print("ready", flush=True)
-# one timed run per request line ("bb" / "lg"), answered with its time in ms
+# per node, from onnxruntime's own profiler: a fresh profiling session, `reps` runs, then one line per
+# node "node <ms per run> <name> <op>" and "end"
+def profile(path, feed, reps):
+    import json, os, shutil, tempfile
+    tmp = tempfile.mkdtemp(prefix="renderloc-ort-profile-")
+    try:
+        o = ort.SessionOptions(); o.intra_op_num_threads = threads; o.inter_op_num_threads = 1
+        o.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        o.enable_profiling = True; o.profile_file_prefix = os.path.join(tmp, "ort")
+        s = ort.InferenceSession(path, o, providers=["CPUExecutionProvider"])
+        for _ in range(reps + 1): s.run(None, feed)
+        evs = json.load(open(s.end_profiling()))
+        # the first run warms up: its nodes are left out
+        runs = sorted((e["ts"], e["ts"] + e["dur"]) for e in evs if e.get("cat") == "Session" and e.get("name") == "model_run")
+        first_end = runs[0][1] if runs else -1
+        tot, ops = {}, {}
+        for e in evs:
+            if e.get("cat") == "Node" and e.get("name", "").endswith("_kernel_time") and e.get("ts", 0) > first_end:
+                n = e["name"][: -len("_kernel_time")]
+                tot[n] = tot.get(n, 0.0) + e.get("dur", 0) / 1e3
+                ops[n] = e.get("args", {}).get("op_name", "?")
+        for n, t in tot.items(): print("node", t / max(len(runs) - 1, 1), n, ops[n])
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print("end", flush=True)
+# one timed run per request line ("bb" / "lg"), answered with its time in ms; "pbb N" / "plg N" profile
 for line in sys.stdin:
-    k = line.strip()
-    if k not in ("bb", "lg"): break
-    s, feed = (sb, feed_b) if k == "bb" else (sl, feed_l)
+    k = line.split()
+    if len(k) == 2 and k[0] in ("pbb", "plg"):
+        profile(bb if k[0] == "pbb" else lg, feed_b if k[0] == "pbb" else feed_l, int(k[1])); continue
+    if k not in (["bb"], ["lg"]): break
+    s, feed = (sb, feed_b) if k == ["bb"] else (sl, feed_l)
     t0 = time.perf_counter(); s.run(None, feed); t = (time.perf_counter() - t0) * 1e3
     print(t, flush=True)
 "#;
@@ -448,6 +475,16 @@ mod learned {
                 }
             }
         }
+        // onnxruntime's per-node profile beside tract's (after the timed runs, so as not to disturb them).
+        if a.profile {
+            for (which, what) in [("bb", "onnxruntime backbone"), ("lg", "onnxruntime lighterglue")] {
+                match ort.as_mut().map(|c| c.profile(which, a.reps)) {
+                    Some(Ok(nodes)) => print_profile(what, &nodes),
+                    Some(Err(e)) => println!("  {what} profile failed: {e}"),
+                    None => {}
+                }
+            }
+        }
         let fastest = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
         // Per-pair ratios: each tract run against the onnxruntime run right after it.
         let pair_ratio = |t: &[f64], o: &[f64]| median(&mut t.iter().zip(o).map(|(t, o)| t / o).collect::<Vec<_>>());
@@ -602,6 +639,29 @@ mod learned {
                 return Err(format!("failed: {}", if last.is_empty() { "no output" } else { last.as_str() }));
             }
             Ok(c)
+        }
+
+        /// onnxruntime's own per-node profile of `reps` runs of the backbone ("bb") or LighterGlue
+        /// ("lg"): (node, op, ms per run), slowest first, as tract's profile.
+        fn profile(&mut self, which: &str, reps: usize) -> std::result::Result<Vec<(String, String, f64)>, String> {
+            use std::io::Write;
+            writeln!(self.stdin, "p{which} {reps}").and_then(|()| self.stdin.flush()).map_err(|e| e.to_string())?;
+            let mut nodes = vec![];
+            loop {
+                let Some(Ok(l)) = self.lines.next() else { return Err("the child stopped".to_string()) };
+                let v: Vec<&str> = l.split_whitespace().collect();
+                match v.as_slice() {
+                    ["end"] => break,
+                    // A node name may hold spaces: it is everything between the time and the op.
+                    ["node", t, name @ .., op] if !name.is_empty() => {
+                        let t = t.parse::<f64>().map_err(|_| format!("unexpected reply {l:?}"))?;
+                        nodes.push((name.join(" "), op.to_string(), t));
+                    }
+                    _ => return Err(format!("unexpected reply {l:?}")),
+                }
+            }
+            nodes.sort_by(|a, b| b.2.total_cmp(&a.2));
+            Ok(nodes)
         }
 
         /// One timed onnxruntime run of the backbone ("bb") or LighterGlue ("lg"), in ms.
