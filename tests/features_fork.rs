@@ -25,6 +25,17 @@ fn extract(e: &mut dyn Extractor, img: &[u8], w: u32, h: u32) -> Features {
     e.extract(&ImageView::new(img, w, h, w as usize, PixelFormat::Gray8).unwrap()).unwrap()
 }
 
+/// Asserts every `(image, features)` result equals `want[image]` bit for bit; returns how many there were.
+fn assert_all_equal(got: Vec<Vec<(usize, Features)>>, want: &[Features]) -> usize {
+    let mut n = 0;
+    for (k, f) in got.into_iter().flatten() {
+        assert_eq!(f.keypoints, want[k].keypoints, "image {k}");
+        assert_eq!(f.descriptors, want[k].descriptors, "image {k}");
+        n += 1;
+    }
+    n
+}
+
 #[test]
 fn features_forks_match_the_parent_and_share_its_plans() {
     let path = common::shared().join("models/xfeat_backbone_dyn.onnx");
@@ -50,13 +61,7 @@ fn features_forks_match_the_parent_and_share_its_plans() {
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()
     });
-    let mut n = 0;
-    for (k, f) in got.into_iter().flatten() {
-        assert_eq!(f.keypoints, want[k].keypoints, "image {k}");
-        assert_eq!(f.descriptors, want[k].descriptors, "image {k}");
-        n += 1;
-    }
-    assert_eq!(n, 8);
+    assert_eq!(assert_all_equal(got, &want), 8);
 
     // Plans are shared: a size a fork optimised is the parent's too (a fresh extractor pays).
     let _ = extract(forks[0].as_mut(), &texture(256, 192, 5), 256, 192);
@@ -87,17 +92,11 @@ fn concurrent_two_thread_extractors_share_the_pool_safely() {
                 let (imgs, path, opts) = (&imgs, &path, opts.clone());
                 s.spawn(move || {
                     let mut x = XFeat::new(path, opts).unwrap();
-                    (0..12).map(|k| ((k + t) % imgs.len(), ())).map(|(i, ())| (i, extract(&mut x, &imgs[i], w, h))).collect()
+                    (0..12).map(|k| (k + t) % imgs.len()).map(|i| (i, extract(&mut x, &imgs[i], w, h))).collect()
                 })
             })
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()
     });
-    let mut n = 0;
-    for (i, f) in got.into_iter().flatten() {
-        assert_eq!(f.keypoints, want[i].keypoints, "image {i}");
-        assert_eq!(f.descriptors, want[i].descriptors, "image {i}");
-        n += 1;
-    }
-    assert_eq!(n, 48);
+    assert_eq!(assert_all_equal(got, &want), 48);
 }
