@@ -680,6 +680,10 @@ pub trait Packet: Default + Send {
     fn soa(&self) -> PacketHits;
     /// [`Packet::soa`] into `s` (lanes beyond `WIDTH` left as they are).
     fn soa_into(&self, s: &mut PacketHits);
+    /// The lanes into `s`'s lanes `at..at + WIDTH` (`at + WIDTH ≤ 16`), their hit bits into
+    /// `s.hits` from bit `at`; the other lanes and their bits are left as they are (bits from 16
+    /// up, which no lane has, are cleared).
+    fn soa_into_at(&self, s: &mut PacketHits, at: usize);
     /// The lanes (bit `i` = lane `i`) whose hit is on a triangle `prim` with `pass[prim] != 0`,
     /// met from the side `pass[prim] · (ng · dir) > 0`. `pass` has one entry per triangle.
     fn lanes_passing(&self, pass: &[i8]) -> u32;
@@ -772,6 +776,27 @@ macro_rules! packet_trait {
                 s.dir_x[..$n].copy_from_slice(&r.dir_x);
                 s.dir_y[..$n].copy_from_slice(&r.dir_y);
                 s.dir_z[..$n].copy_from_slice(&r.dir_z);
+            }
+            #[inline(always)]
+            fn soa_into_at(&self, s: &mut PacketHits, at: usize) {
+                let at = at.min(16 - $n);
+                let mut hits = 0u32;
+                for i in 0..$n {
+                    hits |= (self.hit(i) as u32) << i;
+                }
+                let keep = !((((1u64 << $n) - 1) as u32) << at) & 0xffff;
+                s.hits = (s.hits & keep) | hits << at;
+                let r = &self.rh;
+                s.t[at..at + $n].copy_from_slice(&r.tfar);
+                s.u[at..at + $n].copy_from_slice(&r.u);
+                s.v[at..at + $n].copy_from_slice(&r.v);
+                s.prim_id[at..at + $n].copy_from_slice(&r.prim_id);
+                s.ng_x[at..at + $n].copy_from_slice(&r.ng_x);
+                s.ng_y[at..at + $n].copy_from_slice(&r.ng_y);
+                s.ng_z[at..at + $n].copy_from_slice(&r.ng_z);
+                s.dir_x[at..at + $n].copy_from_slice(&r.dir_x);
+                s.dir_y[at..at + $n].copy_from_slice(&r.dir_y);
+                s.dir_z[at..at + $n].copy_from_slice(&r.dir_z);
             }
             #[inline(always)]
             fn lanes_passing(&self, pass: &[i8]) -> u32 {
@@ -905,6 +930,48 @@ mod tests {
             assert!((p8.rh.tfar[i] - 2.0).abs() < 1e-6);
             assert_eq!(p8.rh.prim_id[i], 0);
         }
+    }
+
+    #[test]
+    fn two_8_wide_packets_fill_one_16_lane_slot() {
+        // The renderer shades 8-wide packets two to a PacketHits: each half must hold its
+        // packet's lanes and hit bits, whatever the order the halves are written in.
+        let dev = Device::new().unwrap();
+        let scene = Scene::new(&dev, quad(), &SceneOptions::default()).unwrap();
+        let trace = |x0: f32| {
+            let mut p = Packet8::default();
+            for i in 0..8 {
+                // x from x0 in steps of 0.25: lanes with 0 < x < 1 hit the quad at t = 1.
+                p.set_ray(i, [x0 + 0.25 * i as f32, 0.5, 0.0], [0.0, 0.0, 1.0], 0.0, f32::INFINITY);
+            }
+            scene.intersect8(&mut p, true);
+            p
+        };
+        let (a, b) = (trace(-0.9), trace(0.1));
+        let (sa, sb) = (a.soa(), b.soa());
+        let mut slot = PacketHits { hits: u32::MAX, ..PacketHits::default() };
+        b.soa_into_at(&mut slot, 8);
+        a.soa_into_at(&mut slot, 0);
+        assert_eq!(slot.hits, sa.hits | sb.hits << 8, "{:x}", slot.hits);
+        assert_ne!(sa.hits, 0);
+        assert_ne!(sa.hits, 0xff);
+        for i in 0..8 {
+            assert_eq!(slot.t[i].to_bits(), sa.t[i].to_bits());
+            assert_eq!(slot.t[8 + i].to_bits(), sb.t[i].to_bits());
+            assert_eq!(slot.prim_id[8 + i], sb.prim_id[i]);
+            assert_eq!(slot.ng_z[8 + i].to_bits(), sb.ng_z[i].to_bits());
+            assert_eq!(slot.dir_x[i].to_bits(), sa.dir_x[i].to_bits());
+            assert_eq!(slot.u[8 + i].to_bits(), sb.u[i].to_bits());
+            assert_eq!(slot.v[i].to_bits(), sa.v[i].to_bits());
+        }
+        // A 16-wide packet at lane 0 replaces every bit.
+        let mut p16 = Packet16::default();
+        for i in 0..16 {
+            p16.set_invalid(i);
+        }
+        scene.intersect16(&mut p16, true);
+        p16.soa_into_at(&mut slot, 0);
+        assert_eq!(slot.hits, 0);
     }
 
     #[test]

@@ -350,9 +350,16 @@ pub(crate) fn trace_only(map: &Map, table: &RayTable, pose: &Pose, threads: usiz
 /// them in stages: each stage's memory reads (triangle UVs, then texels) are independent
 /// across the tile's packets and overlap, where shading each packet right after its trace
 /// waited on every read in turn.
+///
+/// 8-wide packets are shaded two to a slot (lanes 0–7 and 8–15): the shading steps are written
+/// over 16 lanes, so a slot of one 8-wide packet ran its vectors half empty and the tile's
+/// scratch took twice the cache lines it needed.
 struct TileHits {
     n: usize,
+    /// Lanes per slot: 16 (two 8-wide packets or one 16-wide).
     width: usize,
+    /// Lane of the current slot the next packet goes to (0, or 8 when its first half is taken).
+    at: usize,
     hits: [PacketHits; MAX_PACKETS],
     idx: [[u32; 16]; MAX_PACKETS],
     scale: [[f32; 16]; MAX_PACKETS],
@@ -391,7 +398,8 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
         Box::new(Worker {
             tile: TileHits {
                 n: 0,
-                width: P::WIDTH,
+                width: 16,
+                at: 0,
                 hits: [PacketHits::default(); MAX_PACKETS],
                 idx: [[NO_PIXEL; 16]; MAX_PACKETS],
                 scale: [[0.0; 16]; MAX_PACKETS],
@@ -414,15 +422,29 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
             self.shade(t, scratch);
             t.n = 0;
         }
-        let k = t.n;
-        p.soa_into(&mut t.hits[k]);
-        t.idx[k] = *idx;
-        t.scale[k] = *scale;
-        t.angle[k] = *angle;
-        t.n += 1;
+        let (k, at, pw) = (t.n, t.at, P::WIDTH.min(16));
+        p.soa_into_at(&mut t.hits[k], at);
+        t.idx[k][at..at + pw].copy_from_slice(&idx[..pw]);
+        t.scale[k][at..at + pw].copy_from_slice(&scale[..pw]);
+        t.angle[k][at..at + pw].copy_from_slice(&angle[..pw]);
+        if at + pw >= 16 {
+            t.n += 1;
+            t.at = 0;
+        } else {
+            t.at = at + pw;
+        }
     }
     fn end_tile(&self, w: &mut Box<Worker>) {
         let Worker { tile: t, scratch } = &mut **w;
+        if t.at > 0 {
+            // A half-filled slot (a tile with an odd number of 8-wide packets): the rest of its
+            // lanes carry no pixel.
+            let (k, at) = (t.n, t.at);
+            t.idx[k][at..].fill(NO_PIXEL);
+            t.hits[k].hits &= (1u32 << at) - 1;
+            t.n += 1;
+            t.at = 0;
+        }
         self.shade(t, scratch);
         t.n = 0;
     }
