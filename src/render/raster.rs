@@ -125,8 +125,8 @@ fn worker_count(threads: usize, tiles: usize) -> usize {
     n.clamp(1, tiles.max(1))
 }
 
-/// Most packets in a tile (8-wide packets).
-const MAX_PACKETS: usize = TILE * TILE / 8;
+/// Most 16-lane shading slots in a tile: one per 16-wide packet or pair of 8-wide packets.
+const MAX_PACKETS: usize = TILE * TILE / 16;
 
 /// What the tile loop does with traced packets: `packet` after each trace (every pixel of the
 /// image is in exactly one call; lanes outside the image are `NO_PIXEL`, pixels without a ray
@@ -418,7 +418,7 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
     fn packet(&self, w: &mut Box<Worker>, p: &P, idx: &[u32; 16], scale: &[f32; 16], angle: &[f32; 16]) {
         let Worker { tile: t, scratch } = &mut **w;
         if t.n == MAX_PACKETS {
-            // Not reached (a tile has at most MAX_PACKETS packets); shade early rather than drop.
+            // Not reached (a tile fills at most MAX_PACKETS slots); shade early rather than drop.
             self.shade(t, scratch);
             t.n = 0;
         }
