@@ -682,8 +682,25 @@ pub trait Packet: Default + Send {
     fn soa_into(&self, s: &mut PacketHits);
     /// The lanes into `s`'s lanes `at..at + WIDTH` (`at + WIDTH ≤ 16`), their hit bits into
     /// `s.hits` from bit `at`; the other lanes and their bits are left as they are (bits from 16
-    /// up, which no lane has, are cleared).
-    fn soa_into_at(&self, s: &mut PacketHits, at: usize);
+    /// up, which no lane has, are cleared). Provided through [`Packet::soa`]; the packets here
+    /// copy directly.
+    fn soa_into_at(&self, s: &mut PacketHits, at: usize) {
+        let w = Self::WIDTH.min(16);
+        let at = at.min(16 - w);
+        let p = self.soa();
+        let lanes = (((1u64 << w) - 1) as u32) << at;
+        s.hits = (s.hits & !lanes & 0xffff) | (p.hits << at & lanes);
+        s.t[at..at + w].copy_from_slice(&p.t[..w]);
+        s.u[at..at + w].copy_from_slice(&p.u[..w]);
+        s.v[at..at + w].copy_from_slice(&p.v[..w]);
+        s.prim_id[at..at + w].copy_from_slice(&p.prim_id[..w]);
+        s.ng_x[at..at + w].copy_from_slice(&p.ng_x[..w]);
+        s.ng_y[at..at + w].copy_from_slice(&p.ng_y[..w]);
+        s.ng_z[at..at + w].copy_from_slice(&p.ng_z[..w]);
+        s.dir_x[at..at + w].copy_from_slice(&p.dir_x[..w]);
+        s.dir_y[at..at + w].copy_from_slice(&p.dir_y[..w]);
+        s.dir_z[at..at + w].copy_from_slice(&p.dir_z[..w]);
+    }
     /// The lanes (bit `i` = lane `i`) whose hit is on a triangle `prim` with `pass[prim] != 0`,
     /// met from the side `pass[prim] · (ng · dir) > 0`. `pass` has one entry per triangle.
     fn lanes_passing(&self, pass: &[i8]) -> u32;
@@ -963,6 +980,49 @@ mod tests {
             assert_eq!(slot.dir_x[i].to_bits(), sa.dir_x[i].to_bits());
             assert_eq!(slot.u[8 + i].to_bits(), sb.u[i].to_bits());
             assert_eq!(slot.v[i].to_bits(), sa.v[i].to_bits());
+        }
+        // The provided method (for packets other than ours) writes the same slot.
+        #[derive(Default)]
+        struct Plain(Packet8);
+        impl Packet for Plain {
+            const WIDTH: usize = 8;
+            fn set(&mut self, i: usize, org: [f32; 3], dir: [f32; 3], tnear: f32, tfar: f32) {
+                self.0.set(i, org, dir, tnear, tfar)
+            }
+            fn clear(&mut self, i: usize) {
+                self.0.clear(i)
+            }
+            fn trace(&mut self, scene: &Scene, coherent: bool) {
+                self.0.trace(scene, coherent)
+            }
+            fn lane_hit(&self, i: usize) -> bool {
+                self.0.lane_hit(i)
+            }
+            fn lane(&self, i: usize) -> RayHit {
+                self.0.lane(i)
+            }
+            fn soa(&self) -> PacketHits {
+                self.0.soa()
+            }
+            fn soa_into(&self, s: &mut PacketHits) {
+                self.0.soa_into(s)
+            }
+            fn lanes_passing(&self, pass: &[i8]) -> u32 {
+                self.0.lanes_passing(pass)
+            }
+            fn continue_past(&mut self, scene: &Scene, lanes: u32, coherent: bool) {
+                self.0.continue_past(scene, lanes, coherent)
+            }
+        }
+        let mut plain = PacketHits { hits: u32::MAX, ..PacketHits::default() };
+        Plain(b).soa_into_at(&mut plain, 8);
+        Plain(a).soa_into_at(&mut plain, 0);
+        assert_eq!(plain.hits, slot.hits);
+        for i in 0..16 {
+            assert_eq!(plain.t[i].to_bits(), slot.t[i].to_bits());
+            assert_eq!(plain.prim_id[i], slot.prim_id[i]);
+            assert_eq!(plain.dir_z[i].to_bits(), slot.dir_z[i].to_bits());
+            assert_eq!(plain.ng_y[i].to_bits(), slot.ng_y[i].to_bits());
         }
         // A 16-wide packet at lane 0 replaces every bit.
         let mut p16 = Packet16::default();
