@@ -779,20 +779,7 @@ macro_rules! packet_trait {
             #[inline(always)]
             fn soa_into(&self, s: &mut PacketHits) {
                 s.hits = 0;
-                for i in 0..$n {
-                    s.hits |= (self.hit(i) as u32) << i;
-                }
-                let r = &self.rh;
-                s.t[..$n].copy_from_slice(&r.tfar);
-                s.u[..$n].copy_from_slice(&r.u);
-                s.v[..$n].copy_from_slice(&r.v);
-                s.prim_id[..$n].copy_from_slice(&r.prim_id);
-                s.ng_x[..$n].copy_from_slice(&r.ng_x);
-                s.ng_y[..$n].copy_from_slice(&r.ng_y);
-                s.ng_z[..$n].copy_from_slice(&r.ng_z);
-                s.dir_x[..$n].copy_from_slice(&r.dir_x);
-                s.dir_y[..$n].copy_from_slice(&r.dir_y);
-                s.dir_z[..$n].copy_from_slice(&r.dir_z);
+                self.soa_into_at(s, 0);
             }
             #[inline(always)]
             fn soa_into_at(&self, s: &mut PacketHits, at: usize) {

@@ -125,8 +125,11 @@ fn worker_count(threads: usize, tiles: usize) -> usize {
     n.clamp(1, tiles.max(1))
 }
 
-/// Most 16-lane shading slots in a tile: one per 16-wide packet or pair of 8-wide packets.
-const MAX_PACKETS: usize = TILE * TILE / 16;
+/// Lanes of a shading slot: one 16-wide packet or two 8-wide ones.
+const SLOT: usize = 16;
+
+/// Most shading slots in a tile.
+const MAX_PACKETS: usize = TILE * TILE / SLOT;
 
 /// What the tile loop does with traced packets: `packet` after each trace (every pixel of the
 /// image is in exactly one call; lanes outside the image are `NO_PIXEL`, pixels without a ray
@@ -356,8 +359,6 @@ pub(crate) fn trace_only(map: &Map, table: &RayTable, pose: &Pose, threads: usiz
 /// scratch took twice the cache lines it needed.
 struct TileHits {
     n: usize,
-    /// Lanes per slot: 16 (two 8-wide packets or one 16-wide).
-    width: usize,
     /// Lane of the current slot the next packet goes to (0, or 8 when its first half is taken).
     at: usize,
     hits: [PacketHits; MAX_PACKETS],
@@ -398,7 +399,6 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
         Box::new(Worker {
             tile: TileHits {
                 n: 0,
-                width: 16,
                 at: 0,
                 hits: [PacketHits::default(); MAX_PACKETS],
                 idx: [[NO_PIXEL; 16]; MAX_PACKETS],
@@ -422,12 +422,12 @@ impl<P: Packet> Sink<P> for ShadeCtx<'_> {
             self.shade(t, scratch);
             t.n = 0;
         }
-        let (k, at, pw) = (t.n, t.at, P::WIDTH.min(16));
+        let (k, at, pw) = (t.n, t.at, P::WIDTH.min(SLOT));
         p.soa_into_at(&mut t.hits[k], at);
         t.idx[k][at..at + pw].copy_from_slice(&idx[..pw]);
         t.scale[k][at..at + pw].copy_from_slice(&scale[..pw]);
         t.angle[k][at..at + pw].copy_from_slice(&angle[..pw]);
-        if at + pw >= 16 {
+        if at + pw >= SLOT {
             t.n += 1;
             t.at = 0;
         } else {
@@ -491,7 +491,7 @@ impl ShadeCtx<'_> {
         for k in 0..n {
             let s = &t.hits[k];
             // |ng| (twice the triangle's area) and |ng|·cos(incidence), branch-free over the packet's lanes.
-            for l in 0..t.width.min(16) {
+            for l in 0..SLOT {
                 len[k][l] = (s.ng_x[l] * s.ng_x[l] + s.ng_y[l] * s.ng_y[l] + s.ng_z[l] * s.ng_z[l]).sqrt().max(f32::MIN_POSITIVE);
                 dot[k][l] = s.ng_x[l] * s.dir_x[l] + s.ng_y[l] * s.dir_y[l] + s.ng_z[l] * s.dir_z[l];
             }
@@ -500,30 +500,30 @@ impl ShadeCtx<'_> {
             self.shader.color_tile(t, n, len, dot, rgb, corners, taps);
         }
         for k in 0..n {
-            self.write_packet(t.width, &t.hits[k], &t.idx[k], &t.scale[k], &len[k], &dot[k], &rgb[k]);
+            self.write_packet(&t.hits[k], &t.idx[k], &t.scale[k], &len[k], &dot[k], &rgb[k]);
         }
     }
 
-    /// Writes one packet's pixels (every lane with a pixel, misses included).
+    /// Writes one slot's pixels (every lane with a pixel, misses included).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn write_packet(&self, width: usize, s: &PacketHits, idx: &[u32; 16], scale: &[f32; 16], len: &[f32; 16], dot: &[f32; 16], rgb: &[u32; 16]) {
+    fn write_packet(&self, s: &PacketHits, idx: &[u32; 16], scale: &[f32; 16], len: &[f32; 16], dot: &[f32; 16], rgb: &[u32; 16]) {
         let out = &self.out;
         let org = self.frame.org;
         // Lanes that hit a pixel of the image.
         let mut mask = 0u32;
-        for (lane, &pi) in idx.iter().enumerate().take(width) {
+        for (lane, &pi) in idx.iter().enumerate() {
             mask |= ((pi != NO_PIXEL) as u32 & (s.hits >> lane & 1)) << lane;
         }
         // Whole rows of 4 pixels (all but the image's right edge when its width is not a
         // multiple of 4) and no per-pixel vectors: lanes into arrays, then one copy per row.
-        let rows = width / 4;
+        let rows = SLOT / 4;
         if out.xyz.is_null() && out.normals.is_null() && (0..rows).all(|r| idx[4 * r + 3] != NO_PIXEL) {
             // Branch-free selects (the lanes of a packet rarely differ, but a mispredicted
             // per-lane branch costs more than the whole select).
             let (mut tri, mut depth, mut col) = ([0u32; 16], [0f32; 16], [0u32; 16]);
             let bg = pack(self.background);
-            for k in 0..width.min(16) {
+            for k in 0..SLOT {
                 let hit = mask >> k & 1 != 0;
                 tri[k] = if hit { s.prim_id[k] } else { u32::MAX };
                 depth[k] = if hit { s.t[k] * scale[k] } else { f32::NAN };
@@ -552,7 +552,7 @@ impl ShadeCtx<'_> {
             }
             return;
         }
-        for (lane, &pi) in idx.iter().enumerate().take(width) {
+        for (lane, &pi) in idx.iter().enumerate() {
             if pi == NO_PIXEL {
                 continue;
             }
@@ -637,7 +637,7 @@ impl<'a> Shader<'a> {
                     uvs: &mesh.texcoords,
                     mipmaps: req.mipmaps,
                     trilinear: req.trilinear,
-                    width: 16,
+                    width: SLOT,
                 };
                 Some(Tex { chain, texels, avx2: lanes.avx2_ok() })
             })
@@ -698,7 +698,7 @@ impl<'a> Shader<'a> {
             let s = &t.hits[k];
             tex[k] = self.shared_texture(s, s.hits);
             if let Some(x) = tex[k] {
-                self.lanes(x, t.width).fetch(s, &mut corners[k]);
+                self.lanes(x).fetch(s, &mut corners[k]);
             }
         }
         // Texel addresses and their prefetch for the whole tile, then the samples.
@@ -706,7 +706,7 @@ impl<'a> Shader<'a> {
         for k in 0..n {
             if let Some(x) = tex[k] {
                 let g = LaneGeometry { s: &t.hits[k], angle: &t.angle[k], len: &len[k], dot: &dot[k] };
-                tapped[k] = self.lanes(x, t.width).taps(&g, &corners[k], x.avx2, &mut taps[k]);
+                tapped[k] = self.lanes(x).taps(&g, &corners[k], x.avx2, &mut taps[k]);
             }
         }
         for k in 0..n {
@@ -723,16 +723,16 @@ impl<'a> Shader<'a> {
             };
             if tapped[k] {
                 // SAFETY: `taps` returned true for this packet's lanes.
-                unsafe { self.lanes(x, t.width).sample_taps(&taps[k], &mut rgb[k]) };
+                unsafe { self.lanes(x).sample_taps(&taps[k], &mut rgb[k]) };
             } else {
                 let g = LaneGeometry { s, angle: &t.angle[k], len: &len[k], dot: &dot[k] };
-                self.lanes(x, t.width).shade_fetched(&g, &corners[k], x.avx2, &mut rgb[k]);
+                self.lanes(x).shade_fetched(&g, &corners[k], x.avx2, &mut rgb[k]);
             }
         }
     }
 
     #[inline(always)]
-    fn lanes(&self, tex: Tex<'a>, width: usize) -> TexLanes<'a> {
+    fn lanes(&self, tex: Tex<'a>) -> TexLanes<'a> {
         TexLanes {
             chain: tex.chain,
             texels: tex.texels,
@@ -740,7 +740,7 @@ impl<'a> Shader<'a> {
             uvs: &self.mesh.texcoords,
             mipmaps: self.mipmaps,
             trilinear: self.trilinear,
-            width,
+            width: SLOT,
         }
     }
 
