@@ -22,6 +22,8 @@ pub mod lighterglue;
 #[cfg(feature = "learned")]
 pub mod lightglue_onnx;
 #[cfg(feature = "learned")]
+mod conv3x3;
+#[cfg(feature = "learned")]
 mod runtime;
 #[cfg(feature = "learned")]
 pub mod xfeat;

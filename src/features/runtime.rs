@@ -143,7 +143,11 @@ pub(crate) fn executor(threads: usize) -> Result<multithread::Executor> {
 /// Optimises a typed model and makes it runnable.
 pub(crate) fn optimise(what: &str, model: InferenceModel) -> Result<Plan> {
     no_panic(what, || {
-        let typed = model.into_optimized().map_err(|e| model_err(format!("{what}: optimising"), e))?;
+        let err = |e| model_err(format!("{what}: optimising"), e);
+        let mut typed = model.into_typed().and_then(|m| m.into_decluttered()).map_err(err)?;
+        // Our AVX2 3×3 convolution where tract would take im2col (see `conv3x3`); none elsewhere.
+        super::conv3x3::substitute(&mut typed).map_err(err)?;
+        let typed = typed.into_optimized().map_err(err)?;
         typed.into_runnable().map_err(|e| model_err(format!("{what}: planning"), e))
     })
 }
