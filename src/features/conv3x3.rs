@@ -13,7 +13,8 @@
 //!
 //! Preconditions (checked by [`substitute`], which leaves any other convolution to tract): kernel
 //! 3×3 OIHW, group 1, dilation 1, stride 1, padding 1 on every side, batch 1, f32, ≥ 16 input
-//! channels, constant weights and bias, an x86-64 CPU with AVX2 and FMA. Stride 2 was tried (the
+//! channels, constant weights and bias, an x86-64 CPU with AVX2 and FMA (the module is built for
+//! x86-64 only; elsewhere every convolution stays tract's). Stride 2 was tried (the
 //! same loop over the input's four parity phases) and left to tract: no faster end to end.
 //! `RENDERLOC_TRACT_CONV=1` keeps tract's convolution everywhere (diagnosis, comparisons).
 
@@ -274,8 +275,14 @@ impl EvalOp for Conv3x3 {
             self.h,
             self.w
         );
-        ensure!(x.strides() == &*Tensor::natural_strides(x.shape()), "Conv3x3Avx2: input not contiguous");
-        let input = x.try_as_plain_ram()?.as_slice::<f32>()?;
+        // tract's tensors are contiguous; a strided one (which tract can produce) is copied first.
+        let copy: Vec<f32>;
+        let input = if x.strides() == &*Tensor::natural_strides(x.shape()) {
+            x.try_as_plain_ram()?.as_slice::<f32>()?
+        } else {
+            copy = x.to_plain_array_view::<f32>()?.iter().copied().collect();
+            &copy
+        };
         let mut out = vec![0f32; self.cout * self.h * self.w];
         let exec = tract_linalg::multithread::current_tract_executor();
         match &exec {
@@ -304,16 +311,9 @@ impl TypedOp for Conv3x3 {
 
 /// Whether this machine runs the kernel and the caller did not ask for tract's convolution.
 fn enabled() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::env::var("RENDERLOC_TRACT_CONV").map(|v| v != "1").unwrap_or(true)
-            && is_x86_feature_detected!("avx2")
-            && is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    std::env::var("RENDERLOC_TRACT_CONV").map(|v| v != "1").unwrap_or(true)
+        && is_x86_feature_detected!("avx2")
+        && is_x86_feature_detected!("fma")
 }
 
 /// The constant f32 values behind an outlet, if it is a constant.

@@ -21,7 +21,7 @@ pub mod viz;
 pub mod lighterglue;
 #[cfg(feature = "learned")]
 pub mod lightglue_onnx;
-#[cfg(feature = "learned")]
+#[cfg(all(feature = "learned", target_arch = "x86_64"))]
 mod conv3x3;
 #[cfg(feature = "learned")]
 mod runtime;
