@@ -8,7 +8,7 @@ it (e.g. `renderloc bench pnp PROBLEMS > RESULTS.jsonl`). The oracle is the repr
 (OpenCV's solvePnPRefineLM from the ground truth) on the points within 4 px of their ground-truth
 projection: with Gaussian pixel noise the maximum-likelihood pose given the true inliers. Prints the median
 and mean camera-centre errors of the solver, PoseLib (run here, as the script's `ref` runs it) and the
-oracle, and how far each estimate is from the oracle's on average. Why: at 1 px noise a robust solver that
+oracle, and how far each one's centre error is from the oracle's, per problem, on average. Why: at 1 px noise a robust solver that
 reaches the oracle can still have a higher median than PoseLib on one draw of 100 problems; this tells
 "worse estimator" from "same estimator, other noise".
 """

@@ -240,8 +240,8 @@ std::thread_local! {
 }
 
 struct SendPtr(*mut f32);
-// SAFETY: the pointer is only used to write disjoint rows from the chunks of one `compute` call,
-// which outlives them.
+// SAFETY: the pointer is only used to write disjoint output positions from the chunks of one
+// `compute` call, which outlives them.
 unsafe impl Sync for SendPtr {}
 unsafe impl Send for SendPtr {}
 
