@@ -9,7 +9,7 @@
 //! channels stream through them with one broadcast weight per channel, over a zero-bordered copy
 //! of the input so that no tap needs a bounds test. Each output keeps the order of tract's own
 //! product (one accumulator over input channel, then tap, with FMA; bias, then ReLU), so the
-//! results are the same bits.
+//! results are the same bits (checked on the XFeat backbone at 640×480).
 //!
 //! Preconditions (checked by [`substitute`], which leaves any other convolution to tract): kernel
 //! 3×3 OIHW, group 1, dilation 1, stride 1, padding 1 on every side, batch 1, f32, ≥ 16 input
@@ -350,9 +350,13 @@ fn candidate(model: &TypedModel, node: &TypedNode) -> Option<(Conv3x3, usize)> {
     if cin < 16 || cin != ps.input_channels {
         return None;
     }
+    let cout = ps.output_channels;
+    // The output tract expects must be ours.
+    if node.outputs[0].fact.shape.as_concrete() != Some(&[1, cout, h, w][..]) {
+        return None;
+    }
     let weights = konst(model, node.inputs[1])?;
     let bias = konst(model, node.inputs[2])?;
-    let cout = ps.output_channels;
     let bias = if bias.len() == 1 { vec![bias[0]; cout] } else { bias };
     // Fuse a following ReLU (max with a constant 0) when the convolution feeds only it.
     let succ = &node.outputs[0].successors;
@@ -366,10 +370,6 @@ fn candidate(model: &TypedModel, node: &TypedNode) -> Option<(Conv3x3, usize)> {
         None
     };
     let op = Conv3x3::new(cin, cout, (h, w), &weights, &bias, relu.is_some())?;
-    // The output tract expects must be ours.
-    if node.outputs[0].fact.shape.as_concrete() != Some(&[1, cout, h, w][..]) {
-        return None;
-    }
     Some((op, relu.unwrap_or(node.id)))
 }
 
