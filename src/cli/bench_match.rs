@@ -5,9 +5,12 @@
 //!   true correspondence): matches, share consistent with the ground truth, time.
 //! - Speed at 640×480: the XFeat backbone and LighterGlue at 512 keypoints in tract and in
 //!   onnxruntime (a child venv Python, the same ONNX files and inputs, the same thread count).
-//!   The two alternate run by run (tract, onnxruntime, tract, …, a short pause between runs so
-//!   neither's idle worker threads spin into the other's time), so a drift in the machine's load
+//!   The two alternate run by run (tract, onnxruntime, tract, …), so a drift in the machine's load
 //!   falls on both alike; printed: medians, fastest runs, and the median of the per-pair ratios.
+//!   Neither's idle worker threads may spin into the other's time: tract's (rayon's) sleep within
+//!   microseconds, and a 25 ms pause follows each run; onnxruntime's spin for 40–60 ms after a run
+//!   (its default `allow_spinning`, measured on this 2-core machine), taking one of the two cores
+//!   from the next tract run, so the child answers only once its process has gone idle.
 //!   Output parity: heatmap, LighterGlue log-scores, probabilities and the matches both give.
 //! - Peak memory of the matching stage (load both models, extract two 640×480 images, match)
 //!   as VmHWM of a child process that does only that.
@@ -42,6 +45,10 @@ pub struct Args {
     /// Skip the onnxruntime comparison.
     #[arg(long)]
     no_ort: bool,
+    /// Time tract right after onnxruntime's run and the fixed pause, without waiting for
+    /// onnxruntime's spinning workers to go idle (the figures before 0.3.12, for comparison).
+    #[arg(long)]
+    no_settle: bool,
     /// Also print the slowest backbone and LighterGlue nodes, in tract and (by its own profiler) in onnxruntime.
     #[arg(long)]
     profile: bool,
@@ -153,15 +160,27 @@ def profile(path, feed, reps):
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print("end", flush=True)
-# one timed run per request line ("bb" / "lg"), answered with its time in ms; "pbb N" / "plg N" profile
+# onnxruntime's workers spin for tens of ms after a run (its default `allow_spinning`), on one of
+# the cores the next tract run needs. With "settle", answer only once this process has used no CPU
+# for two 10 ms windows in a row (CPU time is accounted at the kernel's tick, ≥ 100 Hz; at most 1 s).
+def settle():
+    t0 = time.perf_counter(); c = time.process_time(); quiet = 0
+    while quiet < 2 and time.perf_counter() - t0 < 1.0:
+        time.sleep(0.01); c2 = time.process_time()
+        quiet = quiet + 1 if c2 - c < 5e-4 else 0
+        c = c2
+    return (time.perf_counter() - t0) * 1e3
+# one timed run per request line ("bb" / "lg", optionally "settle"), answered with its time in ms
+# and the settling wait in ms (0 without "settle"); "pbb N" / "plg N" profile
 for line in sys.stdin:
     k = line.split()
     if len(k) == 2 and k[0] in ("pbb", "plg"):
         profile(bb if k[0] == "pbb" else lg, feed_b if k[0] == "pbb" else feed_l, int(k[1])); continue
-    if k not in (["bb"], ["lg"]): break
-    s, feed = (sb, feed_b) if k == ["bb"] else (sl, feed_l)
+    if not k or k[0] not in ("bb", "lg") or k[1:] not in ([], ["settle"]): break
+    s, feed = (sb, feed_b) if k[0] == "bb" else (sl, feed_l)
     t0 = time.perf_counter(); s.run(None, feed); t = (time.perf_counter() - t0) * 1e3
-    print(t, flush=True)
+    wait = settle() if k[1:] == ["settle"] else 0.0
+    print(t, wait, flush=True)
 "#;
 
 #[cfg(feature = "learned")]
@@ -451,6 +470,11 @@ mod learned {
         // Alternating runs: tract, pause, onnxruntime, pause, … (see the module comment).
         let pause = || std::thread::sleep(std::time::Duration::from_millis(25));
         let (mut tb, mut ob, mut tl, mut ol) = (vec![], vec![], vec![], vec![]);
+        let mut waits = vec![];
+        // The first settle also covers the child's warm-up runs.
+        if let Some(c) = ort.as_mut().filter(|_| !a.no_settle) {
+            let _ = c.time("bb", true);
+        }
         for which in ["bb", "lg"] {
             for _ in 0..a.reps {
                 let t = Instant::now();
@@ -463,9 +487,15 @@ mod learned {
                 }
                 pause();
                 if let Some(c) = ort.as_mut() {
-                    match c.time(which) {
-                        Ok(v) if which == "bb" => ob.push(v),
-                        Ok(v) => ol.push(v),
+                    match c.time(which, !a.no_settle) {
+                        Ok((v, w)) if which == "bb" => {
+                            ob.push(v);
+                            waits.push(w);
+                        }
+                        Ok((v, w)) => {
+                            ol.push(v);
+                            waits.push(w);
+                        }
                         Err(e) => {
                             println!("  onnxruntime failed: {e}");
                             ort = None;
@@ -509,6 +539,16 @@ mod learned {
                 fastest(&ob),
                 fastest(&ol)
             );
+            if a.no_settle {
+                println!("  tract timed 25 ms after each onnxruntime run, whether or not its workers still spun (--no-settle)");
+            } else {
+                let longest = waits.iter().copied().fold(0f64, f64::max);
+                println!(
+                    "  after each onnxruntime run its process went idle within {:.0} ms (median; longest {longest:.0} ms, \
+                     incl. 20 ms of quiet), then a 25 ms pause before tract",
+                    median(&mut waits.clone())
+                );
+            }
             println!(
                 "  ratio tract/onnxruntime, alternating runs (median of the per-pair ratios; of the medians; of the fastest): \
                  backbone {:.2}×; {:.2}×; {:.2}× (goal ≤ 1.5×), LighterGlue@512 {:.2}×; {:.2}×; {:.2}× (goal ≤ 1.5×)",
@@ -665,11 +705,19 @@ mod learned {
         }
 
         /// One timed onnxruntime run of the backbone ("bb") or LighterGlue ("lg"), in ms.
-        fn time(&mut self, which: &str) -> std::result::Result<f64, String> {
+        /// One timed run: (its ms, ms the child then waited for its pool to go idle when `settle`).
+        fn time(&mut self, which: &str, settle: bool) -> std::result::Result<(f64, f64), String> {
             use std::io::Write;
-            writeln!(self.stdin, "{which}").and_then(|()| self.stdin.flush()).map_err(|e| e.to_string())?;
+            let req = if settle { format!("{which} settle") } else { which.to_string() };
+            writeln!(self.stdin, "{req}").and_then(|()| self.stdin.flush()).map_err(|e| e.to_string())?;
             match self.lines.next() {
-                Some(Ok(l)) => l.trim().parse::<f64>().map_err(|_| format!("unexpected reply {l:?}")),
+                Some(Ok(l)) => {
+                    let v: Vec<f64> = l.split_whitespace().filter_map(|x| x.parse().ok()).collect();
+                    match v[..] {
+                        [t, wait] => Ok((t, wait)),
+                        _ => Err(format!("unexpected reply {l:?}")),
+                    }
+                }
                 _ => Err("the child stopped".to_string()),
             }
         }
