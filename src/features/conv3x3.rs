@@ -239,7 +239,8 @@ std::thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
-struct SendPtr(*mut f32);
+/// An output pointer shared by the chunks of one `compute` call (here and in `attention`).
+pub(super) struct SendPtr(pub(super) *mut f32);
 // SAFETY: the pointer is only used to write disjoint output positions from the chunks of one
 // `compute` call, which outlives them.
 unsafe impl Sync for SendPtr {}
@@ -275,22 +276,9 @@ impl EvalOp for Conv3x3 {
             self.h,
             self.w
         );
-        // tract's tensors are contiguous; a strided one (which tract can produce) is copied first.
-        let copy: Vec<f32>;
-        let input = if x.strides() == &*Tensor::natural_strides(x.shape()) {
-            x.try_as_plain_ram()?.as_slice::<f32>()?
-        } else {
-            copy = x.to_plain_array_view::<f32>()?.iter().copied().collect();
-            &copy
-        };
+        let input = contiguous(&x)?;
         let mut out = vec![0f32; self.cout * self.h * self.w];
-        let exec = tract_linalg::multithread::current_tract_executor();
-        match &exec {
-            tract_linalg::multithread::Executor::MultiThread(pool) => {
-                self.compute(input, &mut out, pool.current_num_threads(), Some(pool))
-            }
-            _ => self.compute(input, &mut out, 1, None),
-        }
+        on_pool(|threads, pool| self.compute(&input, &mut out, threads, pool));
         let out = tract_ndarray::Array4::from_shape_vec((1, self.cout, self.h, self.w), out)?;
         Ok(tvec!(out.into_tensor().into_tvalue()))
     }
@@ -309,15 +297,36 @@ impl TypedOp for Conv3x3 {
     as_op!();
 }
 
+/// The f32 data of a tensor in row-major order: tract's tensors are contiguous, and a strided
+/// one (which tract can produce) is copied.
+pub(super) fn contiguous(x: &TValue) -> TractResult<std::borrow::Cow<'_, [f32]>> {
+    if x.strides() == &*Tensor::natural_strides(x.shape()) {
+        Ok(x.try_as_plain_ram()?.as_slice::<f32>()?.into())
+    } else {
+        Ok(x.to_plain_array_view::<f32>()?.iter().copied().collect::<Vec<f32>>().into())
+    }
+}
+
+/// Calls `f` with the thread count and pool of the tract run this op evaluates in.
+pub(super) fn on_pool(f: impl FnOnce(usize, Option<&rayon::ThreadPool>)) {
+    match &tract_linalg::multithread::current_tract_executor() {
+        tract_linalg::multithread::Executor::MultiThread(pool) => f(pool.current_num_threads(), Some(pool)),
+        _ => f(1, None),
+    }
+}
+
+/// Whether the CPU has AVX2 and FMA.
+pub(super) fn avx2_fma() -> bool {
+    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+}
+
 /// Whether this machine runs the kernel and the caller did not ask for tract's convolution.
 fn enabled() -> bool {
-    std::env::var("RENDERLOC_TRACT_CONV").map(|v| v != "1").unwrap_or(true)
-        && is_x86_feature_detected!("avx2")
-        && is_x86_feature_detected!("fma")
+    std::env::var("RENDERLOC_TRACT_CONV").map(|v| v != "1").unwrap_or(true) && avx2_fma()
 }
 
 /// The constant f32 values behind an outlet, if it is a constant.
-fn konst(model: &TypedModel, o: OutletId) -> Option<Vec<f32>> {
+pub(super) fn konst(model: &TypedModel, o: OutletId) -> Option<Vec<f32>> {
     let k = model.outlet_fact(o).ok()?.konst.clone()?;
     let k = k.cast_to::<f32>().ok()?;
     let v = k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?.to_vec();

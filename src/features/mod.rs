@@ -22,6 +22,8 @@ pub mod lighterglue;
 #[cfg(feature = "learned")]
 pub mod lightglue_onnx;
 #[cfg(all(feature = "learned", target_arch = "x86_64"))]
+mod attention;
+#[cfg(all(feature = "learned", target_arch = "x86_64"))]
 mod conv3x3;
 #[cfg(feature = "learned")]
 mod runtime;

@@ -146,9 +146,13 @@ pub(crate) fn optimise(what: &str, model: InferenceModel) -> Result<Plan> {
         let err = |e| model_err(format!("{what}: optimising"), e);
         #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
         let mut typed = model.into_typed().and_then(|m| m.into_decluttered()).map_err(err)?;
-        // Our AVX2 3×3 convolution where tract would take im2col (see `conv3x3`); none elsewhere.
+        // Our AVX2 3×3 convolution where tract would take im2col (see `conv3x3`) and attention
+        // where tract would run product, softmax, product (see `attention`); none elsewhere.
         #[cfg(target_arch = "x86_64")]
-        super::conv3x3::substitute(&mut typed).map_err(err)?;
+        {
+            super::conv3x3::substitute(&mut typed).map_err(err)?;
+            super::attention::substitute(&mut typed).map_err(err)?;
+        }
         let typed = typed.into_optimized().map_err(err)?;
         typed.into_runnable().map_err(|e| model_err(format!("{what}: planning"), e))
     })
