@@ -46,7 +46,7 @@ pub struct Args {
     #[arg(long)]
     no_ort: bool,
     /// Time tract right after onnxruntime's run and the fixed pause, without waiting for
-    /// onnxruntime's spinning workers to go idle (the figures before 0.3.12, for comparison).
+    /// onnxruntime's spinning workers to go idle (the timing of sessions 17–20, for comparison).
     #[arg(long)]
     no_settle: bool,
     /// Also print the slowest backbone and LighterGlue nodes, in tract and (by its own profiler) in onnxruntime.
@@ -704,8 +704,8 @@ mod learned {
             Ok(nodes)
         }
 
-        /// One timed onnxruntime run of the backbone ("bb") or LighterGlue ("lg"), in ms.
-        /// One timed run: (its ms, ms the child then waited for its pool to go idle when `settle`).
+        /// One timed onnxruntime run of the backbone ("bb") or LighterGlue ("lg"): its ms, and
+        /// the ms the child then waited for its process to go idle (with `settle`; else 0).
         fn time(&mut self, which: &str, settle: bool) -> std::result::Result<(f64, f64), String> {
             use std::io::Write;
             let req = if settle { format!("{which} settle") } else { which.to_string() };

@@ -216,10 +216,12 @@ unsafe fn hsum(v: std::arch::x86_64::__m256) -> f32 {
 }
 
 /// `eˣ` per lane for `x ≤ 0` (Cephes `expf`: `x = n·ln 2 + r`, a degree-5 polynomial in `r`
-/// times `2ⁿ`); lanes below −87.3 (where `2ⁿ` would leave the normal range) and −∞ give 0.
+/// times `2ⁿ`); lanes below −87.3 (where `2ⁿ` would leave the normal range) and −∞ give 0, NaN
+/// stays NaN (so a NaN score makes its row NaN, as in tract's softmax).
 #[target_feature(enable = "avx2,fma")]
 unsafe fn exp(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     use std::arch::x86_64::*;
+    let x_in = x;
     let lo = _mm256_set1_ps(-87.3);
     let live = _mm256_cmp_ps::<_CMP_GE_OQ>(x, lo);
     let x = _mm256_max_ps(x, lo);
@@ -233,7 +235,8 @@ unsafe fn exp(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     }
     let y = _mm256_fmadd_ps(_mm256_mul_ps(p, r), r, _mm256_add_ps(r, _mm256_set1_ps(1.0)));
     let pow2 = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127))));
-    _mm256_and_ps(_mm256_mul_ps(y, pow2), live)
+    let e = _mm256_and_ps(_mm256_mul_ps(y, pow2), live);
+    _mm256_blendv_ps(e, x_in, _mm256_cmp_ps::<_CMP_UNORD_Q>(x_in, x_in))
 }
 
 impl Op for Attention {
@@ -433,13 +436,39 @@ mod tests {
         }
     }
 
+    /// NaN propagates as through tract's softmax: a NaN query makes its row NaN, a NaN key
+    /// (one NaN score in every row) makes every row NaN, rather than dropping out of the sum.
+    #[test]
+    fn nan_scores_propagate() {
+        if !enabled() {
+            return;
+        }
+        let (m, n, d, dv) = (8, 20, 4, 3);
+        let q: Vec<f32> = (0..m * d).map(|i| (i % 5) as f32 * 0.1).collect();
+        let k: Vec<f32> = (0..n * d).map(|i| (i % 7) as f32 * 0.1).collect();
+        let v: Vec<f32> = (0..n * dv).map(|i| (i % 3) as f32).collect();
+        let run = |q: &[f32], k: &[f32]| {
+            let mut out = vec![0f32; m * dv];
+            Attention { scale: 1.0 }.compute(q, k, &v, (m, n, d, dv), &mut out, 1, None);
+            out
+        };
+        let mut qn = q.clone();
+        qn[2 * d + 1] = f32::NAN;
+        for (i, row) in run(&qn, &k).chunks(dv).enumerate() {
+            assert!(if i == 2 { row.iter().all(|x| x.is_nan()) } else { row.iter().all(|x| x.is_finite()) }, "row {i}: {row:?}");
+        }
+        let mut kn = k.clone();
+        kn[5 * d] = f32::NAN;
+        assert!(run(&q, &kn).iter().all(|x| x.is_nan()));
+    }
+
     #[test]
     fn exp_is_close_to_libm_and_zero_far_below() {
         if !avx2_fma() {
             return;
         }
         use std::arch::x86_64::*;
-        let xs: Vec<f32> = (0..4000).map(|i| -(i as f32) * 0.0219).chain([0.0, -87.0, -90.0, f32::NEG_INFINITY]).collect();
+        let xs: Vec<f32> = (0..4000).map(|i| -(i as f32) * 0.0219).chain([0.0, -87.0, -90.0, f32::NEG_INFINITY, f32::NAN]).collect();
         for x in xs {
             // SAFETY: AVX2 and FMA are present (checked above).
             let got = unsafe {
@@ -448,7 +477,9 @@ mod tests {
                 l[0]
             };
             let want = (x as f64).exp();
-            if x < -87.3 {
+            if x.is_nan() {
+                assert!(got.is_nan(), "exp(NaN) = {got}");
+            } else if x < -87.3 {
                 assert_eq!(got, 0.0, "exp({x})");
             } else {
                 assert!(((got as f64 - want) / want).abs() < 4e-7, "exp({x}) = {got}, want {want}");
