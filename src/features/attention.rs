@@ -1,7 +1,7 @@
 //! One head of scaled dot-product attention, `softmax(s · Q·Kᵀ) · V` row by row, in f32 with
 //! AVX2 + FMA: a tract op put in place of the chain tract's declutter leaves for it, a product
 //! `mk,nk->mn`, an optional product by a scalar constant, a softmax over the last axis and a
-//! product `mk,kn->mn` (each of LighterGlue's 24 attentions at 512 keypoints).
+//! product `mk,kn->mn` (each of LighterGlue's 24 attentions), with leading batch / head axes.
 //!
 //! Why: tract runs the chain as four nodes, writes the M × N probabilities (1 MB at 512 × 512)
 //! and packs them again for the second product; at two threads the chain took ~1.4 ms per
@@ -14,9 +14,12 @@
 //! e⁻⁸⁷); each output row is `Σⱼ eⱼ · Vⱼ` times `1 / Σⱼ eⱼ` rather than tract's normalised
 //! probabilities times V, so results differ from tract's in the last bits.
 //!
-//! Preconditions (checked by [`substitute`], which leaves any other chain to tract): rank-2 f32
-//! operands with no quantisation, Q `[M, d]`, K `[N, d]`, V `[N, dv]`; the softmax and the scalar
-//! product each with the next node as their only successor; an x86-64 CPU with AVX2 and FMA.
+//! Preconditions (checked by [`substitute`], which leaves any other chain to tract): f32
+//! operands of one rank r ≥ 2 with no quantisation, Q `[…, M, d]`, K `[…, N, d]`, V `[…, N, dv]`,
+//! the r − 2 leading axes (batch, heads: LightGlue-ONNX models have 4 heads) in place and the same
+//! in all three (no broadcasting), each head computed in turn; the softmax over the key axis; the
+//! scores, the scalar product and the softmax each with the next node as their only successor;
+//! an x86-64 CPU with AVX2 and FMA.
 //! `RENDERLOC_TRACT_ATTENTION=1` keeps tract's chain (diagnosis, comparisons).
 
 use super::conv3x3::{avx2_fma, contiguous, konst, on_pool, SendPtr};
@@ -260,36 +263,45 @@ impl EvalOp for Attention {
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let (q, k, v) = args_3!(inputs);
-        let ok = |x: &TValue| x.datum_type() == f32::datum_type() && x.rank() == 2;
-        ensure!(ok(&q) && ok(&k) && ok(&v), "AttentionAvx2: Q, K, V must be rank-2 f32");
-        let (m, d, n, dv) = (q.shape()[0], q.shape()[1], k.shape()[0], v.shape()[1]);
+        let r = q.rank();
+        let ok = |x: &TValue| x.datum_type() == f32::datum_type() && x.rank() == r;
+        ensure!(r >= 2 && ok(&k) && ok(&v), "AttentionAvx2: Q, K, V must be f32 of one rank ≥ 2");
+        let (qs, ks, vs) = (q.shape(), k.shape(), v.shape());
+        let (m, d, n, dv) = (qs[r - 2], qs[r - 1], ks[r - 2], vs[r - 1]);
         ensure!(
-            k.shape()[1] == d && v.shape()[0] == n && d > 0,
-            "AttentionAvx2: Q {:?}, K {:?}, V {:?} do not fit",
-            q.shape(),
-            k.shape(),
-            v.shape()
+            ks[r - 1] == d && vs[r - 2] == n && d > 0 && qs[..r - 2] == ks[..r - 2] && qs[..r - 2] == vs[..r - 2],
+            "AttentionAvx2: Q {qs:?}, K {ks:?}, V {vs:?} do not fit"
         );
         ensure!(n > 0 || m == 0, "AttentionAvx2: a softmax over zero keys");
-        let mut out = vec![0f32; m * dv];
+        let heads: usize = qs[..r - 2].iter().product();
+        let mut out = vec![0f32; heads * m * dv];
         if m > 0 && dv > 0 {
             let (q, k, v) = (contiguous(&q)?, contiguous(&k)?, contiguous(&v)?);
-            on_pool(|threads, pool| self.compute(&q, &k, &v, (m, n, d, dv), &mut out, threads, pool));
+            // Leading axes (batch, heads) one after the other, each split over the pool.
+            for (h, o) in out.chunks_exact_mut(m * dv).enumerate() {
+                let (q, k, v) = (&q[h * m * d..][..m * d], &k[h * n * d..][..n * d], &v[h * n * dv..][..n * dv]);
+                on_pool(|threads, pool| self.compute(q, k, v, (m, n, d, dv), o, threads, pool));
+            }
         }
-        let out = tract_ndarray::Array2::from_shape_vec((m, dv), out)?;
-        Ok(tvec!(out.into_tensor().into_tvalue()))
+        let shape: TVec<usize> = qs[..r - 1].iter().copied().chain([dv]).collect();
+        Ok(tvec!(Tensor::from_shape(&shape, &out)?.into_tvalue()))
     }
 }
 
 impl TypedOp for Attention {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
-        ensure!(inputs.len() == 3 && inputs.iter().all(|f| f.rank() == 2));
-        Ok(tvec!(TypedFact::dt_shape(f32::datum_type(), [inputs[0].shape[0].clone(), inputs[2].shape[1].clone()])))
+        let r = inputs.first().map(|f| f.rank()).unwrap_or(0);
+        ensure!(inputs.len() == 3 && r >= 2 && inputs.iter().all(|f| f.rank() == r));
+        let q = &inputs[0].shape;
+        let shape: TVec<TDim> = q.iter().take(r - 1).cloned().chain([inputs[2].shape[r - 1].clone()]).collect();
+        Ok(tvec!(TypedFact::dt_shape(f32::datum_type(), shape)))
     }
 
     fn cost(&self, inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
         let (q, k, v) = (&inputs[0].shape, &inputs[1].shape, &inputs[2].shape);
-        Ok(tvec!((Cost::FMA(f32::datum_type()), q[0].clone() * &k[0] * (q[1].clone() + &v[1]))))
+        let r = q.rank();
+        let heads: TDim = q.iter().take(r - 2).cloned().product();
+        Ok(tvec!((Cost::FMA(f32::datum_type()), heads * &q[r - 2] * &k[r - 2] * (q[r - 1].clone() + &v[r - 1]))))
     }
 
     as_op!();
@@ -300,20 +312,25 @@ fn enabled() -> bool {
     std::env::var("RENDERLOC_TRACT_ATTENTION").map(|v| v != "1").unwrap_or(true) && avx2_fma()
 }
 
-/// Whether `axes` is the product of two rank-2 operands `out[i][j] = Σ_c a[i][c] · b[c][j]`,
-/// or `Σ_c a[i][c] · b[j][c]` when `b_transposed`.
-fn is_matmul(axes: &AxesMapping, b_transposed: bool) -> bool {
-    let (bj, bc): (&[usize], &[usize]) = if b_transposed { (&[0], &[1]) } else { (&[1], &[0]) };
-    let want: [(&[usize], &[usize], &[usize]); 3] = [(&[0], &[], &[0]), (&[], bj, &[1]), (&[1], bc, &[])];
-    axes.input_count() == 2
-        && axes.iter_all_axes().count() == 3
-        && want.iter().all(|w| {
-            axes.iter_all_axes().any(|a| {
-                a.inputs.len() == 2
-                    && a.outputs.len() == 1
-                    && (a.inputs[0].as_slice(), a.inputs[1].as_slice(), a.outputs[0].as_slice()) == *w
-            })
+/// Whether `axes` is a product of two rank-`r` operands over their last two axes,
+/// `out[…][i][j] = Σ_c a[…][i][c] · b[…][c][j]` (or `b[…][j][c]` when `b_transposed`), the
+/// `r − 2` leading axes in place in both and in the output (batch, heads).
+fn is_matmul(axes: &AxesMapping, b_transposed: bool, r: usize) -> bool {
+    if r < 2 || axes.input_count() != 2 || axes.iter_all_axes().count() != r + 1 {
+        return false;
+    }
+    let (i, c) = (r - 2, r - 1);
+    let (bj, bc) = if b_transposed { (i, c) } else { (c, i) };
+    let mut want: Vec<(Vec<usize>, Vec<usize>, Vec<usize>)> = (0..i).map(|p| (vec![p], vec![p], vec![p])).collect();
+    want.extend([(vec![i], vec![], vec![i]), (vec![], vec![bj], vec![c]), (vec![c], vec![bc], vec![])]);
+    want.iter().all(|w| {
+        axes.iter_all_axes().any(|a| {
+            a.inputs.len() == 2
+                && a.outputs.len() == 1
+                && (a.inputs[0].as_slice(), a.inputs[1].as_slice(), a.outputs[0].as_slice())
+                    == (w.0.as_slice(), w.1.as_slice(), w.2.as_slice())
         })
+    })
 }
 
 /// An f32 product with no quantisation on `node`, with two inputs.
@@ -326,12 +343,13 @@ fn plain_einsum(node: &TypedNode) -> Option<&EinSum> {
 /// Q, K, V outlets.
 fn candidate(model: &TypedModel, node: &TypedNode) -> Option<(Attention, [OutletId; 3])> {
     let single = |n: &TypedNode| n.outputs.len() == 1 && n.outputs[0].successors.len() == 1;
-    if !is_matmul(&plain_einsum(node)?.axes, false) {
+    let r = node.outputs.first()?.fact.rank();
+    if !is_matmul(&plain_einsum(node)?.axes, false, r) {
         return None;
     }
     let sm_node = model.node(node.inputs[0].node);
     let sm = sm_node.op_as::<Softmax>()?;
-    if sm.kind != SoftmaxKind::Softmax || sm.quant_output_dt.is_some() || sm.axes.as_slice() != [1] || !single(sm_node) {
+    if sm.kind != SoftmaxKind::Softmax || sm.quant_output_dt.is_some() || sm.axes.as_slice() != [r - 1] || !single(sm_node) {
         return None;
     }
     // An optional product by a scalar constant between the scores and the softmax.
@@ -349,16 +367,18 @@ fn candidate(model: &TypedModel, node: &TypedNode) -> Option<(Attention, [Outlet
         scale = c[0];
         pre = model.node(x.node);
     }
-    if !is_matmul(&plain_einsum(pre)?.axes, true) || !single(pre) {
+    if !is_matmul(&plain_einsum(pre)?.axes, true, r) || !single(pre) {
         return None;
     }
     let io = [pre.inputs[0], pre.inputs[1], node.inputs[1]];
     let facts: Vec<&TypedFact> = io.iter().map(|o| model.outlet_fact(*o).ok()).collect::<Option<_>>()?;
-    if facts.iter().any(|f| f.datum_type != f32::datum_type() || f.rank() != 2) {
+    if facts.iter().any(|f| f.datum_type != f32::datum_type() || f.rank() != r) {
         return None;
     }
     let (q, k, v) = (&facts[0].shape, &facts[1].shape, &facts[2].shape);
-    if q[1] != k[1] || k[0] != v[0] || node.outputs[0].fact.shape.dims() != &[q[0].clone(), v[1].clone()][..] {
+    // No broadcasting: the leading axes are the same in Q, K and V.
+    let out: TVec<TDim> = q.iter().take(r - 1).cloned().chain([v[r - 1].clone()]).collect();
+    if q[r - 1] != k[r - 1] || k[r - 2] != v[r - 2] || q[..r - 2] != k[..r - 2] || q[..r - 2] != v[..r - 2] || node.outputs[0].fact.shape.dims() != out.as_slice() {
         return None;
     }
     Some((Attention { scale }, io))
@@ -485,6 +505,59 @@ mod tests {
                 assert!(((got as f64 - want) / want).abs() < 4e-7, "exp({x}) = {got}, want {want}");
             }
         }
+    }
+
+    /// A multi-head chain, as LightGlue-ONNX models have (batch 2 × 3 heads, Q·Kᵀ scaled, softmax
+    /// over the keys, times V), wired in tract, substituted and not: one substitution, the same
+    /// outputs; with the softmax over the other axis, none.
+    #[test]
+    fn substitutes_a_multi_head_chain_and_only_that() {
+        if !enabled() {
+            return;
+        }
+        use tract_onnx::tract_core::ops::math::mul;
+        let (b, h, m, n, d, dv) = (2, 3, 11, 29, 8, 12);
+        let build = |softmax_axis: usize| -> TypedModel {
+            let mut g = TypedModel::default();
+            let q = g.add_source("q", f32::fact([b, h, m, d])).expect("q");
+            let k = g.add_source("k", f32::fact([b, h, n, d])).expect("k");
+            let v = g.add_source("v", f32::fact([b, h, n, dv])).expect("v");
+            let qk = EinSum::new("bhmk,bhnk->bhmn".parse().expect("axes"), f32::datum_type());
+            let s = g.wire_node("qk", qk, &[q, k]).expect("qk")[0];
+            let c = g.add_const("scale", tensor4(&[[[[0.35f32]]]])).expect("const");
+            let s = g.wire_node("scaled", mul(), &[s, c]).expect("mul")[0];
+            let sm = Softmax { axes: tvec![softmax_axis], quant_output_dt: None, kind: SoftmaxKind::Softmax };
+            let p = g.wire_node("softmax", sm, &[s]).expect("softmax")[0];
+            let pv = EinSum::new("bhmn,bhnd->bhmd".parse().expect("axes"), f32::datum_type());
+            let o = g.wire_node("pv", pv, &[p, v]).expect("pv")[0];
+            g.select_output_outlets(&[o]).expect("outputs");
+            g.into_decluttered().expect("declutter")
+        };
+        let mut seed = 9u64;
+        let mut rnd = |len: usize| -> Vec<f32> {
+            (0..len)
+                .map(|_| {
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 3.0
+                })
+                .collect()
+        };
+        let data = [(rnd(b * h * m * d), [b, h, m, d]), (rnd(b * h * n * d), [b, h, n, d]), (rnd(b * h * n * dv), [b, h, n, dv])];
+        let run = |g: TypedModel| {
+            let plan = g.into_optimized().and_then(|g| g.into_runnable()).expect("plan");
+            let x = data.iter().map(|(v, s)| Tensor::from_shape(s, v).expect("tensor").into_tvalue()).collect();
+            let y = plan.run(x).expect("run");
+            assert_eq!(y[0].shape(), [b, h, m, dv]);
+            super::super::runtime::floats("y", &y[0]).expect("f32").1.to_vec()
+        };
+        let theirs = build(3);
+        let mut ours = theirs.clone();
+        assert_eq!(substitute(&mut ours).expect("substitute"), 1);
+        let (a, o) = (run(theirs), run(ours));
+        let diff = a.iter().zip(&o).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+        assert!(diff <= 1e-5, "outputs differ by {diff}");
+        let mut other_axis = build(2);
+        assert_eq!(substitute(&mut other_axis).expect("substitute"), 0);
     }
 
     /// The converted LighterGlue (`make models`), substituted and not, on random keypoints and
