@@ -10,8 +10,8 @@
 //! the softmax in place and multiplies by V at once; blocks are split over tract's pool.
 //!
 //! Numerics: scores as tract's product (one FMA accumulator per score over the head dimension in
-//! order, then the scalar product); `exp` a Cephes-style polynomial (≈ 1 ulp, 0 below
-//! e⁻⁸⁷); each output row is `Σⱼ eⱼ · Vⱼ` times `1 / Σⱼ eⱼ` rather than tract's normalised
+//! order, then the scalar product); `exp` a Cephes-style polynomial (relative error < 4e-7
+//! against libm, 0 below e⁻⁸⁷·³); each output row is `Σⱼ eⱼ · Vⱼ` times `1 / Σⱼ eⱼ` rather than tract's normalised
 //! probabilities times V, so results differ from tract's in the last bits.
 //!
 //! Preconditions (checked by [`substitute`], which leaves any other chain to tract): f32
@@ -57,7 +57,7 @@ struct Dims {
     dv: usize,
     /// `n` rounded up to [`KB`] (the score rows' stride).
     np: usize,
-    /// `dv` rounded up to [`KB`] (the value rows' stride).
+    /// `dv` rounded up to [`KB`] (the packed V's width, whole tiles).
     dvp: usize,
 }
 
@@ -284,7 +284,8 @@ impl EvalOp for Attention {
             }
         }
         let shape: TVec<usize> = qs[..r - 1].iter().copied().chain([dv]).collect();
-        Ok(tvec!(Tensor::from_shape(&shape, &out)?.into_tvalue()))
+        let out = tract_ndarray::ArrayD::from_shape_vec(tract_ndarray::IxDyn(&shape), out)?;
+        Ok(tvec!(out.into_tensor().into_tvalue()))
     }
 }
 
