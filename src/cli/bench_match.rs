@@ -488,12 +488,8 @@ mod learned {
                 pause();
                 if let Some(c) = ort.as_mut() {
                     match c.time(which, !a.no_settle) {
-                        Ok((v, w)) if which == "bb" => {
-                            ob.push(v);
-                            waits.push(w);
-                        }
                         Ok((v, w)) => {
-                            ol.push(v);
+                            if which == "bb" { &mut ob } else { &mut ol }.push(v);
                             waits.push(w);
                         }
                         Err(e) => {

@@ -407,7 +407,9 @@ pub(crate) fn substitute(model: &mut TypedModel) -> TractResult<usize> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::runtime::testing::{converted_model, uniform};
     use super::*;
+    use crate::estimate::sampler::SplitMix64;
 
     /// f64 reference: softmax(scale · Q·Kᵀ) · V.
     fn reference(q: &[f32], k: &[f32], v: &[f32], (m, n, d, dv): (usize, usize, usize, usize), scale: f32) -> Vec<f32> {
@@ -431,19 +433,15 @@ mod tests {
         if !enabled() {
             return; // nothing substituted on this CPU
         }
-        let mut seed = 11u64;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
-        };
+        let mut rng = SplitMix64::new(11);
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("pool");
         // Query counts off the block of 6, key counts off the tile of 16, value widths off the
         // tile (20, 5) and on it (96), one key, one query; the large scale makes peaked rows.
         let cases = [(512, 512, 96, 96, 0.102), (7, 13, 5, 20, 1.0), (1, 1, 3, 5, 0.5), (37, 50, 96, 96, 3.0), (6, 16, 16, 16, 0.25)];
         for (m, n, d, dv, scale) in cases {
-            let q: Vec<f32> = (0..m * d).map(|_| 4.0 * rnd()).collect();
-            let k: Vec<f32> = (0..n * d).map(|_| 4.0 * rnd()).collect();
-            let v: Vec<f32> = (0..n * dv).map(|_| rnd()).collect();
+            let q = uniform(&mut rng, m * d, -2.0, 2.0);
+            let k = uniform(&mut rng, n * d, -2.0, 2.0);
+            let v = uniform(&mut rng, n * dv, -0.5, 0.5);
             let want = reference(&q, &k, &v, (m, n, d, dv), scale);
             let op = Attention { scale };
             for threads in [1, 2] {
@@ -534,15 +532,8 @@ mod tests {
             g.select_output_outlets(&[o]).expect("outputs");
             g.into_decluttered().expect("declutter")
         };
-        let mut seed = 9u64;
-        let mut rnd = |len: usize| -> Vec<f32> {
-            (0..len)
-                .map(|_| {
-                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                    ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 3.0
-                })
-                .collect()
-        };
+        let mut rng = SplitMix64::new(9);
+        let mut rnd = |len: usize| uniform(&mut rng, len, -1.5, 1.5);
         let data = [(rnd(b * h * m * d), [b, h, m, d]), (rnd(b * h * n * d), [b, h, n, d]), (rnd(b * h * n * dv), [b, h, n, dv])];
         let run = |g: TypedModel| {
             let plan = g.into_optimized().and_then(|g| g.into_runnable()).expect("plan");
@@ -568,11 +559,7 @@ mod tests {
         if !enabled() {
             return;
         }
-        let dir = std::env::var_os("RENDERLOC_MODELS")
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("build/models"));
-        let path = dir.join("xfeat_lighterglue.onnx");
-        assert!(path.is_file(), "{} not found (run `make models`)", path.display());
+        let path = converted_model("xfeat_lighterglue.onnx");
         let (m, n) = (45, 70);
         let mut model = super::super::runtime::load_onnx(&path).expect("load");
         for (i, shape) in [[1, m, 2], [1, n, 2], [1, m, 64], [1, n, 64]].iter().enumerate() {
@@ -581,14 +568,9 @@ mod tests {
         let typed = model.into_typed().and_then(|m| m.into_decluttered()).expect("typed");
         let mut ours = typed.clone();
         assert_eq!(substitute(&mut ours).expect("substitute"), 24);
-        let mut seed = 5u64;
+        let mut rng = SplitMix64::new(5);
         let mut rnd = |len: usize, norm: bool| {
-            let mut v: Vec<f32> = (0..len)
-                .map(|_| {
-                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                    (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-                })
-                .collect();
+            let mut v = uniform(&mut rng, len, -0.5, 0.5);
             if norm {
                 for d in v.chunks_mut(64) {
                     let l = d.iter().map(|x| x * x).sum::<f32>().sqrt();

@@ -404,7 +404,9 @@ pub(crate) fn substitute(model: &mut TypedModel) -> TractResult<usize> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::runtime::testing::{converted_model, uniform};
     use super::*;
+    use crate::estimate::sampler::SplitMix64;
 
     /// The f64 reference of a zero-padded 3×3 convolution with bias and optional ReLU.
     fn reference(c: &Conv3x3, w8: &[f32], input: &[f32]) -> Vec<f32> {
@@ -438,11 +440,7 @@ mod tests {
         if !enabled() {
             return; // nothing substituted on this CPU
         }
-        let mut seed = 7u64;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
-        };
+        let mut rng = SplitMix64::new(7);
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("pool");
         // 64 and 128 channels leave 4 and 2 channels in the last block of 6; 5 rows split
         // unevenly; widths 20, 10 and 1 put blocks across rows and past the last one.
@@ -455,9 +453,9 @@ mod tests {
             (16, 6, 1, 1, false),
         ];
         for (cin, cout, h, w, relu) in cases {
-            let w8: Vec<f32> = (0..cout * cin * 9).map(|_| rnd()).collect();
-            let bias: Vec<f32> = (0..cout).map(|_| rnd()).collect();
-            let input: Vec<f32> = (0..cin * h * w).map(|_| rnd()).collect();
+            let w8 = uniform(&mut rng, cout * cin * 9, -0.5, 0.5);
+            let bias = uniform(&mut rng, cout, -0.5, 0.5);
+            let input = uniform(&mut rng, cin * h * w, -0.5, 0.5);
             let c = Conv3x3::new(cin, cout, (h, w), &w8, &bias, relu).expect("shapes");
             let want = reference(&c, &w8, &input);
             for threads in [1, 2] {
@@ -477,11 +475,7 @@ mod tests {
         if !enabled() {
             return;
         }
-        let dir = std::env::var_os("RENDERLOC_MODELS")
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("build/models"));
-        let path = dir.join("xfeat_backbone.onnx");
-        assert!(path.is_file(), "{} not found (run `make models`)", path.display());
+        let path = converted_model("xfeat_backbone.onnx");
         let (h, w) = (96, 128);
         let typed = super::super::runtime::load_onnx(&path)
             .expect("load")
@@ -493,13 +487,7 @@ mod tests {
         // The nine 3×3 stride-1 layers with ≥ 16 input channels: block2 (2), block3, block4 (2),
         // block5 (2), block_fusion (2).
         assert_eq!(substitute(&mut ours).expect("substitute"), 9);
-        let mut seed = 3u64;
-        let image: Vec<f32> = (0..h * w)
-            .map(|_| {
-                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (seed >> 40) as f32 / (1u64 << 24) as f32
-            })
-            .collect();
+        let image = uniform(&mut SplitMix64::new(3), h * w, 0.0, 1.0);
         let run = |m: TypedModel| {
             let plan = m.into_optimized().and_then(|m| m.into_runnable()).expect("plan");
             let x = Tensor::from_shape(&[1, 1, h, w], &image).expect("tensor");

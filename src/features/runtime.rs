@@ -254,3 +254,23 @@ pub(crate) fn profile(
         Ok(v)
     })
 }
+
+/// Test helpers shared by the kernels' tests (`conv3x3`, `attention`).
+#[cfg(test)]
+pub(crate) mod testing {
+    /// `len` floats uniform in `[lo, hi)` from the project's seeded generator.
+    pub(crate) fn uniform(rng: &mut crate::estimate::sampler::SplitMix64, len: usize, lo: f32, hi: f32) -> Vec<f32> {
+        (0..len).map(|_| lo + (hi - lo) * rng.uniform() as f32).collect()
+    }
+
+    /// A converted model (`make models`): `$RENDERLOC_MODELS/<file>`, else `build/models/<file>`
+    /// of the checkout; panics with how to get it when absent.
+    pub(crate) fn converted_model(file: &str) -> std::path::PathBuf {
+        let dir = std::env::var_os("RENDERLOC_MODELS")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("build/models"));
+        let path = dir.join(file);
+        assert!(path.is_file(), "{} not found (run `make models`)", path.display());
+        path
+    }
+}
