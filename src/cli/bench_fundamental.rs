@@ -3,6 +3,11 @@
 //! inliers that are outliers and the median time, for ours and for OpenCV's
 //! `cv2.findFundamentalMat(USAC_MAGSAC)` run in the same invocation (the reference Python from
 //! `RENDERLOC_PYTHON`, default `<crate>/.venv/bin/python`). Figures only; nothing is asserted.
+//!
+//! Timing runs in rounds (`--rounds`, default 3), ours on every problem then OpenCV on every
+//! problem, so that a slow spell of a shared machine falls on both; each problem's time is its
+//! median over the rounds. Both solvers are deterministic: the recovery figures are the first
+//! round's (the others are checked to agree).
 
 use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
 use renderloc::estimate::sampler::SplitMix64;
@@ -45,6 +50,9 @@ pub struct Args {
     /// Also print one line per problem (recovered share, iterations, time).
     #[arg(long)]
     per_problem: bool,
+    /// Timing rounds, alternating ours and OpenCV (each problem's time: its median over rounds).
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
 }
 
 struct Problem {
@@ -159,11 +167,133 @@ fn python() -> std::path::PathBuf {
         })
 }
 
+/// One round of a solver over the problems: per problem its (recovered, false) shares, its time
+/// and (ours only) the RANSAC stats.
+struct Outcome {
+    shares: Vec<(f64, f64)>,
+    times: Vec<f64>,
+    stats: Vec<Option<renderloc::estimate::RansacStats>>,
+}
+
+fn run_ours(problems: &[Problem], opts: &RansacOptions) -> Outcome {
+    let mut o = Outcome {
+        shares: Vec::new(),
+        times: Vec::new(),
+        stats: Vec::new(),
+    };
+    for p in problems {
+        let t0 = Instant::now();
+        let r = estimate_fundamental(&p.x0, &p.x1, opts);
+        o.times.push(t0.elapsed().as_secs_f64() * 1e3);
+        let (mask, st) = match r {
+            Ok(r) => (r.inliers, Some(r.stats)),
+            Err(_) => (vec![false; p.x0.len()], None),
+        };
+        o.shares.push(shares(&mask, &p.inlier));
+        o.stats.push(st);
+    }
+    o
+}
+
+fn write_problems(path: &std::path::Path, problems: &[Problem]) -> Result<()> {
+    let mut fo = std::io::BufWriter::new(std::fs::File::create(path).map_err(|e| Error::io(path, e))?);
+    for p in problems {
+        writeln!(fo, "P {}", p.x0.len()).map_err(|e| Error::io(path, e))?;
+        for (u, v) in p.x0.iter().zip(&p.x1) {
+            writeln!(fo, "{:.6} {:.6} {:.6} {:.6}", u.x, u.y, v.x, v.y)
+                .map_err(|e| Error::io(path, e))?;
+        }
+    }
+    fo.flush().map_err(|e| Error::io(path, e))
+}
+
+fn run_opencv(path: &std::path::Path, problems: &[Problem], a: &Args) -> Result<Outcome> {
+    let py = python();
+    let out = std::process::Command::new(&py)
+        .arg("-c")
+        .arg(OPENCV_SCRIPT)
+        .arg(path)
+        .arg(a.threshold_px.to_string())
+        .arg(a.confidence.to_string())
+        .arg(a.max_iterations.to_string())
+        .output()
+        .map_err(|e| Error::io(&py, e))?;
+    if !out.status.success() {
+        return Err(Error::Unsupported(format!(
+            "OpenCV reference failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )));
+    }
+    let mut o = Outcome {
+        shares: Vec::new(),
+        times: Vec::new(),
+        stats: Vec::new(),
+    };
+    for (line, p) in String::from_utf8_lossy(&out.stdout).lines().zip(problems) {
+        let tok: Vec<&str> = line.split_whitespace().collect();
+        if tok.len() != 3 {
+            return Err(Error::parse(
+                "<opencv output>",
+                0,
+                format!("unexpected line {line:?}"),
+            ));
+        }
+        o.times.push(
+            tok[1]
+                .parse::<f64>()
+                .map_err(|_| Error::parse("<opencv output>", 0, "bad time"))?,
+        );
+        let mask: Vec<bool> = tok[2].bytes().map(|b| b == b'1').collect();
+        if mask.len() != p.x0.len() {
+            return Err(Error::parse("<opencv output>", 0, "mask length"));
+        }
+        o.shares.push(shares(&mask, &p.inlier));
+    }
+    if o.times.len() != problems.len() {
+        return Err(Error::parse(
+            "<opencv output>",
+            0,
+            format!("{} results for {} problems", o.times.len(), problems.len()),
+        ));
+    }
+    Ok(o)
+}
+
+/// Keeps the first round's outcome; a later round must find the same shares (both solvers are
+/// seeded, so a difference is a bug, not noise).
+fn check_same(first: &mut Option<Outcome>, o: &Outcome, who: &str) -> Result<()> {
+    match first {
+        None => {
+            *first = Some(Outcome {
+                shares: o.shares.clone(),
+                times: o.times.clone(),
+                stats: o.stats.clone(),
+            });
+            Ok(())
+        }
+        Some(f) if f.shares == o.shares => Ok(()),
+        Some(_) => Err(Error::Unsupported(format!(
+            "{who}: the rounds disagree on the inliers (not deterministic)"
+        ))),
+    }
+}
+
+/// Each problem's median time over the rounds.
+fn per_problem_median(rounds: &[Vec<f64>]) -> Vec<f64> {
+    let n = rounds.first().map_or(0, |r| r.len());
+    (0..n)
+        .map(|i| median(rounds.iter().map(|r| r[i]).collect()))
+        .collect()
+}
+
 pub fn run(a: Args) -> Result<()> {
     if a.problems == 0 || a.n < 8 {
         return Err(Error::invalid(
             "need at least one problem of 8 correspondences",
         ));
+    }
+    if a.rounds == 0 {
+        return Err(Error::invalid("--rounds must be at least 1"));
     }
     let opts = RansacOptions {
         threshold_px: a.threshold_px,
@@ -174,7 +304,7 @@ pub fn run(a: Args) -> Result<()> {
         ..Default::default()
     };
     opts.validate()?;
-    println!("bench fundamental: {} problems x {} correspondences per outlier ratio, noise {} px, threshold {} px, confidence {}", a.problems, a.n, a.noise_px, a.threshold_px, a.confidence);
+    println!("bench fundamental: {} problems x {} correspondences per outlier ratio, noise {} px, threshold {} px, confidence {}, {} timing round(s)", a.problems, a.n, a.noise_px, a.threshold_px, a.confidence, a.rounds);
     for &ratio in &a.outliers {
         if !(0.0..1.0).contains(&ratio) {
             return Err(Error::invalid(format!(
@@ -189,111 +319,89 @@ pub fn run(a: Args) -> Result<()> {
         let problems: Vec<Problem> = (0..a.problems)
             .map(|_| make_problem(&mut rng, a.n, ratio, a.noise_px))
             .collect();
-        let (mut rec, mut fal, mut times) = (Vec::new(), Vec::new(), Vec::new());
-        for (pi, p) in problems.iter().enumerate() {
-            let t0 = Instant::now();
-            let r = estimate_fundamental(&p.x0, &p.x1, &opts);
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
-            let (mask, st) = match r {
-                Ok(r) => (r.inliers, Some(r.stats)),
-                Err(_) => (vec![false; p.x0.len()], None),
+        let (mut ours_rounds, mut cv_rounds) = (Vec::new(), Vec::new());
+        let mut ours_first: Option<Outcome> = None;
+        let mut cv_first: Option<Outcome> = None;
+        let path = std::env::temp_dir().join(format!(
+            "renderloc-bench-fundamental-{}.txt",
+            std::process::id()
+        ));
+        if !a.no_opencv {
+            write_problems(&path, &problems)?;
+        }
+        for _ in 0..a.rounds {
+            let o = run_ours(&problems, &opts);
+            check_same(&mut ours_first, &o, "ours")?;
+            ours_rounds.push(o.times);
+            if a.no_opencv {
+                continue;
+            }
+            let c = run_opencv(&path, &problems, &a);
+            let c = match c {
+                Ok(c) => c,
+                Err(e) => {
+                    let _ = std::fs::remove_file(&path);
+                    return Err(e);
+                }
             };
-            let (s, f) = shares(&mask, &p.inlier);
-            if a.per_problem {
+            check_same(&mut cv_first, &c, "OpenCV")?;
+            cv_rounds.push(c.times);
+        }
+        let _ = std::fs::remove_file(&path);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let ours_times = per_problem_median(&ours_rounds);
+        let Some(ours) = ours_first else { continue };
+        if a.per_problem {
+            for (pi, ((s, f), st)) in ours.shares.iter().zip(&ours.stats).enumerate() {
                 println!(
                     "  ours   #{pi:2} recovered {:6.2}% false {:5.2}% {:8.3} ms {:?}",
                     100.0 * s,
                     100.0 * f,
-                    times[times.len() - 1],
+                    ours_times[pi],
                     st
                 );
             }
-            rec.push(s);
-            fal.push(f);
         }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        let ours_ms = median(times.clone());
+        let (rec, fal): (Vec<f64>, Vec<f64>) = ours.shares.iter().copied().unzip();
+        let ours_ms = median(ours_times);
         println!(
             "outliers {:4.0}%  ours    recovered {:6.2}%  false {:5.2}%  median {:8.3} ms",
             ratio * 100.0,
             100.0 * mean(&rec),
             100.0 * mean(&fal),
-            median(times.clone())
+            ours_ms
         );
-        if a.no_opencv {
-            continue;
-        }
-        let path = std::env::temp_dir().join(format!(
-            "renderloc-bench-fundamental-{}.txt",
-            std::process::id()
-        ));
-        {
-            let mut fo = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
-            for p in &problems {
-                writeln!(fo, "P {}", p.x0.len()).map_err(|e| Error::io(&path, e))?;
-                for (u, v) in p.x0.iter().zip(&p.x1) {
-                    writeln!(fo, "{:.6} {:.6} {:.6} {:.6}", u.x, u.y, v.x, v.y)
-                        .map_err(|e| Error::io(&path, e))?;
-                }
-            }
-        }
-        let py = python();
-        let out = std::process::Command::new(&py)
-            .arg("-c")
-            .arg(OPENCV_SCRIPT)
-            .arg(&path)
-            .arg(a.threshold_px.to_string())
-            .arg(a.confidence.to_string())
-            .arg(a.max_iterations.to_string())
-            .output()
-            .map_err(|e| Error::io(&py, e))?;
-        let _ = std::fs::remove_file(&path);
-        if !out.status.success() {
-            return Err(Error::Unsupported(format!(
-                "OpenCV reference failed: {}",
-                String::from_utf8_lossy(&out.stderr)
-            )));
-        }
-        let (mut rec, mut fal, mut times) = (Vec::new(), Vec::new(), Vec::new());
-        for (line, p) in String::from_utf8_lossy(&out.stdout).lines().zip(&problems) {
-            let tok: Vec<&str> = line.split_whitespace().collect();
-            if tok.len() != 3 {
-                return Err(Error::parse(
-                    "<opencv output>",
-                    0,
-                    format!("unexpected line {line:?}"),
-                ));
-            }
-            times.push(
-                tok[1]
-                    .parse::<f64>()
-                    .map_err(|_| Error::parse("<opencv output>", 0, "bad time"))?,
-            );
-            let mask: Vec<bool> = tok[2].bytes().map(|b| b == b'1').collect();
-            if mask.len() != p.x0.len() {
-                return Err(Error::parse("<opencv output>", 0, "mask length"));
-            }
-            let (s, f) = shares(&mask, &p.inlier);
-            if a.per_problem {
+        let Some(cv) = cv_first else { continue };
+        let cv_times = per_problem_median(&cv_rounds);
+        if a.per_problem {
+            for (pi, (s, f)) in cv.shares.iter().enumerate() {
                 println!(
-                    "  opencv #{:2} recovered {:6.2}% false {:5.2}% {:8.3} ms",
-                    rec.len(),
+                    "  opencv #{pi:2} recovered {:6.2}% false {:5.2}% {:8.3} ms",
                     100.0 * s,
                     100.0 * f,
-                    times[times.len() - 1]
+                    cv_times[pi]
                 );
             }
-            rec.push(s);
-            fal.push(f);
         }
-        let cv_ms = median(times);
+        let (rec, fal): (Vec<f64>, Vec<f64>) = cv.shares.iter().copied().unzip();
+        let cv_ms = median(cv_times);
+        // The ratio of each round's medians, to show the spread the rounds absorb.
+        let per_round: Vec<f64> = ours_rounds
+            .iter()
+            .zip(&cv_rounds)
+            .map(|(o, c)| median(o.clone()) / median(c.clone()))
+            .collect();
+        let lo = per_round.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = per_round.iter().copied().fold(0.0, f64::max);
         println!(
-            "outliers {:4.0}%  opencv  recovered {:6.2}%  false {:5.2}%  median {:8.3} ms   (USAC_MAGSAC)   time ratio ours/opencv {:.3}",
+            "outliers {:4.0}%  opencv  recovered {:6.2}%  false {:5.2}%  median {:8.3} ms   (USAC_MAGSAC)   time ratio ours/opencv {:.3} (rounds {:.3}–{:.3})",
             ratio * 100.0,
             100.0 * mean(&rec),
             100.0 * mean(&fal),
             cv_ms,
-            ours_ms / cv_ms
+            ours_ms / cv_ms,
+            lo,
+            hi
         );
     }
     Ok(())

@@ -19,11 +19,18 @@ use super::p3p_lambda_twist::solve_cubic_real;
 /// (free entries (1, 0) and (0, 1)); when a pivot of the first seven columns is tiny the general
 /// elimination takes over. `None` when the rank is below 7.
 pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9])> {
-    // A plain comparison, not `f64::max` (its NaN rules cost more than the rest of the loop); a
-    // NaN entry fails the finiteness checks of the caller's candidates.
+    // Plain comparisons, not `f64::max` (its NaN rules cost more than the rest of the loop), column
+    // by column so that they vectorise; a NaN entry fails the finiteness checks of the caller's
+    // candidates.
+    let mut col_max = [0.0f64; 9];
+    for row in a.iter() {
+        for (m, v) in col_max.iter_mut().zip(row) {
+            let v = v.abs();
+            *m = if v > *m { v } else { *m };
+        }
+    }
     let mut scale = 0.0f64;
-    for v in a.iter().flat_map(|r| r.iter()) {
-        let v = v.abs();
+    for v in col_max {
         if v > scale {
             scale = v;
         }
@@ -33,6 +40,9 @@ pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9
     }
     // Row operations keep the null space, so the fallback may start from a partly reduced `a`.
     let u = a;
+    // Reciprocal pivots, so that back substitution multiplies (a chain of divisions was the
+    // longest dependency of the solver).
+    let mut inv = [0.0f64; 7];
     for col in 0..7 {
         let (mut best, mut bv) = (col, u[col][col].abs());
         for r in col + 1..7 {
@@ -45,27 +55,32 @@ pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9
             return general_null_space(u);
         }
         u.swap(col, best);
-        let ip = 1.0 / u[col][col];
-        for r in col + 1..7 {
-            let f = u[r][col] * ip;
-            for c in col..9 {
-                u[r][c] -= f * u[col][c];
+        let pivot = u[col];
+        let ip = 1.0 / pivot[col];
+        inv[col] = ip;
+        for row in u[col + 1..].iter_mut() {
+            let f = row[col] * ip;
+            // All nine columns, a fixed width that vectorises: left of `col` the pivot row holds
+            // only rounding residues of earlier steps, and those entries are never read again.
+            for (x, p) in row.iter_mut().zip(&pivot) {
+                *x -= f * p;
             }
         }
     }
-    let solve = |free: usize| {
-        let mut v = [0.0; 9];
-        v[free] = 1.0;
-        for k in (0..7).rev() {
-            let mut s = 0.0;
-            for j in k + 1..9 {
-                s += u[k][j] * v[j];
-            }
-            v[k] = -s / u[k][k];
+    // Both free columns at once: (v₇, v₈) = (1, 0) and (0, 1).
+    let (mut v, mut w) = ([0.0; 9], [0.0; 9]);
+    v[7] = 1.0;
+    w[8] = 1.0;
+    for k in (0..7).rev() {
+        let (mut s, mut t) = (u[k][7], u[k][8]);
+        for j in k + 1..7 {
+            s += u[k][j] * v[j];
+            t += u[k][j] * w[j];
         }
-        v
-    };
-    Some((solve(7), solve(8)))
+        v[k] = -s * inv[k];
+        w[k] = -t * inv[k];
+    }
+    Some((v, w))
 }
 
 fn general_null_space(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9])> {

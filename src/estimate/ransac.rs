@@ -166,6 +166,24 @@ pub trait Estimator {
         }
         (c, s)
     }
+    /// Scores `model` block by block ([`SCORE_BLOCK`] correspondences of `order` at a time, as
+    /// [`Estimator::score_block`]) until the end of the data or an early exit: the MSAC bound
+    /// (partial score `≥ bound`) or the SPRT (`test`: the likelihood ratio above `A`). Both are
+    /// tested after every block. The default drives [`Estimator::score_block`]; an estimator may
+    /// override it to keep its per-model set-up (and its registers) across the blocks.
+    #[inline(always)]
+    fn score_model(
+        &self,
+        model: &Self::Model,
+        order: &[u32],
+        th_sq: f64,
+        bound: f64,
+        test: Option<&SprtTest>,
+    ) -> ScoreOutcome {
+        score_blocks(order.len(), bound, test, |pos, len| {
+            self.score_block(model, pos, &order[pos..pos + len], th_sq)
+        })
+    }
     /// Local optimisation from `model` on the data (e.g. least squares on the inliers of
     /// `model`); `None` when it fails. `final_pass` asks for the more thorough final polish.
     fn refine(&mut self, model: &Self::Model, final_pass: bool) -> Option<Self::Model>;
@@ -173,6 +191,60 @@ pub trait Estimator {
     fn sample_ok(&self, _sample: &[usize]) -> bool {
         true
     }
+}
+
+/// The SPRT's decision thresholds for one model (see [`Estimator::score_model`]): a consistent
+/// correspondence adds `ln_in` to the log-likelihood ratio, an inconsistent one `ln_out`, and the
+/// model is rejected once the sum exceeds `ln_a`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SprtTest {
+    pub ln_in: f64,
+    pub ln_out: f64,
+    pub ln_a: f64,
+}
+
+/// What [`Estimator::score_model`] found.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ScoreOutcome {
+    /// Correspondences scored (all of them unless an early exit).
+    pub tested: usize,
+    /// Consistent correspondences among those.
+    pub inliers: usize,
+    /// MSAC score of those.
+    pub score: f64,
+    /// The SPRT rejected the model.
+    pub rejected: bool,
+}
+
+/// The block loop of [`Estimator::score_model`] over `n` correspondences, `block(pos, len)`
+/// giving the consistent count and MSAC score of positions `pos..pos + len`.
+#[inline(always)]
+pub fn score_blocks(
+    n: usize,
+    bound: f64,
+    test: Option<&SprtTest>,
+    mut block: impl FnMut(usize, usize) -> (usize, f64),
+) -> ScoreOutcome {
+    let mut out = ScoreOutcome::default();
+    let mut log_lambda = 0.0;
+    while out.tested < n {
+        let len = SCORE_BLOCK.min(n - out.tested);
+        let (c, sc) = block(out.tested, len);
+        out.tested += len;
+        out.inliers += c;
+        out.score += sc;
+        if let Some(t) = test {
+            log_lambda += c as f64 * t.ln_in + (len - c) as f64 * t.ln_out;
+            if log_lambda > t.ln_a {
+                out.rejected = true;
+                break;
+            }
+        }
+        if out.score >= bound {
+            break;
+        }
+    }
+    out
 }
 
 /// MSAC score of `model` on every correspondence: (score, inlier count).
@@ -362,31 +434,17 @@ pub fn ransac<E: Estimator>(
         for (mi, m) in models.iter().enumerate() {
             // Score block by block with two early exits: the MSAC bound (partial score already
             // worse than the best minimal model) and the SPRT likelihood ratio.
-            let bound = best_minimal_score;
-            let use_sprt = opts.sprt && sprt.active();
-            let (ln_in, ln_out, ln_a) = (sprt.ln_in, sprt.ln_out, sprt.ln_a);
-            let mut log_lambda = 0.0;
-            let mut score = 0.0;
-            let mut inl = 0usize;
-            let mut rejected = false;
-            let mut tested = 0usize;
-            while tested < n {
-                let len = SCORE_BLOCK.min(n - tested);
-                let (c, sc) = est.score_block(m, tested, &eval_order[tested..tested + len], th);
-                tested += len;
-                inl += c;
-                score += sc;
-                if use_sprt {
-                    log_lambda += c as f64 * ln_in + (len - c) as f64 * ln_out;
-                    if log_lambda > ln_a {
-                        rejected = true;
-                        break;
-                    }
-                }
-                if score >= bound {
-                    break;
-                }
-            }
+            let test = (opts.sprt && sprt.active()).then_some(SprtTest {
+                ln_in: sprt.ln_in,
+                ln_out: sprt.ln_out,
+                ln_a: sprt.ln_a,
+            });
+            let ScoreOutcome {
+                tested,
+                inliers: inl,
+                score,
+                rejected,
+            } = est.score_model(m, &eval_order, th, best_minimal_score, test.as_ref());
             stats.residuals += tested;
             if rejected {
                 sprt.record_rejection(inl, tested);

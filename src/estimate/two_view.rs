@@ -11,7 +11,10 @@ use super::fundamental_7pt::fundamental_7pt;
 use super::fundamental_8pt::{
     apply, eight_point_raw, eight_point_warm, enforce_rank2, hartley_normalisation,
 };
-use super::ransac::{ransac, Estimator, RansacOptions, RansacStats, SCORE_BLOCK};
+use super::ransac::{
+    ransac, Estimator, RansacOptions, RansacStats, ScoreOutcome, SprtTest,
+    SCORE_BLOCK,
+};
 use super::refine::{Loss, LossKind};
 use super::refine_relative::{essential_from_pose, refine_relative_pose};
 use super::sampler::SplitMix64;
@@ -101,8 +104,10 @@ struct TwoViewEstimator<'a> {
     pool: Vec<usize>,
     sample: Vec<usize>,
     // The points in the driver's score order, coordinate by coordinate (x₀, y₀, x₁, y₁), for the
-    // vectorised Sampson kernel (see `sampson_block`).
+    // vectorised Sampson kernel (see `sampson_score`): f64 for the scores of local optimisation,
+    // f32 for the minimal models of the hot loop (eight lanes to a register, half the cache).
     soa: [Vec<f64>; 4],
+    soa32: [Vec<f32>; 4],
     avx2: bool,
 }
 
@@ -139,6 +144,12 @@ impl<'a> TwoViewEstimator<'a> {
                 x0.iter().map(|p| p.y).collect(),
                 x1.iter().map(|p| p.x).collect(),
                 x1.iter().map(|p| p.y).collect(),
+            ],
+            soa32: [
+                x0.iter().map(|p| p.x as f32).collect(),
+                x0.iter().map(|p| p.y as f32).collect(),
+                x1.iter().map(|p| p.x as f32).collect(),
+                x1.iter().map(|p| p.y as f32).collect(),
             ],
             avx2: avx2_detected(),
         }
@@ -208,14 +219,53 @@ fn avx2_detected() -> bool {
     false
 }
 
+/// The float type of a Sampson kernel: f64 for local optimisation, f32 for the minimal models.
+/// In f32 the classification of a point moves only within ~1e-4 px of the threshold: the
+/// epipolar residual's terms are ≲ 10³ times the residual at the threshold and f32 keeps 7 digits.
+trait Lane:
+    Copy
+    + PartialOrd
+    + std::ops::Add<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+{
+    const ZERO: Self;
+    fn of(v: f64) -> Self;
+    fn to_f64(self) -> f64;
+}
+
+impl Lane for f64 {
+    const ZERO: f64 = 0.0;
+    #[inline(always)]
+    fn of(v: f64) -> f64 {
+        v
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+impl Lane for f32 {
+    const ZERO: f32 = 0.0;
+    #[inline(always)]
+    fn of(v: f64) -> f32 {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
 /// Consistent count and MSAC score (`Σ min(d², th_sq)`, [`sampson_capped`] below the threshold)
 /// of the points `soa[·][pos..pos + len]`, branch-free so that it vectorises (the division is
-/// paid for every point, but four at a time). The same IEEE operations per point as the scalar
-/// form (no FMA contraction); only the order of the sum differs.
+/// paid for every point, but a register at a time). The same IEEE operations per point as the
+/// scalar form (no FMA contraction), in `T`; only the order of the sum differs.
 #[inline(always)]
-fn sampson_score_portable(
+fn sampson_score_portable<T: Lane>(
     f: &Matrix3<f64>,
-    soa: &[Vec<f64>; 4],
+    soa: &[Vec<T>; 4],
     pos: usize,
     len: usize,
     th_sq: f64,
@@ -227,60 +277,64 @@ fn sampson_score_portable(
         &soa[2][pos..end],
         &soa[3][pos..end],
     );
-    let mut c = [0u64; SCORE_BLOCK];
-    let mut s = [0.0f64; SCORE_BLOCK];
+    let fc: [T; 9] = std::array::from_fn(|k| T::of(f[(k / 3, k % 3)]));
+    let th = T::of(th_sq);
+    let mut c = [0u32; SCORE_BLOCK];
+    let mut s = [T::ZERO; SCORE_BLOCK];
     let mut k0 = 0;
     // Full blocks with a constant length, lane-wise sums: no loop left after unrolling.
     while k0 + SCORE_BLOCK <= ax.len() {
         sampson_lanes(
-            f,
+            &fc,
             &ax[k0..k0 + SCORE_BLOCK],
             &ay[k0..k0 + SCORE_BLOCK],
             &bx[k0..k0 + SCORE_BLOCK],
             &by[k0..k0 + SCORE_BLOCK],
-            th_sq,
+            th,
             &mut c,
             &mut s,
         );
         k0 += SCORE_BLOCK;
     }
-    let (mut ct, mut st) = (c.iter().sum::<u64>() as usize, s.iter().sum::<f64>());
+    // A pairwise sum of the lanes in `T` and one conversion: in the hot loop a block is one
+    // kernel application, and a chain of eight conversions and dependent adds cost more than it.
+    let mut ct = c.iter().sum::<u32>() as usize;
+    let h = [s[0] + s[4], s[1] + s[5], s[2] + s[6], s[3] + s[7]];
+    let mut st = ((h[0] + h[2]) + (h[1] + h[3])).to_f64();
     for k in k0..ax.len() {
-        let (mut c1, mut s1) = ([0u64; 1], [0.0f64; 1]);
+        let (mut c1, mut s1) = ([0u32; 1], [T::ZERO; 1]);
         sampson_lanes(
-            f,
+            &fc,
             &ax[k..=k],
             &ay[k..=k],
             &bx[k..=k],
             &by[k..=k],
-            th_sq,
+            th,
             &mut c1,
             &mut s1,
         );
         ct += c1[0] as usize;
-        st += s1[0];
+        st += s1[0].to_f64();
     }
     (ct, st)
 }
 
-/// The kernel on `L` points (coordinates `ax, ay` in image 0, `bx, by` in image 1), adding
-/// each lane's consistency and capped score to `c`, `s`.
+/// The kernel on `L` points (coordinates `ax, ay` in image 0, `bx, by` in image 1; `f` row-major),
+/// adding each lane's consistency and capped score to `c`, `s`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn sampson_lanes<const L: usize>(
-    f: &Matrix3<f64>,
-    ax: &[f64],
-    ay: &[f64],
-    bx: &[f64],
-    by: &[f64],
-    th_sq: f64,
-    c: &mut [u64; L],
-    s: &mut [f64; L],
+fn sampson_lanes<T: Lane, const L: usize>(
+    f: &[T; 9],
+    ax: &[T],
+    ay: &[T],
+    bx: &[T],
+    by: &[T],
+    th_sq: T,
+    c: &mut [u32; L],
+    s: &mut [T; L],
 ) {
     let (ax, ay, bx, by) = (&ax[..L], &ay[..L], &bx[..L], &by[..L]);
-    let (f00, f01, f02) = (f[(0, 0)], f[(0, 1)], f[(0, 2)]);
-    let (f10, f11, f12) = (f[(1, 0)], f[(1, 1)], f[(1, 2)]);
-    let (f20, f21, f22) = (f[(2, 0)], f[(2, 1)], f[(2, 2)]);
+    let [f00, f01, f02, f10, f11, f12, f20, f21, f22] = *f;
     for k in 0..L {
         let a0 = f00 * ax[k] + f01 * ay[k] + f02;
         let a1 = f10 * ax[k] + f11 * ay[k] + f12;
@@ -292,16 +346,126 @@ fn sampson_lanes<const L: usize>(
         let e2 = e * e;
         let r = e2 / den;
         let ok = e2 < th_sq * den;
-        c[k] += ok as u64;
-        s[k] += if ok { r } else { th_sq };
+        c[k] += ok as u32;
+        s[k] = s[k] + if ok { r } else { th_sq };
     }
+}
+
+/// [`Estimator::score_model`] with the Sampson kernel: the model's coefficients are converted
+/// once, then [`score_blocks`] drives one kernel application per block.
+#[inline(always)]
+fn sampson_model_portable<T: Lane>(
+    f: &Matrix3<f64>,
+    soa: &[Vec<T>; 4],
+    n: usize,
+    th_sq: f64,
+    bound: f64,
+    test: Option<&SprtTest>,
+) -> ScoreOutcome {
+    let fc: [T; 9] = std::array::from_fn(|k| T::of(f[(k / 3, k % 3)]));
+    let th = T::of(th_sq);
+    let [ax, ay, bx, by] = soa;
+    // `score_blocks` with the block written out: a closure would be compiled apart from the
+    // caller's `target_feature`.
+    let n = n.min(ax.len());
+    let mut out = ScoreOutcome::default();
+    let mut log_lambda = 0.0;
+    while out.tested < n {
+        let pos = out.tested;
+        let len = SCORE_BLOCK.min(n - pos);
+        let (c, sc) = if len == SCORE_BLOCK {
+            let end = pos + SCORE_BLOCK;
+            let (mut c, mut s) = ([0u32; SCORE_BLOCK], [T::ZERO; SCORE_BLOCK]);
+            sampson_lanes(
+                &fc,
+                &ax[pos..end],
+                &ay[pos..end],
+                &bx[pos..end],
+                &by[pos..end],
+                th,
+                &mut c,
+                &mut s,
+            );
+            let h = [s[0] + s[4], s[1] + s[5], s[2] + s[6], s[3] + s[7]];
+            (
+                c.iter().sum::<u32>() as usize,
+                ((h[0] + h[2]) + (h[1] + h[3])).to_f64(),
+            )
+        } else {
+            let (mut ct, mut st) = (0usize, 0.0f64);
+            for k in pos..pos + len {
+                let (mut c1, mut s1) = ([0u32; 1], [T::ZERO; 1]);
+                sampson_lanes(
+                    &fc,
+                    &ax[k..=k],
+                    &ay[k..=k],
+                    &bx[k..=k],
+                    &by[k..=k],
+                    th,
+                    &mut c1,
+                    &mut s1,
+                );
+                ct += c1[0] as usize;
+                st += s1[0].to_f64();
+            }
+            (ct, st)
+        };
+        out.tested += len;
+        out.inliers += c;
+        out.score += sc;
+        if let Some(t) = test {
+            log_lambda += c as f64 * t.ln_in + (len - c) as f64 * t.ln_out;
+            if log_lambda > t.ln_a {
+                out.rejected = true;
+                break;
+            }
+        }
+        if out.score >= bound {
+            break;
+        }
+    }
+    out
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn sampson_score_avx2(
+unsafe fn sampson_model_avx2<T: Lane>(
     f: &Matrix3<f64>,
-    soa: &[Vec<f64>; 4],
+    soa: &[Vec<T>; 4],
+    n: usize,
+    th_sq: f64,
+    bound: f64,
+    test: Option<&SprtTest>,
+) -> ScoreOutcome {
+    sampson_model_portable(f, soa, n, th_sq, bound, test)
+}
+
+#[inline(always)]
+fn sampson_model<T: Lane>(
+    f: &Matrix3<f64>,
+    soa: &[Vec<T>; 4],
+    n: usize,
+    th_sq: f64,
+    bound: f64,
+    test: Option<&SprtTest>,
+    avx2: bool,
+) -> ScoreOutcome {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2 {
+            // SAFETY: `avx2` is set only where the feature was detected.
+            return unsafe { sampson_model_avx2(f, soa, n, th_sq, bound, test) };
+        }
+    }
+    let _ = avx2;
+    sampson_model_portable(f, soa, n, th_sq, bound, test)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sampson_score_avx2<T: Lane>(
+    f: &Matrix3<f64>,
+    soa: &[Vec<T>; 4],
     pos: usize,
     len: usize,
     th_sq: f64,
@@ -310,9 +474,9 @@ unsafe fn sampson_score_avx2(
 }
 
 #[inline(always)]
-fn sampson_score(
+fn sampson_score<T: Lane>(
     f: &Matrix3<f64>,
-    soa: &[Vec<f64>; 4],
+    soa: &[Vec<T>; 4],
     pos: usize,
     len: usize,
     th_sq: f64,
@@ -380,22 +544,37 @@ impl Estimator for TwoViewEstimator<'_> {
         sampson_capped(f, &self.x0[i], &self.x1[i], th_sq)
     }
     fn set_score_order(&mut self, order: &[u32]) {
-        for (k, c) in self.soa.iter_mut().enumerate() {
+        let (x0, x1) = (self.x0, self.x1);
+        let coord = |k: usize, i: u32| {
+            let i = i as usize;
+            match k {
+                0 => x0[i].x,
+                1 => x0[i].y,
+                2 => x1[i].x,
+                _ => x1[i].y,
+            }
+        };
+        for (k, (c, c32)) in self.soa.iter_mut().zip(self.soa32.iter_mut()).enumerate() {
             c.clear();
-            c.extend(order.iter().map(|&i| {
-                let i = i as usize;
-                match k {
-                    0 => self.x0[i].x,
-                    1 => self.x0[i].y,
-                    2 => self.x1[i].x,
-                    _ => self.x1[i].y,
-                }
-            }));
+            c.extend(order.iter().map(|&i| coord(k, i)));
+            c32.clear();
+            c32.extend(order.iter().map(|&i| coord(k, i) as f32));
         }
     }
     #[inline(always)]
     fn score_block(&self, f: &Matrix3<f64>, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
-        sampson_score(f, &self.soa, pos, idx.len(), th_sq, self.avx2)
+        sampson_score(f, &self.soa32, pos, idx.len(), th_sq, self.avx2)
+    }
+    #[inline(always)]
+    fn score_model(
+        &self,
+        f: &Matrix3<f64>,
+        order: &[u32],
+        th_sq: f64,
+        bound: f64,
+        test: Option<&SprtTest>,
+    ) -> ScoreOutcome {
+        sampson_model(f, &self.soa32, order.len(), th_sq, bound, test, self.avx2)
     }
     fn refine(&mut self, model: &Matrix3<f64>, final_pass: bool) -> Option<Matrix3<f64>> {
         match self.kind {
@@ -478,7 +657,7 @@ impl TwoViewEstimator<'_> {
 
     /// MSAC score of `f` on every correspondence (in the score order: a sum does not care).
     fn score(&self, f: &Matrix3<f64>) -> f64 {
-        sampson_score(f, &self.soa, 0, self.x0.len(), self.th_sq, self.avx2).1
+        sampson_score(f, &self.soa32, 0, self.x0.len(), self.th_sq, self.avx2).1
     }
 
     /// LO for F (after Lebeda, Matas & Chum, "Fixing the Locally Optimized RANSAC", BMVC 2012),
@@ -778,6 +957,17 @@ impl Estimator for Essential5<'_, '_> {
     fn score_block(&self, m: &Matrix3<f64>, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
         self.0.score_block(m, pos, idx, th_sq)
     }
+    #[inline(always)]
+    fn score_model(
+        &self,
+        m: &Matrix3<f64>,
+        order: &[u32],
+        th_sq: f64,
+        bound: f64,
+        test: Option<&SprtTest>,
+    ) -> ScoreOutcome {
+        self.0.score_model(m, order, th_sq, bound, test)
+    }
 }
 
 #[cfg(test)]
@@ -1000,8 +1190,91 @@ mod tests {
             let (c_all, s_all) = sampson_score(&f, &est.soa, 0, order.len(), th_sq, avx2);
             assert_eq!(c_all, ct);
             assert!((s_all - st).abs() <= 1e-9 * st);
-            assert!((est.score(&f) - st).abs() <= 1e-9 * st);
+            // The scores of local optimisation run in f32 (see `Lane`).
+            assert!((est.score(&f) - st).abs() <= 1e-5 * st);
         }
+    }
+
+    #[test]
+    fn f32_kernel_classifies_as_f64_away_from_the_threshold() {
+        // Pixel coordinates of a 1024 × 768 pair: the f32 kernel of the hot loop against the
+        // scalar f64 Sampson distance, on the true model and on models fitted to few points.
+        let (_, _, _, x0, x1) = problem(2000, 0.5, 1.0, 17);
+        let th_sq = 9.0;
+        let mut est = TwoViewEstimator::new(Kind::Fundamental, &x0, &x1, 3.0, 1);
+        let order: Vec<u32> = (0..x0.len() as u32).collect();
+        est.set_score_order(&order);
+        let mut rng = SplitMix64::new(5);
+        let mut models = vec![super::super::fundamental_8pt::fundamental_8pt(&x0[1000..], &x1[1000..]).unwrap()];
+        for _ in 0..20 {
+            let idx: Vec<usize> = (0..8).map(|_| rng.below(x0.len())).collect();
+            let a: Vec<_> = idx.iter().map(|&i| x0[i]).collect();
+            let b: Vec<_> = idx.iter().map(|&i| x1[i]).collect();
+            if let Ok(f) = super::super::fundamental_8pt::fundamental_8pt(&a, &b) {
+                models.push(f);
+            }
+        }
+        assert!(models.len() > 15);
+        let (mut near, mut inl) = (0, 0);
+        for f in &models {
+            for avx2 in [false, est.avx2] {
+                let (mut c_ref, mut s_ref, mut slack) = (0usize, 0.0, 0usize);
+                for (a, b) in x0.iter().zip(&x1) {
+                    let r = sampson_sq(f, a, b);
+                    c_ref += (r < th_sq) as usize;
+                    s_ref += r.min(th_sq);
+                    // Within 1e-4 px of the threshold a point may fall either way.
+                    slack += ((r.sqrt() - 3.0).abs() < 1e-4) as usize;
+                }
+                let (c, sc) = sampson_score(f, &est.soa32, 0, order.len(), th_sq, avx2);
+                assert!(c.abs_diff(c_ref) <= slack, "{c} vs {c_ref} (slack {slack})");
+                assert!((sc - s_ref).abs() <= 1e-5 * s_ref, "{sc} vs {s_ref}");
+                near += slack;
+                inl += c_ref;
+            }
+        }
+        assert!(inl > 2000 && near < 5, "{inl} {near}");
+    }
+
+    #[test]
+    fn score_model_matches_the_block_by_block_driver() {
+        // The estimator's own block loop against the driver's default (score_block per block):
+        // the same exits, counts and scores, bit for bit, with and without AVX2.
+        let (_, _, _, x0, x1) = problem(1003, 0.7, 1.0, 23);
+        let mut est = TwoViewEstimator::new(Kind::Fundamental, &x0, &x1, 3.0, 1);
+        let mut rng = SplitMix64::new(9);
+        let mut order: Vec<u32> = (0..x0.len() as u32).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i + 1));
+        }
+        est.set_score_order(&order);
+        let good = super::super::fundamental_8pt::fundamental_8pt(&x0[700..], &x1[700..]).unwrap();
+        let bad = super::super::fundamental_8pt::fundamental_8pt(&x0[..20], &x1[..20]).unwrap();
+        let th_sq = est.th_sq;
+        let sprt = SprtTest {
+            ln_in: (0.01f64 / 0.3).ln(),
+            ln_out: (0.99f64 / 0.7).ln(),
+            ln_a: 3.0,
+        };
+        let mut exits = [0usize; 3];
+        for f in [good, bad] {
+            for bound in [f64::INFINITY, 4000.0, 100.0] {
+                for test in [None, Some(&sprt)] {
+                    for avx2 in [false, est.avx2] {
+                        let ours = sampson_model(&f, &est.soa32, order.len(), th_sq, bound, test, avx2);
+                        let driver = super::super::ransac::score_blocks(order.len(), bound, test, |pos, len| {
+                            sampson_score(&f, &est.soa32, pos, len, th_sq, avx2)
+                        });
+                        assert_eq!(ours, driver);
+                        let e = if ours.rejected { 0 } else if ours.tested < order.len() { 1 } else { 2 };
+                        exits[e] += 1;
+                    }
+                }
+            }
+        }
+        // Every kind of exit was exercised: SPRT, bound, and the end of the data (incl. the tail).
+        assert!(exits.iter().all(|&k| k > 0), "{exits:?}");
+        assert_eq!(order.len() % SCORE_BLOCK, 3);
     }
 
     #[test]
