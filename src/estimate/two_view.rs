@@ -655,9 +655,12 @@ impl TwoViewEstimator<'_> {
         best
     }
 
-    /// MSAC score of `f` on every correspondence (in the score order: a sum does not care).
+    /// MSAC score of `f` on every correspondence (in the score order: a sum does not care), in
+    /// f64: local optimisation compares scores of near-equal models (in f32 it saved no time we
+    /// could measure, and `bench fundamental`'s recovery at 85 % outliers was 0.9 points lower
+    /// over 12 seeds).
     fn score(&self, f: &Matrix3<f64>) -> f64 {
-        sampson_score(f, &self.soa32, 0, self.x0.len(), self.th_sq, self.avx2).1
+        sampson_score(f, &self.soa, 0, self.x0.len(), self.th_sq, self.avx2).1
     }
 
     /// LO for F (after Lebeda, Matas & Chum, "Fixing the Locally Optimized RANSAC", BMVC 2012),
@@ -1190,8 +1193,7 @@ mod tests {
             let (c_all, s_all) = sampson_score(&f, &est.soa, 0, order.len(), th_sq, avx2);
             assert_eq!(c_all, ct);
             assert!((s_all - st).abs() <= 1e-9 * st);
-            // The scores of local optimisation run in f32 (see `Lane`).
-            assert!((est.score(&f) - st).abs() <= 1e-5 * st);
+            assert!((est.score(&f) - st).abs() <= 1e-9 * st);
         }
     }
 
