@@ -67,23 +67,20 @@ fn design_normal(
     idx: &[usize],
     w: Option<&[f64]>,
 ) -> SMatrix<f64, 9, 9> {
-    let mut ata = SMatrix::<f64, 9, 9>::zeros();
+    // The whole square at a fixed width vectorises, where the triangle's ragged rows did not;
+    // the upper triangle is the same sums in the same order, mirrored below.
+    let mut acc = [[0.0f64; 9]; 9];
     for (k, &i) in idx.iter().enumerate() {
         let a = epipolar_row(&x0[i], &x1[i]);
         let wi = w.map_or(1.0, |w| w[k]);
-        for r in 0..9 {
-            let ar = a[r] * wi;
-            for c in r..9 {
-                ata[(r, c)] += ar * a[c];
+        for (row, &ar) in acc.iter_mut().zip(&a) {
+            let ar = ar * wi;
+            for (x, &ac) in row.iter_mut().zip(&a) {
+                *x += ar * ac;
             }
         }
     }
-    for r in 0..9 {
-        for c in 0..r {
-            ata[(r, c)] = ata[(c, r)];
-        }
-    }
-    ata
+    SMatrix::<f64, 9, 9>::from_fn(|r, c| if r <= c { acc[r][c] } else { acc[c][r] })
 }
 
 fn to_f(v: &[f64]) -> Option<Matrix3<f64>> {
