@@ -99,6 +99,32 @@ pub(crate) fn det_pencil(a: &Matrix3<f64>, b: &Matrix3<f64>) -> (f64, f64, f64, 
     )
 }
 
+/// The solver's pencil `F(α) = F₂ + α·D` and the real roots of `det F(α) = 0` (the first `k`
+/// of `roots`). A caller that maps every candidate through the same linear map (e.g. from
+/// normalised to pixel coordinates) can map `F₂` and `D` once instead.
+pub(crate) struct Pencil {
+    pub f2: Matrix3<f64>,
+    pub d: Matrix3<f64>,
+    pub roots: [f64; 3],
+    pub k: usize,
+}
+
+/// The pencil of seven correspondences; `None` when their equations have rank below 7.
+pub(crate) fn pencil_7pt(x0: &[Vector2<f64>; 7], x1: &[Vector2<f64>; 7]) -> Option<Pencil> {
+    let mut a = [[0.0; 9]; 7];
+    for i in 0..7 {
+        a[i] = epipolar_row(&x0[i], &x1[i]);
+    }
+    let (v1, v2) = null_space_7x9(&mut a)?;
+    let f1 = Matrix3::from_row_slice(&v1);
+    let f2 = Matrix3::from_row_slice(&v2);
+    let d = f1 - f2;
+    let (c3, c2, c1, c0) = det_pencil(&f2, &d);
+    let mut roots = [0.0; 3];
+    let k = solve_cubic_real(c3, c2, c1, c0, &mut roots);
+    Some(Pencil { f2, d, roots, k })
+}
+
 /// The seven-point solver on (normalised) coordinates: appends up to 3 candidate F (unit
 /// Frobenius norm, `x1ᵀ F x0 = 0`) and returns the count.
 pub fn fundamental_7pt(
@@ -106,19 +132,9 @@ pub fn fundamental_7pt(
     x1: &[Vector2<f64>; 7],
     out: &mut Vec<Matrix3<f64>>,
 ) -> usize {
-    let mut a = [[0.0; 9]; 7];
-    for i in 0..7 {
-        a[i] = epipolar_row(&x0[i], &x1[i]);
-    }
-    let Some((v1, v2)) = null_space_7x9(&mut a) else {
+    let Some(Pencil { f2, d, roots, k }) = pencil_7pt(x0, x1) else {
         return 0;
     };
-    let f1 = Matrix3::from_row_slice(&v1);
-    let f2 = Matrix3::from_row_slice(&v2);
-    let d = f1 - f2;
-    let (c3, c2, c1, c0) = det_pencil(&f2, &d);
-    let mut roots = [0.0; 3];
-    let k = solve_cubic_real(c3, c2, c1, c0, &mut roots);
     let start = out.len();
     for &al in roots.iter().take(k) {
         let f = f2 + d * al;

@@ -7,7 +7,7 @@
 //! the Sampson error at convergence), after Hartley normalisation.
 
 use super::essential_5pt::{essential_5pt, pose_from_essential};
-use super::fundamental_7pt::fundamental_7pt;
+use super::fundamental_7pt::pencil_7pt;
 use super::fundamental_8pt::{
     apply, eight_point_raw, eight_point_warm, enforce_rank2, hartley_normalisation,
 };
@@ -493,6 +493,24 @@ fn sampson_score<T: Lane>(
     sampson_score_portable(f, soa, pos, len, th_sq)
 }
 
+/// `T₁ᵀ·F·T₀` for two Hartley normalisations (`T = [s 0 a; 0 s b; 0 0 1]`, see
+/// [`hartley_normalisation`]) without multiplying their zeros: once per minimal sample.
+#[inline]
+fn denormalise_hartley(t0: &Matrix3<f64>, t1: &Matrix3<f64>, f: &Matrix3<f64>) -> Matrix3<f64> {
+    let (s0, a0, b0) = (t0[(0, 0)], t0[(0, 2)], t0[(1, 2)]);
+    let (s1, a1, b1) = (t1[(0, 0)], t1[(0, 2)], t1[(1, 2)]);
+    // M = F·T₀: columns s₀f₀, s₀f₁, a₀f₀ + b₀f₁ + f₂.
+    let m = Matrix3::from_fn(|r, c| match c {
+        0 | 1 => s0 * f[(r, c)],
+        _ => a0 * f[(r, 0)] + b0 * f[(r, 1)] + f[(r, 2)],
+    });
+    // T₁ᵀ·M: rows s₁m₀, s₁m₁, a₁m₀ + b₁m₁ + m₂.
+    Matrix3::from_fn(|r, c| match r {
+        0 | 1 => s1 * m[(r, c)],
+        _ => a1 * m[(0, c)] + b1 * m[(1, c)] + m[(2, c)],
+    })
+}
+
 /// Nearest essential matrix (singular values (1, 1, 0)).
 fn project_essential(e: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = e.svd(true, true);
@@ -521,9 +539,17 @@ impl Estimator for TwoViewEstimator<'_> {
             Kind::Fundamental => {
                 let a: [Vector2<f64>; 7] = std::array::from_fn(|k| self.n0[s[k]]);
                 let b: [Vector2<f64>; 7] = std::array::from_fn(|k| self.n1[s[k]]);
-                fundamental_7pt(&a, &b, &mut self.cands);
-                for f in &self.cands {
-                    models.push(self.denormalise(f));
+                // The pencil goes to pixels once; each root's F is then a combination of the two.
+                if let Some(p) = pencil_7pt(&a, &b) {
+                    let g2 = denormalise_hartley(&self.t0, &self.t1, &p.f2);
+                    let gd = denormalise_hartley(&self.t0, &self.t1, &p.d);
+                    for &al in &p.roots[..p.k] {
+                        let g = g2 + gd * al;
+                        let n = g.norm();
+                        if n > 0.0 && n.is_finite() {
+                            models.push(g / n);
+                        }
+                    }
                 }
             }
             Kind::Essential => {
@@ -976,6 +1002,7 @@ impl Estimator for Essential5<'_, '_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimate::fundamental_7pt::fundamental_7pt;
     use crate::estimate::sampler::SplitMix64;
     use nalgebra::{Rotation3, Vector3};
 
@@ -1195,6 +1222,16 @@ mod tests {
             assert!((s_all - st).abs() <= 1e-9 * st);
             assert!((est.score(&f) - st).abs() <= 1e-9 * st);
         }
+    }
+
+    #[test]
+    fn hartley_denormalisation_is_the_matrix_product() {
+        let (_, _, _, x0, x1) = problem(50, 0.3, 1.0, 3);
+        let (t0, t1) = (hartley_normalisation(&x0), hartley_normalisation(&x1));
+        let mut rng = SplitMix64::new(1);
+        let f = Matrix3::from_fn(|_, _| rng.normal());
+        let d = denormalise_hartley(&t0, &t1, &f) - t1.transpose() * f * t0;
+        assert!(d.amax() < 1e-12 * f.amax(), "{d}");
     }
 
     #[test]
