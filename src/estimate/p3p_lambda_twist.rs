@@ -49,10 +49,14 @@ pub(crate) fn solve_cubic_real(c3: f64, c2: f64, c1: f64, c0: f64, roots: &mut [
         } else {
             0.0
         };
-        let phi = cos_arg.acos();
-        for i in 0..3 {
-            roots[i] =
-                2.0 * r * ((phi + 2.0 * std::f64::consts::PI * i as f64) / 3.0).cos() - a / 3.0;
+        // cos(θ + 2πi/3) for θ = φ/3 ∈ [0, π/3] from cos θ and sin θ ≥ 0: one cosine, not three
+        // (the Newton steps below polish all three roots alike).
+        let ct = (cos_arg.acos() / 3.0).cos();
+        let st = (1.0 - ct * ct).max(0.0).sqrt();
+        let h = 0.5 * 3f64.sqrt();
+        let cs = [ct, -0.5 * ct - h * st, -0.5 * ct + h * st];
+        for (root, c) in roots.iter_mut().zip(cs) {
+            *root = 2.0 * r * c - a / 3.0;
         }
         k = 3;
     }
