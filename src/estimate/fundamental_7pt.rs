@@ -40,9 +40,11 @@ pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9
     }
     // Row operations keep the null space, so the fallback may start from a partly reduced `a`.
     let u = a;
-    // Reciprocal pivots, so that back substitution multiplies (a chain of divisions was the
-    // longest dependency of the solver).
-    let mut inv = [0.0f64; 7];
+    // Fraction-free elimination (row ← p·row − m·pivot row, which keeps the null space): no
+    // division on the chain from one pivot to the next, where a division per step was the
+    // solver's longest dependency. The rows below the pivot share one scale, `cum`, so
+    // partial pivoting compares them as before and the rank test scales with them.
+    let mut cum = 1.0f64;
     for col in 0..7 {
         let (mut best, mut bv) = (col, u[col][col].abs());
         for r in col + 1..7 {
@@ -51,22 +53,24 @@ pub(crate) fn null_space_7x9(a: &mut [[f64; 9]; 7]) -> Option<([f64; 9], [f64; 9
                 bv = u[r][col].abs();
             }
         }
-        if bv < 1e-12 * scale {
+        if bv < 1e-12 * scale * cum || !bv.is_finite() {
             return general_null_space(u);
         }
         u.swap(col, best);
         let pivot = u[col];
-        let ip = 1.0 / pivot[col];
-        inv[col] = ip;
+        let p = pivot[col];
         for row in u[col + 1..].iter_mut() {
-            let f = row[col] * ip;
+            let m = row[col];
             // All nine columns, a fixed width that vectorises: left of `col` the pivot row holds
             // only rounding residues of earlier steps, and those entries are never read again.
-            for (x, p) in row.iter_mut().zip(&pivot) {
-                *x -= f * p;
+            for (x, q) in row.iter_mut().zip(&pivot) {
+                *x = p * *x - m * q;
             }
         }
+        cum *= bv;
     }
+    // Reciprocal pivots, independent of each other, so that back substitution multiplies.
+    let inv: [f64; 7] = std::array::from_fn(|k| 1.0 / u[k][k]);
     // Both free columns at once: (v₇, v₈) = (1, 0) and (0, 1).
     let (mut v, mut w) = ([0.0; 9], [0.0; 9]);
     v[7] = 1.0;
