@@ -750,9 +750,18 @@ impl TwoViewEstimator<'_> {
             let mut sample = std::mem::take(&mut self.sample);
             sample.clear();
             sample.resize(ss, 0);
+            // Inner samples are drawn from the base model's inliers, so their least-squares F
+            // lies near it: inverse iteration from it finds the smallest eigenvector of the
+            // normal equations in a few solves, where a full eigendecomposition per sample was
+            // the largest cost of local optimisation (the same vector; eigen stays the fallback).
+            let start = self.to_normalised(&base);
             for _ in 0..LO_INNER_SAMPLES {
                 draw_from_pool(&mut self.rng, &mut pool, &mut sample);
-                let Some(fh) = eight_point_raw(&self.n0, &self.n1, &sample, None) else {
+                let fit = match &start {
+                    Some(st) => eight_point_warm(&self.n0, &self.n1, &sample, None, st),
+                    None => eight_point_raw(&self.n0, &self.n1, &sample, None),
+                };
+                let Some(fh) = fit else {
                     continue;
                 };
                 // Scored as fitted: polishing every inner sample cost more time than it won
