@@ -108,6 +108,8 @@ struct TwoViewEstimator<'a> {
     // f32 for the minimal models of the hot loop (eight lanes to a register, half the cache).
     soa: [Vec<f64>; 4],
     soa32: [Vec<f32>; 4],
+    // The same in input order, for the inlier selection of the iteratively reweighted fits.
+    soa_in: [Vec<f64>; 4],
     avx2: bool,
 }
 
@@ -140,6 +142,12 @@ impl<'a> TwoViewEstimator<'a> {
             pool: Vec::with_capacity(n),
             sample: Vec::with_capacity(16),
             soa: [
+                x0.iter().map(|p| p.x).collect(),
+                x0.iter().map(|p| p.y).collect(),
+                x1.iter().map(|p| p.x).collect(),
+                x1.iter().map(|p| p.y).collect(),
+            ],
+            soa_in: [
                 x0.iter().map(|p| p.x).collect(),
                 x0.iter().map(|p| p.y).collect(),
                 x1.iter().map(|p| p.x).collect(),
@@ -258,10 +266,18 @@ impl Lane for f32 {
     }
 }
 
+/// Points between the bound checks of [`sampson_score_portable`] (a multiple of [`SCORE_BLOCK`]).
+const BOUND_CHECK: usize = 16 * SCORE_BLOCK;
+
 /// Consistent count and MSAC score (`Σ min(d², th_sq)`, [`sampson_capped`] below the threshold)
 /// of the points `soa[·][pos..pos + len]`, branch-free so that it vectorises (the division is
 /// paid for every point, but a register at a time). The same IEEE operations per point as the
 /// scalar form (no FMA contraction), in `T`; only the order of the sum differs.
+///
+/// Every [`BOUND_CHECK`] points the partial score is compared with `bound`: once it reaches it
+/// the rest is skipped and the partial score (`≥ bound`) returned, with a partial count. The
+/// terms are non-negative and rounding is monotone, so the full score would be `≥ bound` too;
+/// below the bound the result is bit for bit the unbounded one.
 #[inline(always)]
 fn sampson_score_portable<T: Lane>(
     f: &Matrix3<f64>,
@@ -269,6 +285,7 @@ fn sampson_score_portable<T: Lane>(
     pos: usize,
     len: usize,
     th_sq: f64,
+    bound: f64,
 ) -> (usize, f64) {
     let end = (pos + len).min(soa[0].len());
     let (ax, ay, bx, by) = (
@@ -295,6 +312,13 @@ fn sampson_score_portable<T: Lane>(
             &mut s,
         );
         k0 += SCORE_BLOCK;
+        if k0 % BOUND_CHECK == 0 {
+            let h = [s[0] + s[4], s[1] + s[5], s[2] + s[6], s[3] + s[7]];
+            let partial = ((h[0] + h[2]) + (h[1] + h[3])).to_f64();
+            if partial >= bound {
+                return (c.iter().sum::<u32>() as usize, partial);
+            }
+        }
     }
     // A pairwise sum of the lanes in `T` and one conversion: in the hot loop a block is one
     // kernel application, and a chain of eight conversions and dependent adds cost more than it.
@@ -469,8 +493,9 @@ unsafe fn sampson_score_avx2<T: Lane>(
     pos: usize,
     len: usize,
     th_sq: f64,
+    bound: f64,
 ) -> (usize, f64) {
-    sampson_score_portable(f, soa, pos, len, th_sq)
+    sampson_score_portable(f, soa, pos, len, th_sq, bound)
 }
 
 #[inline(always)]
@@ -482,15 +507,144 @@ fn sampson_score<T: Lane>(
     th_sq: f64,
     avx2: bool,
 ) -> (usize, f64) {
+    sampson_score_bounded(f, soa, pos, len, th_sq, f64::INFINITY, avx2)
+}
+
+/// [`sampson_score`] with an early exit at `bound` (see [`sampson_score_portable`]).
+#[inline(always)]
+fn sampson_score_bounded<T: Lane>(
+    f: &Matrix3<f64>,
+    soa: &[Vec<T>; 4],
+    pos: usize,
+    len: usize,
+    th_sq: f64,
+    bound: f64,
+    avx2: bool,
+) -> (usize, f64) {
     #[cfg(target_arch = "x86_64")]
     {
         if avx2 {
             // SAFETY: `avx2` is set only where the feature was detected.
-            return unsafe { sampson_score_avx2(f, soa, pos, len, th_sq) };
+            return unsafe { sampson_score_avx2(f, soa, pos, len, th_sq, bound) };
         }
     }
     let _ = avx2;
-    sampson_score_portable(f, soa, pos, len, th_sq)
+    sampson_score_portable(f, soa, pos, len, th_sq, bound)
+}
+
+/// The inliers of `f` (squared Sampson distance below `th_sq`) in input order, into `idx`, with
+/// their Sampson weights `1 / |∇(x̃₁ᵀF̂x̃₀)|²` in the normalised frame into `w` (`is = (1/s₀²,
+/// 1/s₁²)`, the gradient halves in pixels divided by the other image's normalisation scale).
+/// Eight points at a time, so that the arithmetic (that of [`sampson_parts`]) vectorises; the
+/// selection is then a scalar pass over the eight.
+#[inline(always)]
+fn irls_select_portable(
+    f: &Matrix3<f64>,
+    soa: &[Vec<f64>; 4],
+    th_sq: f64,
+    is: (f64, f64),
+    idx: &mut Vec<usize>,
+    w: &mut Vec<f64>,
+) {
+    let [ax, ay, bx, by] = soa;
+    let n = ax.len().min(ay.len()).min(bx.len()).min(by.len());
+    let (is0, is1) = is;
+    let fc: [f64; 9] = std::array::from_fn(|k| f[(k / 3, k % 3)]);
+    let mut i0 = 0;
+    // No closures here: one would be compiled apart from the caller's `target_feature`.
+    while i0 + 8 <= n {
+        let (mut ok, mut wk) = ([false; 8], [0.0f64; 8]);
+        irls_lanes(
+            &fc,
+            [&ax[i0..i0 + 8], &ay[i0..i0 + 8], &bx[i0..i0 + 8], &by[i0..i0 + 8]],
+            th_sq,
+            (is0, is1),
+            &mut ok,
+            &mut wk,
+        );
+        for k in 0..8 {
+            if ok[k] {
+                idx.push(i0 + k);
+                w.push(wk[k]);
+            }
+        }
+        i0 += 8;
+    }
+    for i in i0..n {
+        let (mut ok, mut wk) = ([false; 1], [0.0f64; 1]);
+        irls_lanes(
+            &fc,
+            [&ax[i..=i], &ay[i..=i], &bx[i..=i], &by[i..=i]],
+            th_sq,
+            (is0, is1),
+            &mut ok,
+            &mut wk,
+        );
+        if ok[0] {
+            idx.push(i);
+            w.push(wk[0]);
+        }
+    }
+}
+
+/// The arithmetic of [`irls_select_portable`] on `L` points (that of [`sampson_parts`]).
+#[inline(always)]
+fn irls_lanes<const L: usize>(
+    f: &[f64; 9],
+    [ax, ay, bx, by]: [&[f64]; 4],
+    th_sq: f64,
+    (is0, is1): (f64, f64),
+    ok: &mut [bool; L],
+    w: &mut [f64; L],
+) {
+    let (ax, ay, bx, by) = (&ax[..L], &ay[..L], &bx[..L], &by[..L]);
+    let [f00, f01, f02, f10, f11, f12, f20, f21, f22] = *f;
+    for k in 0..L {
+        let a0 = f00 * ax[k] + f01 * ay[k] + f02;
+        let a1 = f10 * ax[k] + f11 * ay[k] + f12;
+        let a2 = f20 * ax[k] + f21 * ay[k] + f22;
+        let b0 = f00 * bx[k] + f10 * by[k] + f20;
+        let b1 = f01 * bx[k] + f11 * by[k] + f21;
+        let e = bx[k] * a0 + by[k] * a1 + a2;
+        let (g0, g1) = (a0 * a0 + a1 * a1, b0 * b0 + b1 * b1);
+        let den = g0 + g1;
+        ok[k] = (den > 0.0) & (e * e < th_sq * den);
+        let g = g0 * is1 + g1 * is0;
+        w[k] = if g > 1e-300 { 1.0 / g } else { 0.0 };
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn irls_select_avx2(
+    f: &Matrix3<f64>,
+    soa: &[Vec<f64>; 4],
+    th_sq: f64,
+    is: (f64, f64),
+    idx: &mut Vec<usize>,
+    w: &mut Vec<f64>,
+) {
+    irls_select_portable(f, soa, th_sq, is, idx, w)
+}
+
+fn irls_select(
+    f: &Matrix3<f64>,
+    soa: &[Vec<f64>; 4],
+    th_sq: f64,
+    is: (f64, f64),
+    idx: &mut Vec<usize>,
+    w: &mut Vec<f64>,
+    avx2: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if avx2 {
+            // SAFETY: `avx2` is set only where the feature was detected.
+            return unsafe { irls_select_avx2(f, soa, th_sq, is, idx, w) };
+        }
+    }
+    let _ = avx2;
+    irls_select_portable(f, soa, th_sq, is, idx, w)
 }
 
 /// `T₁ᵀ·F·T₀` for two Hartley normalisations (`T = [s 0 a; 0 s b; 0 0 1]`, see
@@ -689,6 +843,11 @@ impl TwoViewEstimator<'_> {
         sampson_score(f, &self.soa, 0, self.x0.len(), self.th_sq, self.avx2).1
     }
 
+    /// [`Self::score`] when it is below `bound`; otherwise some value `≥ bound`, found early.
+    fn score_below(&self, f: &Matrix3<f64>, bound: f64) -> f64 {
+        sampson_score_bounded(f, &self.soa, 0, self.x0.len(), self.th_sq, bound, self.avx2).1
+    }
+
     /// LO for F (after Lebeda, Matas & Chum, "Fixing the Locally Optimized RANSAC", BMVC 2012),
     /// repeated while it improves the MSAC score: see [`Self::inner_lo`]. The final pass is the
     /// plain iteratively reweighted 8-point on the inliers.
@@ -734,7 +893,7 @@ impl TwoViewEstimator<'_> {
         let (mult, rounds, ss) = (LO_THRESHOLD_MULT, LO_ROUNDS, LO_SAMPLE_SIZE);
         let mut best: Option<(Matrix3<f64>, f64)> = None;
         if let Some(c) = self.refine_schedule(model, rounds, mult) {
-            let sc = self.score(&c);
+            let sc = self.score_below(&c, score);
             if sc < score {
                 best = Some((c, sc));
             }
@@ -767,11 +926,10 @@ impl TwoViewEstimator<'_> {
                 // Scored as fitted: polishing every inner sample cost more time than it won
                 // recall on `bench fundamental`; the best one seeds the next repeat instead.
                 let c = self.denormalise(&enforce_rank2(&fh));
-                {
-                    let sc = self.score(&c);
-                    if sc < best.as_ref().map_or(score, |b| b.1) {
-                        best = Some((c, sc));
-                    }
+                let bound = best.as_ref().map_or(score, |b| b.1);
+                let sc = self.score_below(&c, bound);
+                if sc < bound {
+                    best = Some((c, sc));
                 }
             }
             self.sample = sample;
@@ -813,15 +971,15 @@ impl TwoViewEstimator<'_> {
                 1.0 / (self.t0[(0, 0)] * self.t0[(0, 0)]),
                 1.0 / (self.t1[(0, 0)] * self.t1[(0, 0)]),
             );
-            for i in 0..self.x0.len() {
-                let (e, g0, g1) = sampson_parts(&f_in, &self.x0[i], &self.x1[i]);
-                let den = g0 + g1;
-                if den > 0.0 && e * e < th_sq * den {
-                    self.idx.push(i);
-                    let g = g0 * is1 + g1 * is0;
-                    self.w.push(if g > 1e-300 { 1.0 / g } else { 0.0 });
-                }
-            }
+            irls_select(
+                &f_in,
+                &self.soa_in,
+                th_sq,
+                (is0, is1),
+                &mut self.idx,
+                &mut self.w,
+                self.avx2,
+            );
             if self.idx.len() < 8 {
                 return None;
             }
@@ -1230,6 +1388,34 @@ mod tests {
             assert_eq!(c_all, ct);
             assert!((s_all - st).abs() <= 1e-9 * st);
             assert!((est.score(&f) - st).abs() <= 1e-9 * st);
+        }
+    }
+
+    #[test]
+    fn irls_selection_is_the_scalar_one() {
+        // 301 points: 37 blocks of eight and a tail of five; inliers of a model from a few points.
+        let (_, _, _, x0, x1) = problem(301, 0.4, 1.0, 41);
+        let est = TwoViewEstimator::new(Kind::Fundamental, &x0, &x1, 3.0, 1);
+        let f = super::super::fundamental_8pt::fundamental_8pt(&x0[200..], &x1[200..]).unwrap();
+        let (th_sq, is) = (16.0, (0.3, 0.7));
+        let (mut idx_ref, mut w_ref) = (Vec::new(), Vec::new());
+        for i in 0..x0.len() {
+            let (e, g0, g1) = sampson_parts(&f, &x0[i], &x1[i]);
+            let den = g0 + g1;
+            if den > 0.0 && e * e < th_sq * den {
+                idx_ref.push(i);
+                let g = g0 * is.1 + g1 * is.0;
+                w_ref.push(if g > 1e-300 { 1.0 / g } else { 0.0 });
+            }
+        }
+        assert!(idx_ref.len() > 150 && idx_ref.len() < 301, "{}", idx_ref.len());
+        assert!(idx_ref.iter().any(|&i| i >= 296), "the tail holds an inlier");
+        for avx2 in [false, est.avx2] {
+            let (mut idx, mut w) = (vec![7usize], vec![0.5]);
+            irls_select(&f, &est.soa_in, th_sq, is, &mut idx, &mut w, avx2);
+            // Appended after what was there, bit for bit the scalar selection.
+            assert_eq!(idx[1..], idx_ref[..]);
+            assert_eq!(w[1..], w_ref[..]);
         }
     }
 
