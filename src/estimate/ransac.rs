@@ -6,8 +6,8 @@
 //! sampler through [`Sampler`]. The hot loop (sample → solve → score) allocates nothing: model and
 //! sample buffers are made once per call, estimators keep their own scratch space. Models are
 //! scored [`SCORE_BLOCK`] correspondences at a time in a seeded random order
-//! ([`Estimator::score_block`], which an estimator may vectorise), with the SPRT and the MSAC
-//! bound tested between blocks.
+//! ([`Estimator::score_block`], which an estimator may vectorise, or its whole loop
+//! [`Estimator::score_model`]), with the SPRT and the MSAC bound tested between blocks.
 //!
 //! Scoring is MSAC: `score = Σ min(r², τ²)` (lower is better), with `r²` the estimator's squared
 //! residual in its own units and `τ²` the estimator's squared threshold in the same units.
@@ -179,8 +179,11 @@ pub trait Estimator {
         th_sq: f64,
         bound: f64,
         test: Option<&SprtTest>,
-    ) -> ScoreOutcome {
-        score_blocks(order.len(), bound, test, |pos, len| {
+    ) -> ScoreOutcome
+    where
+        Self: Sized,
+    {
+        score_blocks(order.len(), bound, test, |pos: usize, len: usize| {
             self.score_block(model, pos, &order[pos..pos + len], th_sq)
         })
     }
@@ -216,20 +219,34 @@ pub struct ScoreOutcome {
     pub rejected: bool,
 }
 
-/// The block loop of [`Estimator::score_model`] over `n` correspondences, `block(pos, len)`
-/// giving the consistent count and MSAC score of positions `pos..pos + len`.
+/// The consistent count and MSAC score of the positions `pos..pos + len` of the score order,
+/// for [`score_blocks`]. A closure is one; a vectorised estimator implements it on a struct with
+/// an `#[inline(always)]` method instead, since a closure is compiled apart from a caller's
+/// `#[target_feature]` and would lose its vector width.
+pub trait BlockScorer {
+    fn score(&mut self, pos: usize, len: usize) -> (usize, f64);
+}
+
+impl<F: FnMut(usize, usize) -> (usize, f64)> BlockScorer for F {
+    #[inline(always)]
+    fn score(&mut self, pos: usize, len: usize) -> (usize, f64) {
+        self(pos, len)
+    }
+}
+
+/// The block loop of [`Estimator::score_model`] over `n` correspondences.
 #[inline(always)]
 pub fn score_blocks(
     n: usize,
     bound: f64,
     test: Option<&SprtTest>,
-    mut block: impl FnMut(usize, usize) -> (usize, f64),
+    mut block: impl BlockScorer,
 ) -> ScoreOutcome {
     let mut out = ScoreOutcome::default();
     let mut log_lambda = 0.0;
     while out.tested < n {
         let len = SCORE_BLOCK.min(n - out.tested);
-        let (c, sc) = block(out.tested, len);
+        let (c, sc) = block.score(out.tested, len);
         out.tested += len;
         out.inliers += c;
         out.score += sc;

@@ -12,8 +12,8 @@ use super::fundamental_8pt::{
     apply, eight_point_raw, eight_point_warm, enforce_rank2, hartley_normalisation,
 };
 use super::ransac::{
-    ransac, Estimator, RansacOptions, RansacStats, ScoreOutcome, SprtTest,
-    SCORE_BLOCK,
+    ransac, score_blocks, BlockScorer, Estimator, RansacOptions, RansacStats, ScoreOutcome,
+    SprtTest, SCORE_BLOCK,
 };
 use super::refine::{Loss, LossKind};
 use super::refine_relative::{essential_from_pose, refine_relative_pose};
@@ -386,27 +386,35 @@ fn sampson_model_portable<T: Lane>(
     bound: f64,
     test: Option<&SprtTest>,
 ) -> ScoreOutcome {
-    let fc: [T; 9] = std::array::from_fn(|k| T::of(f[(k / 3, k % 3)]));
-    let th = T::of(th_sq);
-    let [ax, ay, bx, by] = soa;
-    // `score_blocks` with the block written out: a closure would be compiled apart from the
-    // caller's `target_feature`.
-    let n = n.min(ax.len());
-    let mut out = ScoreOutcome::default();
-    let mut log_lambda = 0.0;
-    while out.tested < n {
-        let pos = out.tested;
-        let len = SCORE_BLOCK.min(n - pos);
-        let (c, sc) = if len == SCORE_BLOCK {
+    let blocks = SampsonBlocks {
+        f: std::array::from_fn(|k| T::of(f[(k / 3, k % 3)])),
+        th: T::of(th_sq),
+        soa,
+    };
+    score_blocks(n.min(soa[0].len()), bound, test, blocks)
+}
+
+/// One model's blocks for [`score_blocks`]: its coefficients converted once.
+struct SampsonBlocks<'a, T> {
+    f: [T; 9],
+    th: T,
+    soa: &'a [Vec<T>; 4],
+}
+
+impl<T: Lane> BlockScorer for SampsonBlocks<'_, T> {
+    #[inline(always)]
+    fn score(&mut self, pos: usize, len: usize) -> (usize, f64) {
+        let [ax, ay, bx, by] = self.soa;
+        if len == SCORE_BLOCK {
             let end = pos + SCORE_BLOCK;
             let (mut c, mut s) = ([0u32; SCORE_BLOCK], [T::ZERO; SCORE_BLOCK]);
             sampson_lanes(
-                &fc,
+                &self.f,
                 &ax[pos..end],
                 &ay[pos..end],
                 &bx[pos..end],
                 &by[pos..end],
-                th,
+                self.th,
                 &mut c,
                 &mut s,
             );
@@ -420,12 +428,12 @@ fn sampson_model_portable<T: Lane>(
             for k in pos..pos + len {
                 let (mut c1, mut s1) = ([0u32; 1], [T::ZERO; 1]);
                 sampson_lanes(
-                    &fc,
+                    &self.f,
                     &ax[k..=k],
                     &ay[k..=k],
                     &bx[k..=k],
                     &by[k..=k],
-                    th,
+                    self.th,
                     &mut c1,
                     &mut s1,
                 );
@@ -433,22 +441,8 @@ fn sampson_model_portable<T: Lane>(
                 st += s1[0].to_f64();
             }
             (ct, st)
-        };
-        out.tested += len;
-        out.inliers += c;
-        out.score += sc;
-        if let Some(t) = test {
-            log_lambda += c as f64 * t.ln_in + (len - c) as f64 * t.ln_out;
-            if log_lambda > t.ln_a {
-                out.rejected = true;
-                break;
-            }
-        }
-        if out.score >= bound {
-            break;
         }
     }
-    out
 }
 
 #[cfg(target_arch = "x86_64")]
