@@ -169,6 +169,7 @@ fn python() -> std::path::PathBuf {
 
 /// One round of a solver over the problems: per problem its (recovered, false) shares, its time
 /// and (ours only) the RANSAC stats.
+#[derive(Clone)]
 struct Outcome {
     shares: Vec<(f64, f64)>,
     times: Vec<f64>,
@@ -264,11 +265,7 @@ fn run_opencv(path: &std::path::Path, problems: &[Problem], a: &Args) -> Result<
 fn check_same(first: &mut Option<Outcome>, o: &Outcome, who: &str) -> Result<()> {
     match first {
         None => {
-            *first = Some(Outcome {
-                shares: o.shares.clone(),
-                times: o.times.clone(),
-                stats: o.stats.clone(),
-            });
+            *first = Some(o.clone());
             Ok(())
         }
         Some(f) if f.shares == o.shares => Ok(()),
