@@ -187,12 +187,21 @@ impl<'a> TwoViewEstimator<'a> {
 /// the squared norms of the first two entries of `Fx̃₀` and of `Fᵀx̃₁`.
 #[inline(always)]
 fn sampson_parts(f: &Matrix3<f64>, x0: &Vector2<f64>, x1: &Vector2<f64>) -> (f64, f64, f64) {
-    let a0 = f[(0, 0)] * x0.x + f[(0, 1)] * x0.y + f[(0, 2)];
-    let a1 = f[(1, 0)] * x0.x + f[(1, 1)] * x0.y + f[(1, 2)];
-    let a2 = f[(2, 0)] * x0.x + f[(2, 1)] * x0.y + f[(2, 2)];
-    let b0 = f[(0, 0)] * x1.x + f[(1, 0)] * x1.y + f[(2, 0)];
-    let b1 = f[(0, 1)] * x1.x + f[(1, 1)] * x1.y + f[(2, 1)];
-    let e = x1.x * a0 + x1.y * a1 + a2;
+    let fc: [f64; 9] = std::array::from_fn(|k| f[(k / 3, k % 3)]);
+    epipolar_parts(&fc, x0.x, x0.y, x1.x, x1.y)
+}
+
+/// [`sampson_parts`] on a row-major `f` in any [`Lane`] type: the one copy of the arithmetic
+/// that the scalar form and the vectorised kernels share (inlined into each lane).
+#[inline(always)]
+fn epipolar_parts<T: Lane>(f: &[T; 9], x: T, y: T, u: T, v: T) -> (T, T, T) {
+    let [f00, f01, f02, f10, f11, f12, f20, f21, f22] = *f;
+    let a0 = f00 * x + f01 * y + f02;
+    let a1 = f10 * x + f11 * y + f12;
+    let a2 = f20 * x + f21 * y + f22;
+    let b0 = f00 * u + f10 * v + f20;
+    let b1 = f01 * u + f11 * v + f21;
+    let e = u * a0 + v * a1 + a2;
     (e, a0 * a0 + a1 * a1, b0 * b0 + b1 * b1)
 }
 
@@ -358,15 +367,9 @@ fn sampson_lanes<T: Lane, const L: usize>(
     s: &mut [T; L],
 ) {
     let (ax, ay, bx, by) = (&ax[..L], &ay[..L], &bx[..L], &by[..L]);
-    let [f00, f01, f02, f10, f11, f12, f20, f21, f22] = *f;
     for k in 0..L {
-        let a0 = f00 * ax[k] + f01 * ay[k] + f02;
-        let a1 = f10 * ax[k] + f11 * ay[k] + f12;
-        let a2 = f20 * ax[k] + f21 * ay[k] + f22;
-        let b0 = f00 * bx[k] + f10 * by[k] + f20;
-        let b1 = f01 * bx[k] + f11 * by[k] + f21;
-        let e = bx[k] * a0 + by[k] * a1 + a2;
-        let den = a0 * a0 + a1 * a1 + (b0 * b0 + b1 * b1);
+        let (e, g0, g1) = epipolar_parts(f, ax[k], ay[k], bx[k], by[k]);
+        let den = g0 + g1;
         let e2 = e * e;
         let r = e2 / den;
         let ok = e2 < th_sq * den;
@@ -581,7 +584,8 @@ fn irls_select_portable(
     }
 }
 
-/// The arithmetic of [`irls_select_portable`] on `L` points (that of [`sampson_parts`]).
+/// The arithmetic of [`irls_select_portable`] on `L` points ([`epipolar_parts`], then the test
+/// and the weight).
 #[inline(always)]
 fn irls_lanes<const L: usize>(
     f: &[f64; 9],
@@ -592,15 +596,8 @@ fn irls_lanes<const L: usize>(
     w: &mut [f64; L],
 ) {
     let (ax, ay, bx, by) = (&ax[..L], &ay[..L], &bx[..L], &by[..L]);
-    let [f00, f01, f02, f10, f11, f12, f20, f21, f22] = *f;
     for k in 0..L {
-        let a0 = f00 * ax[k] + f01 * ay[k] + f02;
-        let a1 = f10 * ax[k] + f11 * ay[k] + f12;
-        let a2 = f20 * ax[k] + f21 * ay[k] + f22;
-        let b0 = f00 * bx[k] + f10 * by[k] + f20;
-        let b1 = f01 * bx[k] + f11 * by[k] + f21;
-        let e = bx[k] * a0 + by[k] * a1 + a2;
-        let (g0, g1) = (a0 * a0 + a1 * a1, b0 * b0 + b1 * b1);
+        let (e, g0, g1) = epipolar_parts(f, ax[k], ay[k], bx[k], by[k]);
         let den = g0 + g1;
         ok[k] = (den > 0.0) & (e * e < th_sq * den);
         let g = g0 * is1 + g1 * is0;
