@@ -6,7 +6,8 @@
 //! threshold is converted with the camera's mean focal length.
 
 use super::p3p_lambda_twist::p3p_lambda_twist;
-use super::ransac::{ransac, Estimator, RansacOptions, RansacStats};
+use super::ransac::{ransac, Estimator, RansacOptions, RansacStats, ScoreOutcome, SprtTest};
+use super::reprojection_score::ReprojectionData;
 use super::refine::{
     check_correspondences, normalise_points, polish_mixture, polish_on_inliers, refine_core, reprojection_sq, Loss, LossKind,
     RefineOptions,
@@ -89,6 +90,8 @@ pub(crate) struct AbsolutePoseEstimator<'a> {
     xs: &'a [Vector2<f64>],
     xw: &'a [Vector3<f64>],
     bearings: Vec<Vector3<f64>>,
+    // The data in score order for the scoring kernel.
+    scored: ReprojectionData,
     th_sq: f64,
     lo_iterations: usize,
     final_iterations: usize,
@@ -110,6 +113,7 @@ impl<'a> AbsolutePoseEstimator<'a> {
             xs,
             xw,
             bearings,
+            scored: ReprojectionData::new(),
             th_sq: threshold * threshold,
             lo_iterations,
             final_iterations,
@@ -140,6 +144,17 @@ impl Estimator for AbsolutePoseEstimator<'_> {
     #[inline(always)]
     fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
         reprojection_sq(m, &self.xw[i], &self.xs[i])
+    }
+    fn set_score_order(&mut self, order: &[u32]) {
+        self.scored.set_order(self.xw, self.xs, order);
+    }
+    #[inline(always)]
+    fn score_block(&self, m: &PoseRt, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
+        self.scored.score_block(m, pos, idx.len(), th_sq)
+    }
+    #[inline(always)]
+    fn score_model(&self, m: &PoseRt, order: &[u32], th_sq: f64, bound: f64, test: Option<&SprtTest>) -> ScoreOutcome {
+        self.scored.score_model(m, order.len(), th_sq, bound, test)
     }
     fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
         let loss = Loss {

@@ -3,7 +3,7 @@
 //!
 //! Layout (one paper-named solver per file): [`ransac`] (driver, traits, options, stats),
 //! [`sampler`] (uniform, PROSAC, the seeded RNG), [`p3p_lambda_twist`], [`dlt`] (non-minimal PnP),
-//! [`up2p`] (upright 2-point pose), [`refine`] (robust LM with covariance), [`gravity_prior`] (a
+//! [`up2p`] (upright 2-point pose), [`refine`] (robust LM with covariance), `reprojection_score` (the PnP estimators' scoring kernel), [`gravity_prior`] (a
 //! soft tilt prior for it),
 //! [`fundamental_7pt`], [`fundamental_8pt`], [`essential_5pt`], [`sampson`], and the entry points
 //! in [`absolute_pose`], [`upright_pose`] (gravity known) and [`two_view`].
@@ -17,6 +17,7 @@ pub mod gravity_prior;
 pub mod p3p_lambda_twist;
 pub mod ransac;
 pub mod refine;
+pub(crate) mod reprojection_score;
 pub(crate) mod refine_relative;
 pub mod sampler;
 pub mod sampson;

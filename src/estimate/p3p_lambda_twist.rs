@@ -19,16 +19,36 @@ use nalgebra::{Matrix3, Vector3};
 
 /// Real roots of `c3·x³ + c2·x² + c1·x + c0`, Newton-polished; returns the count.
 pub(crate) fn solve_cubic_real(c3: f64, c2: f64, c1: f64, c0: f64, roots: &mut [f64; 3]) -> usize {
+    let (k, monic) = cubic_roots_unpolished(c3, c2, c1, c0, roots);
+    if let Some(m) = monic {
+        for r in roots.iter_mut().take(k) {
+            *r = polish_cubic_root(*r, m);
+        }
+    }
+    k
+}
+
+/// [`solve_cubic_real`] without the Newton polish, with the monic coefficients `(a, b, c)` of
+/// `x³ + a·x² + b·x + c` to polish each root by ([`polish_cubic_root`]); `None` where the cubic
+/// degenerated to a quadratic, whose roots are final. Lambda Twist needs one root, mostly the
+/// first: polishing only the roots it uses saves two thirds of the steps.
+pub(crate) fn cubic_roots_unpolished(
+    c3: f64,
+    c2: f64,
+    c1: f64,
+    c0: f64,
+    roots: &mut [f64; 3],
+) -> (usize, Option<(f64, f64, f64)>) {
     let scale = c3.abs().max(c2.abs()).max(c1.abs()).max(c0.abs());
     if !(scale > 0.0) || !scale.is_finite() {
-        return 0;
+        return (0, None);
     }
     if c3.abs() < 1e-12 * scale {
         // Quadratic (or lower).
         let mut r = [0.0; 2];
         let k = solve_quadratic_real(c2, c1, c0, &mut r);
         roots[..k].copy_from_slice(&r[..k]);
-        return k;
+        return (k, None);
     }
     let (a, b, c) = (c2 / c3, c1 / c3, c0 / c3);
     // Depressed cubic t³ + p t + q with x = t − a/3.
@@ -60,16 +80,20 @@ pub(crate) fn solve_cubic_real(c3: f64, c2: f64, c1: f64, c0: f64, roots: &mut [
         }
         k = 3;
     }
-    for r in roots.iter_mut().take(k) {
-        for _ in 0..3 {
-            let f = ((*r + a) * *r + b) * *r + c;
-            let df = (3.0 * *r + 2.0 * a) * *r + b;
-            if df.abs() > 1e-300 {
-                *r -= f / df;
-            }
+    (k, Some((a, b, c)))
+}
+
+/// Three Newton steps on the monic cubic `(a, b, c)` from `r`.
+#[inline]
+pub(crate) fn polish_cubic_root(mut r: f64, (a, b, c): (f64, f64, f64)) -> f64 {
+    for _ in 0..3 {
+        let f = ((r + a) * r + b) * r + c;
+        let df = (3.0 * r + 2.0 * a) * r + b;
+        if df.abs() > 1e-300 {
+            r -= f / df;
         }
     }
-    k
+    r
 }
 
 /// Real roots of `a·x² + b·x + c` (numerically stable form); returns the count.
@@ -118,7 +142,10 @@ pub(crate) fn adjugate(m: &Matrix3<f64>) -> Matrix3<f64> {
 /// Eigenvector of symmetric `m` for the simple eigenvalue `s` (cross product of two rows of
 /// `m − sI`, the pair with the largest cross product).
 fn eigvec_for(m: &Matrix3<f64>, s: f64) -> Vector3<f64> {
-    let a = m - Matrix3::identity() * s;
+    let mut a = *m;
+    for d in 0..3 {
+        a[(d, d)] -= s;
+    }
     let r0 = Vector3::new(a[(0, 0)], a[(0, 1)], a[(0, 2)]);
     let r1 = Vector3::new(a[(1, 0)], a[(1, 1)], a[(1, 2)]);
     let r2 = Vector3::new(a[(2, 0)], a[(2, 1)], a[(2, 2)]);
@@ -217,9 +244,13 @@ pub fn p3p_lambda_twist(
     let c1 = (adjugate(&d1) * d2).trace();
     let c0 = d1.determinant();
     let mut g = [0.0; 3];
-    let ng = solve_cubic_real(c3, c2, c1, c0, &mut g);
+    let (ng, monic) = cubic_roots_unpolished(c3, c2, c1, c0, &mut g);
     // The conic used to fix the ratio τ on a plane: D1 (any of the eliminated conics works).
     for &gamma in g.iter().take(ng) {
+        let gamma = match monic {
+            Some(m) => polish_cubic_root(gamma, m),
+            None => gamma,
+        };
         let d0 = d1 + d2 * gamma;
         // Non-zero eigenvalues σ₁, σ₂: roots of σ² − tr σ + (sum of principal 2×2 minors).
         let tr = d0.trace();
@@ -250,12 +281,6 @@ pub fn p3p_lambda_twist(
             }
             let wi = -p[i] / p[k];
             let wj = -p[j] / p[k];
-            let mut u0 = Vector3::zeros();
-            u0[i] = 1.0;
-            u0[k] = wi;
-            let mut u1 = Vector3::zeros();
-            u1[j] = 1.0;
-            u1[k] = wj;
             // Remaining conic: a_ik·M_ij − a_ij·M_ik (homogeneous, vanishes at the solution).
             let pair_idx = |p: usize, q: usize| -> usize {
                 match (p.min(q), p.max(q)) {
@@ -265,10 +290,16 @@ pub fn p3p_lambda_twist(
                 }
             };
             let (ij, ik) = (pair_idx(i, j), pair_idx(i, k));
-            let q = pair_form(i, j, c[ij]) * a[ik] - pair_form(i, k, c[ik]) * a[ij];
-            let qa = u1.dot(&(q * u1));
-            let qb = 2.0 * u0.dot(&(q * u1));
-            let qc = u0.dot(&(q * u0));
+            // Q = a_ik·M_ij − a_ij·M_ik, restricted to u0, u1 (u0 = e_i + w_i·e_k, u1 = e_j +
+            // w_j·e_k): Q's entries written out (Q_jk = 0), the products with the zeros dropped.
+            let q_ii = a[ik] - a[ij];
+            let q_jj = a[ik];
+            let q_kk = -a[ij];
+            let q_ij = -c[ij] * a[ik];
+            let q_ik = c[ik] * a[ij];
+            let qa = q_jj + wj * (q_kk * wj);
+            let qb = 2.0 * ((q_ij + q_ik * wj) + wi * (q_kk * wj));
+            let qc = (q_ii + q_ik * wi) + wi * (q_ik + q_kk * wi);
             let mut taus = [0.0; 2];
             let nt = solve_quadratic_real(qa, qb, qc, &mut taus);
             for &tau in taus.iter().take(nt) {

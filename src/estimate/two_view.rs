@@ -228,11 +228,11 @@ fn inlier_ratio(a: f64, b: f64) -> f64 {
 }
 
 #[cfg(target_arch = "x86_64")]
-fn avx2_detected() -> bool {
+pub(crate) fn avx2_detected() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
 }
 #[cfg(not(target_arch = "x86_64"))]
-fn avx2_detected() -> bool {
+pub(crate) fn avx2_detected() -> bool {
     false
 }
 

@@ -9,11 +9,12 @@
 //! `R = R_tilt·R_z(θ)`; the yaw `θ` absorbs the choice of `R_tilt`.
 
 use super::absolute_pose::AbsolutePoseResult;
-use super::ransac::{ransac, Estimator, RansacOptions};
+use super::ransac::{ransac, Estimator, RansacOptions, ScoreOutcome, SprtTest};
 use super::refine::{
     check_correspondences, normalise_points, polish_on_inliers, refine_core_axis, reprojection_sq, Loss,
     LossKind, RefineOptions,
 };
+use super::reprojection_score::ReprojectionData;
 use super::up2p::up2p;
 use super::PoseRt;
 use crate::camera::Camera;
@@ -88,6 +89,8 @@ struct UprightEstimator<'a> {
     bearings: Vec<Vector3<f64>>,
     r_tilt: Matrix3<f64>,
     up: Vector3<f64>,
+    // The data in score order for the scoring kernel.
+    scored: ReprojectionData,
     th_sq: f64,
     lo_iterations: usize,
     final_iterations: usize,
@@ -117,6 +120,17 @@ impl Estimator for UprightEstimator<'_> {
     #[inline(always)]
     fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
         reprojection_sq(m, &self.xw[i], &self.xs[i])
+    }
+    fn set_score_order(&mut self, order: &[u32]) {
+        self.scored.set_order(self.xw, self.xs, order);
+    }
+    #[inline(always)]
+    fn score_block(&self, m: &PoseRt, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
+        self.scored.score_block(m, pos, idx.len(), th_sq)
+    }
+    #[inline(always)]
+    fn score_model(&self, m: &PoseRt, order: &[u32], th_sq: f64, bound: f64, test: Option<&SprtTest>) -> ScoreOutcome {
+        self.scored.score_model(m, order.len(), th_sq, bound, test)
     }
     fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
         let loss = Loss {
@@ -180,6 +194,7 @@ pub fn estimate_upright_pose(
             .collect(),
         r_tilt: tilt_from_up(&up),
         up,
+        scored: ReprojectionData::new(),
         th_sq: th * th,
         lo_iterations: opts.lo_iterations,
         final_iterations: opts.refine.max_iterations,
