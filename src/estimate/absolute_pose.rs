@@ -326,6 +326,33 @@ mod tests {
         assert!(p.pose.center_dist_to(&gt) < 0.1 && p.pose.angle_deg_to(&gt) < 0.2);
     }
 
+    /// Ten inliers among 100 points, placed where the driver's first score order visits them
+    /// last: a good model meets 90 outliers before its first inlier, and the SPRT rejects it. With
+    /// that order kept for the whole run every all-inlier sample was rejected (a 6-inlier pose
+    /// came back); the order redrawn every `RESHUFFLE_ITERATIONS` finds all ten.
+    #[test]
+    fn inliers_late_in_the_score_order_are_found() {
+        let (gt, cam, x2, x3) = problem(100, 0.9, 1.0, 7);
+        let o = AbsolutePoseOptions::default();
+        let n = x2.len();
+        // The driver's first order (its shuffle of 0..n with the RANSAC seed).
+        let mut rng = SplitMix64::new(o.ransac.seed);
+        let mut order: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            let j = rng.below(i + 1);
+            order.swap(i, j);
+        }
+        // Point p of the problem goes where the order visits at position p: inliers (90..100) last.
+        let (mut y2, mut y3) = (x2.clone(), x3.clone());
+        for p in 0..n {
+            y2[order[p]] = x2[p];
+            y3[order[p]] = x3[p];
+        }
+        let r = estimate_absolute_pose(&y2, &y3, &cam, &o).unwrap();
+        assert_eq!(r.num_inliers, 10);
+        assert!(r.pose.center_dist_to(&gt) < 0.5 && r.pose.angle_deg_to(&gt) < 1.0, "{} m", r.pose.center_dist_to(&gt));
+    }
+
     #[test]
     fn bad_input_is_an_error() {
         let (_, cam, x2, x3) = problem(20, 0.0, 0.0, 3);

@@ -143,7 +143,8 @@ pub trait Estimator {
     fn residual_sq_capped(&self, model: &Self::Model, i: usize, _th_sq: f64) -> f64 {
         self.residual_sq(model, i)
     }
-    /// Receives, once per run, the order in which the driver scores correspondences (e.g. to
+    /// Receives the order in which the driver scores correspondences (at the start of a run and,
+    /// with the SPRT on, every [`RESHUFFLE_ITERATIONS`] iterations), e.g. to
     /// lay the data out in that order for [`Estimator::score_block`]). Default: ignored.
     fn set_score_order(&mut self, _order: &[u32]) {}
     /// Consistent count (residual below `th_sq`) and MSAC score (`Σ min(r², th_sq)`) of the
@@ -383,6 +384,10 @@ impl Sprt {
 /// and the MSAC bound are tested between blocks.
 pub const SCORE_BLOCK: usize = 8;
 
+/// Iterations between redraws of the score order (see [`ransac`]); rare enough that the copy of
+/// the data in the new order (`Estimator::set_score_order`) costs under 1 % of the iterations.
+pub const RESHUFFLE_ITERATIONS: usize = 256;
+
 /// Result of [`ransac`]: the best model (if any) and its inlier mask in input order.
 pub struct RansacOutput<M> {
     pub model: Option<M>,
@@ -433,6 +438,12 @@ pub fn ransac<E: Estimator>(
     let mut models: Vec<E::Model> = Vec::with_capacity(E::MAX_MODELS.max(1));
     let mut sample = vec![0usize; s];
     est.set_score_order(&eval_order);
+    // The SPRT needs the order random with respect to each model: with one order for the whole
+    // run, a good model whose inliers happen to come late is rejected every time it is drawn
+    // (seen with 10 inliers among 100 points: a 7-inlier pose returned after 89 000 iterations).
+    // So the order is redrawn every `RESHUFFLE_ITERATIONS`, from its own stream: the samples drawn
+    // do not change, and runs that stop before the first redraw are as before.
+    let mut order_rng = SplitMix64::new(opts.seed ^ 0x9E37_79B9_7F4A_7C15);
     let mut sprt = Sprt::new(200.0, (E::MAX_MODELS as f64 * 0.5).max(1.0));
     let mut dynamic_max = opts.max_iterations as f64;
 
@@ -441,6 +452,13 @@ pub fn ransac<E: Estimator>(
             break;
         }
         stats.iterations += 1;
+        if opts.sprt && stats.iterations % RESHUFFLE_ITERATIONS == 0 {
+            for i in (1..n).rev() {
+                let j = order_rng.below(i + 1);
+                eval_order.swap(i, j);
+            }
+            est.set_score_order(&eval_order);
+        }
         sampler.sample(&mut rng, &mut sample);
         if !est.sample_ok(&sample) {
             continue;
