@@ -143,9 +143,9 @@ pub trait Estimator {
     fn residual_sq_capped(&self, model: &Self::Model, i: usize, _th_sq: f64) -> f64 {
         self.residual_sq(model, i)
     }
-    /// Receives the order in which the driver scores correspondences (at the start of a run and,
-    /// with the SPRT on, every [`RESHUFFLE_ITERATIONS`] iterations), e.g. to
-    /// lay the data out in that order for [`Estimator::score_block`]). Default: ignored.
+    /// Receives the order in which the driver scores correspondences, at the start of a run and,
+    /// with the SPRT on, every [`RESHUFFLE_ITERATIONS`] iterations (e.g. to lay the data out in
+    /// that order for [`Estimator::score_block`]). Default: ignored.
     fn set_score_order(&mut self, _order: &[u32]) {}
     /// Consistent count (residual below `th_sq`) and MSAC score (`Σ min(r², th_sq)`) of the
     /// correspondences `idx` (at most [`SCORE_BLOCK`]; they are positions `pos..pos + idx.len()`
@@ -440,7 +440,8 @@ pub fn ransac<E: Estimator>(
     est.set_score_order(&eval_order);
     // The SPRT needs the order random with respect to each model: with one order for the whole
     // run, a good model whose inliers happen to come late is rejected every time it is drawn
-    // (seen with 10 inliers among 100 points: a 7-inlier pose returned after 89 000 iterations).
+    // (seen with 10 inliers among 100 points: a 7-inlier pose returned after 89 000 iterations;
+    // `absolute_pose::tests::inliers_late_in_the_score_order_are_found`).
     // So the order is redrawn every `RESHUFFLE_ITERATIONS`, from its own stream: the samples drawn
     // do not change, and runs that stop before the first redraw are as before.
     let mut order_rng = SplitMix64::new(opts.seed ^ 0x9E37_79B9_7F4A_7C15);
