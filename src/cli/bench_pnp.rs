@@ -36,6 +36,12 @@ pub struct Args {
     /// Scale of that loss in pixels.
     #[arg(long)]
     final_scale_px: Option<f64>,
+    /// Rounds of the maximum-likelihood (EM) polish after the final refinement (0: off).
+    #[arg(long)]
+    mixture_rounds: Option<usize>,
+    /// Do not grow small inlier sets by the points just outside the threshold.
+    #[arg(long)]
+    no_grow: bool,
 }
 
 struct Problem {
@@ -119,6 +125,10 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(s) = a.final_scale_px {
         opts.refine.loss_scale_px = s;
     }
+    if let Some(m) = a.mixture_rounds {
+        opts.mixture_rounds = m;
+    }
+    opts.grow_inliers = !a.no_grow;
     opts.validate()?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();

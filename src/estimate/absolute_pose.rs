@@ -9,7 +9,7 @@ use super::p3p_lambda_twist::p3p_lambda_twist;
 use super::ransac::{ransac, Estimator, RansacOptions, RansacStats, ScoreOutcome, SprtTest};
 use super::reprojection_score::ReprojectionData;
 use super::refine::{
-    check_correspondences, normalise_points, polish_mixture, polish_on_inliers, refine_core, reprojection_sq, Loss, LossKind,
+    check_correspondences, grow_inliers, normalise_points, polish_mixture, polish_on_inliers, refine_core, reprojection_sq, Loss, LossKind,
     RefineOptions,
 };
 use super::PoseRt;
@@ -33,6 +33,9 @@ pub struct AbsolutePoseOptions {
     /// inliers a hard threshold cuts off: at 2 px noise and a 4 px threshold it gave 17–33 % lower
     /// median centre errors on the pnp_problems sets.
     pub mixture_rounds: usize,
+    /// After the final refinement, let points just outside the threshold join the inliers where
+    /// a refit with them lowers the MSAC score (sets of at most 60 inliers; see `grow_inliers`).
+    pub grow_inliers: bool,
 }
 
 impl Default for AbsolutePoseOptions {
@@ -55,6 +58,7 @@ impl Default for AbsolutePoseOptions {
             },
             final_refine: true,
             mixture_rounds: 8,
+            grow_inliers: true,
         }
     }
 }
@@ -236,6 +240,9 @@ fn estimate_impl(
     let mut inliers = out.inliers;
     if opts.final_refine && stats.num_inliers >= 4 {
         polish_on_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, th * th, 4, None);
+        if opts.grow_inliers {
+            grow_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, th * th);
+        }
         if opts.mixture_rounds > 0 {
             // The outliers' density: uniform over the image, in normalised units².
             let area = camera.width as f64 * camera.height as f64 / (f * f);
@@ -373,6 +380,39 @@ mod tests {
             .collect();
         assert!(estimate_absolute_pose(&pix, &line, &cam, &o).is_err());
         assert!(estimate_absolute_pose_scored(&x2, &x3, &[1.0; 3], &cam, &o).is_err());
+    }
+
+    /// With 20 inliers among 100 at 1 px noise, LO sometimes settles in a pose that leaves a true
+    /// inlier out; growing the inlier set must bring such poses to the least squares on the true
+    /// inliers (the oracle) and move no other pose away from it.
+    #[test]
+    fn small_inlier_sets_are_grown_to_the_true_inliers() {
+        let on = AbsolutePoseOptions::default();
+        let off = AbsolutePoseOptions { grow_inliers: false, ..on.clone() };
+        let trivial = RefineOptions { loss: LossKind::Trivial, ..RefineOptions::default() };
+        let (mut d_on, mut d_off, mut grown) = (0.0, 0.0, 0);
+        for seed in 0..40 {
+            let (gt, cam, x2, x3) = problem(100, 0.8, 1.0, 300 + seed);
+            // The oracle: least squares from the truth on the points within 4 px of their true
+            // projection.
+            let truth = PoseRt::from_pose(&gt);
+            let f = cam.mean_focal();
+            let xs = normalise_points(&x2, &cam).unwrap();
+            let keep: Vec<usize> = (0..x2.len()).filter(|&i| reprojection_sq(&truth, &x3[i], &xs[i]) * f * f < 16.0).collect();
+            let k2: Vec<_> = keep.iter().map(|&i| x2[i]).collect();
+            let k3: Vec<_> = keep.iter().map(|&i| x3[i]).collect();
+            let oracle = crate::estimate::refine_pose(&gt, &k2, &k3, &cam, &trivial).unwrap().pose;
+            let a = estimate_absolute_pose(&x2, &x3, &cam, &on).unwrap();
+            let b = estimate_absolute_pose(&x2, &x3, &cam, &off).unwrap();
+            let (da, db) = (a.pose.center_dist_to(&oracle), b.pose.center_dist_to(&oracle));
+            assert!(da <= db + 1e-4, "seed {seed}: {da} m from the oracle grown, {db} m not");
+            grown += (a.num_inliers > b.num_inliers) as usize;
+            d_on += da;
+            d_off += db;
+        }
+        assert!(grown >= 1, "no set was grown");
+        assert!(d_on < 0.2 * d_off, "mean distance to the oracle {} m grown, {} m not", d_on / 40.0, d_off / 40.0);
+        eprintln!("grown {grown}/40; mean distance to the oracle {:.3} mm grown, {:.3} mm not", 1e3 * d_on / 40.0, 1e3 * d_off / 40.0);
     }
 
     /// The maximum-likelihood polish must beat the robust-loss refinement alone at 2 px noise

@@ -323,6 +323,76 @@ pub(crate) fn polish_on_inliers(
     stats.refinements += 1;
 }
 
+/// Inlier sets up to this size are grown by [`grow_inliers`]: one point's leverage on the pose is
+/// about `1/n`, so beyond it a point more moves the pose by less than the noise (and each
+/// candidate costs a refit).
+pub(crate) const GROW_MAX_INLIERS: usize = 60;
+
+/// After the final polish: a correspondence outside the threshold (within 4× of it) joins the
+/// inliers when the refit on the inliers and it (`opts`' loss) brings it inside and lowers the
+/// MSAC score `Σ min(r², th²)` over all points; candidates nearest first, at most eight, each
+/// tried once. Why: with 10–20 inliers, LO can settle in a pose that leaves a true inlier out
+/// (its residual beyond the threshold, where the truncated loss has no gradient) and it stays
+/// out: on the pnp_problems sets such points had 0.1–0.7 px of noise and 6.5 px of residual, and
+/// the pose was 3–7 cm from the least squares on all the true inliers.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn grow_inliers(
+    model: &mut PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    inliers: &mut [bool],
+    stats: &mut super::ransac::RansacStats,
+    opts: &RefineOptions,
+    focal: f64,
+    th_sq: f64,
+) {
+    let count = inliers.iter().filter(|&&b| b).count();
+    if count < 4 || count > GROW_MAX_INLIERS {
+        return;
+    }
+    // Only where the noise is well below the threshold (σ̂ per axis ≤ threshold / 3, σ̂ from the
+    // inliers' residuals): there a true inlier beyond the threshold means the pose is off, while
+    // at σ near the threshold such points are the noise's tail and the MSAC score, truncated
+    // inside the noise, is no guide (at 2 px noise and 4 px it made 3 of 30 poses worse).
+    let ss: f64 = (0..xs.len()).filter(|&i| inliers[i]).map(|i| reprojection_sq(model, &xw[i], &xs[i])).sum();
+    if !(ss / (2.0 * count as f64) <= th_sq / 9.0) {
+        return;
+    }
+    let msac = |m: &PoseRt| -> f64 {
+        xs.iter().zip(xw).map(|(x, w)| reprojection_sq(m, w, x).min(th_sq)).sum()
+    };
+    let mut cands: Vec<(f64, usize)> = (0..xs.len())
+        .filter(|&i| !inliers[i])
+        .map(|i| (reprojection_sq(model, &xw[i], &xs[i]), i))
+        .filter(|&(r, _)| r < 16.0 * th_sq)
+        .collect();
+    cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+    cands.truncate(8);
+    let loss = Loss { kind: opts.loss, scale: opts.loss_scale_px / focal };
+    let mut score = msac(model);
+    for &(_, c) in &cands {
+        if inliers[c] {
+            continue;
+        }
+        let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) =
+            (0..xs.len()).filter(|&i| inliers[i] || i == c).map(|i| (xs[i], xw[i])).unzip();
+        let r = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, None, None);
+        stats.refinements += 1;
+        if r.num_used < 4 || reprojection_sq(&r.pose, &xw[c], &xs[c]) >= th_sq {
+            continue;
+        }
+        let s = msac(&r.pose);
+        if s < score {
+            score = s;
+            *model = r.pose;
+            let cnt = mark_inliers(model, xs, xw, th_sq, inliers);
+            stats.num_inliers = cnt;
+            stats.inlier_ratio = cnt as f64 / xs.len() as f64;
+            stats.model_score = s;
+        }
+    }
+}
+
 /// Sets `mask[i]` to whether point `i` reprojects within `th_sq` under `model`; returns the count.
 fn mark_inliers(model: &PoseRt, xs: &[Vector2<f64>], xw: &[Vector3<f64>], th_sq: f64, mask: &mut [bool]) -> usize {
     let mut cnt = 0;

@@ -31,18 +31,14 @@ impl ReprojectionData {
 
     /// Lays out `xw`, `xs` in `order` (the driver's score order, given once per run).
     pub(crate) fn set_order(&mut self, xw: &[Vector3<f64>], xs: &[Vector2<f64>], order: &[u32]) {
-        for (k, c) in self.c.iter_mut().enumerate() {
-            c.clear();
-            c.extend(order.iter().map(|&i| {
-                let i = i as usize;
-                match k {
-                    0 => xw[i].x,
-                    1 => xw[i].y,
-                    2 => xw[i].z,
-                    3 => xs[i].x,
-                    _ => xs[i].y,
-                }
-            }));
+        let n = order.len();
+        for c in self.c.iter_mut() {
+            c.resize(n, 0.0);
+        }
+        let [x, y, z, u, v] = &mut self.c;
+        for (p, &i) in order.iter().enumerate() {
+            let (w, s) = (xw[i as usize], xs[i as usize]);
+            (x[p], y[p], z[p], u[p], v[p]) = (w.x, w.y, w.z, s.x, s.y);
         }
     }
 

@@ -715,21 +715,20 @@ impl Estimator for TwoViewEstimator<'_> {
         sampson_capped(f, &self.x0[i], &self.x1[i], th_sq)
     }
     fn set_score_order(&mut self, order: &[u32]) {
-        let (x0, x1) = (self.x0, self.x1);
-        let coord = |k: usize, i: u32| {
-            let i = i as usize;
-            match k {
-                0 => x0[i].x,
-                1 => x0[i].y,
-                2 => x1[i].x,
-                _ => x1[i].y,
-            }
-        };
-        for (k, (c, c32)) in self.soa.iter_mut().zip(self.soa32.iter_mut()).enumerate() {
-            c.clear();
-            c.extend(order.iter().map(|&i| coord(k, i)));
-            c32.clear();
-            c32.extend(order.iter().map(|&i| coord(k, i) as f32));
+        // One pass over the order (the driver redraws it during a run).
+        let n = order.len();
+        for c in self.soa.iter_mut() {
+            c.resize(n, 0.0);
+        }
+        for c in self.soa32.iter_mut() {
+            c.resize(n, 0.0);
+        }
+        let [a0, a1, a2, a3] = &mut self.soa;
+        let [b0, b1, b2, b3] = &mut self.soa32;
+        for (p, &i) in order.iter().enumerate() {
+            let (u, v) = (self.x0[i as usize], self.x1[i as usize]);
+            (a0[p], a1[p], a2[p], a3[p]) = (u.x, u.y, v.x, v.y);
+            (b0[p], b1[p], b2[p], b3[p]) = (u.x as f32, u.y as f32, v.x as f32, v.y as f32);
         }
     }
     #[inline(always)]
