@@ -436,8 +436,10 @@ rl_status rl_ransac_config_default(struct rl_ransac_config *config);
 
 // Absolute pose from `n` 2D-3D correspondences (`points2d` n×2 pixels, COLMAP convention;
 // `points3d` n×3 world) with LO-RANSAC (P3P + non-minimal refinement), a robust refinement on
-// the inliers and a maximum-likelihood polish (Gaussian inliers, uniform outliers). Outputs: `pose`
-// (required), `inlier_mask` (n bytes, optional), `stats` (optional); written only on success.
+// the inliers (sets of at most 60 then grown by the points a refit brings inside the threshold,
+// where that lowers the MSAC score) and a maximum-likelihood polish (Gaussian inliers, uniform
+// outliers). Outputs: `pose` (required), `inlier_mask` (n bytes, optional), `stats` (optional);
+// written only on success.
 rl_status rl_estimate_absolute_pose(const double *points2d, const double *points3d, size_t n, const struct rl_camera *camera, const struct rl_ransac_config *config, struct rl_pose *pose_out, uint8_t *inlier_mask, struct rl_ransac_stats *stats);
 
 // Fundamental matrix from `n` matches (`points0`, `points1`: n×2 pixels) with LO-RANSAC

@@ -39,7 +39,7 @@ pub struct Args {
     /// Rounds of the maximum-likelihood (EM) polish after the final refinement (0: off).
     #[arg(long)]
     mixture_rounds: Option<usize>,
-    /// Do not grow small inlier sets by the points just outside the threshold.
+    /// Do not grow small inlier sets by the points a refit brings inside the threshold.
     #[arg(long)]
     no_grow: bool,
 }

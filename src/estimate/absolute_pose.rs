@@ -33,8 +33,11 @@ pub struct AbsolutePoseOptions {
     /// inliers a hard threshold cuts off: at 2 px noise and a 4 px threshold it gave 17–33 % lower
     /// median centre errors on the pnp_problems sets.
     pub mixture_rounds: usize,
-    /// After the final refinement, let points just outside the threshold join the inliers where
-    /// a refit with them lowers the MSAC score (sets of at most 60 inliers; see `grow_inliers`).
+    /// After the final refinement, let points outside the threshold (within 4× of it) join the
+    /// inliers where a refit with them brings them inside and lowers the MSAC score: sets of at
+    /// most 60 inliers whose residual spread is at most a third of the threshold (see
+    /// `refine::grow_inliers`). With 10–20 inliers at 1 px noise it brought the poses LO had left
+    /// off one true inlier back to the least squares on the true inliers.
     pub grow_inliers: bool,
 }
 

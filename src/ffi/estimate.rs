@@ -86,8 +86,10 @@ unsafe fn points2(p: *const f64, n: usize, name: &str) -> FfiResult<Vec<Vector2<
 
 /// Absolute pose from `n` 2D-3D correspondences (`points2d` n×2 pixels, COLMAP convention;
 /// `points3d` n×3 world) with LO-RANSAC (P3P + non-minimal refinement), a robust refinement on
-/// the inliers and a maximum-likelihood polish (Gaussian inliers, uniform outliers). Outputs: `pose`
-/// (required), `inlier_mask` (n bytes, optional), `stats` (optional); written only on success.
+/// the inliers (sets of at most 60 then grown by the points a refit brings inside the threshold,
+/// where that lowers the MSAC score) and a maximum-likelihood polish (Gaussian inliers, uniform
+/// outliers). Outputs: `pose` (required), `inlier_mask` (n bytes, optional), `stats` (optional);
+/// written only on success.
 #[no_mangle]
 pub unsafe extern "C" fn rl_estimate_absolute_pose(
     points2d: *const f64,
