@@ -384,8 +384,10 @@ impl Sprt {
 /// and the MSAC bound are tested between blocks.
 pub const SCORE_BLOCK: usize = 8;
 
-/// Iterations between redraws of the score order (see [`ransac`]); rare enough that the copy of
-/// the data in the new order (`Estimator::set_score_order`) costs under 1 % of the iterations.
+/// Iterations between redraws of the score order (see [`ransac`]): the copy of the data in the
+/// new order (`Estimator::set_score_order`) was ~1.5 % of the two-view RANSAC's time at 85 %
+/// outliers and 1000 points (perf), and at 10 inliers among 100 an all-inlier sample comes every
+/// ~1 350 iterations, so successive good models meet different orders.
 pub const RESHUFFLE_ITERATIONS: usize = 256;
 
 /// Result of [`ransac`]: the best model (if any) and its inlier mask in input order.

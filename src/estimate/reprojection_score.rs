@@ -13,7 +13,6 @@ use super::PoseRt;
 use nalgebra::{Vector2, Vector3};
 
 /// World points and normalised image points in score order, one vector per coordinate.
-#[derive(Default)]
 pub(crate) struct ReprojectionData {
     /// `X, Y, Z, u, v`.
     c: [Vec<f64>; 5],
@@ -29,7 +28,8 @@ impl ReprojectionData {
         }
     }
 
-    /// Lays out `xw`, `xs` in `order` (the driver's score order, given once per run).
+    /// Lays out `xw`, `xs` in `order` (the driver's score order, given at the start of a run and
+    /// on each redraw).
     pub(crate) fn set_order(&mut self, xw: &[Vector3<f64>], xs: &[Vector2<f64>], order: &[u32]) {
         let n = order.len();
         for c in self.c.iter_mut() {
