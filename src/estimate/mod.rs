@@ -35,6 +35,16 @@ pub use two_view::{estimate_essential, estimate_fundamental, TwoViewResult};
 pub use upright_pose::{estimate_upright_pose, UprightPoseOptions};
 
 use crate::error::Result;
+
+/// Whether the vectorised scoring kernels (two-view and reprojection) may take their AVX2 path.
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn avx2_detected() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+#[cfg(not(target_arch = "x86_64"))]
+pub(crate) fn avx2_detected() -> bool {
+    false
+}
 use crate::pose::Pose;
 use nalgebra::{Matrix3, Vector3};
 

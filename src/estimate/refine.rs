@@ -310,17 +310,34 @@ pub(crate) fn polish_on_inliers(
     min_used: usize,
     yaw_axis: Option<&Vector3<f64>>,
 ) {
-    let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) =
-        inliers.iter().enumerate().filter(|(_, &b)| b).map(|(i, _)| (xs[i], xw[i])).unzip();
+    let (ix, iw) = subset(xs, xw, |i| inliers[i]);
     let loss = Loss { kind: opts.loss, scale: opts.loss_scale_px / focal };
     let c = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis, None);
     if c.num_used >= min_used {
-        *model = c.pose;
-        let cnt = mark_inliers(model, xs, xw, th_sq, inliers);
-        stats.num_inliers = cnt;
-        stats.inlier_ratio = cnt as f64 / xs.len() as f64;
+        adopt(model, c.pose, xs, xw, th_sq, inliers, stats);
     }
     stats.refinements += 1;
+}
+
+/// The correspondences `keep` selects, as the two arrays a refit takes.
+fn subset(xs: &[Vector2<f64>], xw: &[Vector3<f64>], keep: impl Fn(usize) -> bool) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+    (0..xs.len()).filter(|&i| keep(i)).map(|i| (xs[i], xw[i])).unzip()
+}
+
+/// Makes `pose` the model, with its inliers at `th_sq` into `inliers` and `stats`.
+fn adopt(
+    model: &mut PoseRt,
+    pose: PoseRt,
+    xs: &[Vector2<f64>],
+    xw: &[Vector3<f64>],
+    th_sq: f64,
+    inliers: &mut [bool],
+    stats: &mut super::ransac::RansacStats,
+) {
+    *model = pose;
+    let cnt = mark_inliers(model, xs, xw, th_sq, inliers);
+    stats.num_inliers = cnt;
+    stats.inlier_ratio = cnt as f64 / xs.len() as f64;
 }
 
 /// Inlier sets up to this size are grown by [`grow_inliers`]: one point's leverage on the pose is
@@ -374,8 +391,7 @@ pub(crate) fn grow_inliers(
         if inliers[c] {
             continue;
         }
-        let (ix, iw): (Vec<Vector2<f64>>, Vec<Vector3<f64>>) =
-            (0..xs.len()).filter(|&i| inliers[i] || i == c).map(|i| (xs[i], xw[i])).unzip();
+        let (ix, iw) = subset(xs, xw, |i| inliers[i] || i == c);
         let r = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, None, None);
         stats.refinements += 1;
         if r.num_used < 4 || reprojection_sq(&r.pose, &xw[c], &xs[c]) >= th_sq {
@@ -384,10 +400,7 @@ pub(crate) fn grow_inliers(
         let s = msac(&r.pose);
         if s < score {
             score = s;
-            *model = r.pose;
-            let cnt = mark_inliers(model, xs, xw, th_sq, inliers);
-            stats.num_inliers = cnt;
-            stats.inlier_ratio = cnt as f64 / xs.len() as f64;
+            adopt(model, r.pose, xs, xw, th_sq, inliers, stats);
             stats.model_score = s;
         }
     }

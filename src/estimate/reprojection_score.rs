@@ -24,7 +24,7 @@ impl ReprojectionData {
     pub(crate) fn new() -> Self {
         ReprojectionData {
             c: Default::default(),
-            avx2: super::two_view::avx2_detected(),
+            avx2: super::avx2_detected(),
         }
     }
 

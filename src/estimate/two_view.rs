@@ -159,7 +159,7 @@ impl<'a> TwoViewEstimator<'a> {
                 x1.iter().map(|p| p.x as f32).collect(),
                 x1.iter().map(|p| p.y as f32).collect(),
             ],
-            avx2: avx2_detected(),
+            avx2: super::avx2_detected(),
         }
     }
 
@@ -227,14 +227,6 @@ fn inlier_ratio(a: f64, b: f64) -> f64 {
     a / b
 }
 
-#[cfg(target_arch = "x86_64")]
-pub(crate) fn avx2_detected() -> bool {
-    std::arch::is_x86_feature_detected!("avx2")
-}
-#[cfg(not(target_arch = "x86_64"))]
-pub(crate) fn avx2_detected() -> bool {
-    false
-}
 
 /// The float type of a Sampson kernel: f64 for local optimisation, f32 for the minimal models.
 /// In f32 the classification of a point moves only within ~1e-4 px of the threshold: the
