@@ -99,6 +99,21 @@ int main(int argc, char **argv) {
     expect("localize: result of another size", rl_localize(loc, map, &view, &cam, &pose, &small), RL_ERR_VERSION_MISMATCH);
     rl_pose far = {{1, 0, 0, 0}, {-1e6, 0, 0}};
     expect("localize: prior outside the map", rl_localize(loc, map, &view, &cam, &far, &res), RL_ERR_OUTSIDE_MAP);
+    rl_prior_accuracy acc = {sizeof(rl_prior_accuracy), NAN, 30.0};
+    expect("localize: NaN accuracy", rl_localize_with_accuracy(loc, map, &view, &cam, &pose, &acc, &res), RL_ERR_INVALID_ARGUMENT);
+    acc.horizontal_m = 8.0;
+    acc.heading_deg = -1.0;
+    expect("localize: negative accuracy", rl_localize_with_accuracy(loc, map, &view, &cam, &pose, &acc, &res), RL_ERR_INVALID_ARGUMENT);
+    acc.heading_deg = 30.0;
+    acc.struct_size = 8;
+    expect("localize: accuracy of another size", rl_localize_with_accuracy(loc, map, &view, &cam, &pose, &acc, &res),
+           RL_ERR_VERSION_MISMATCH);
+    acc.struct_size = sizeof acc;
+    expect("localize: NULL result (accuracy)", rl_localize_with_accuracy(loc, map, &view, &cam, &pose, &acc, NULL), RL_ERR_NULL_POINTER);
+    expect("localize: prior outside the map (accuracy)", rl_localize_with_accuracy(loc, map, &view, &cam, &far, &acc, &res),
+           RL_ERR_OUTSIDE_MAP);
+    expect("localize: prior outside the map (NULL accuracy)", rl_localize_with_accuracy(loc, map, &view, &cam, &far, NULL, &res),
+           RL_ERR_OUTSIDE_MAP);
     if (res.outcome != 0 || res.inliers != 0) { printf("result written on failure\n"); failures++; }
     rl_localizer_free(loc);
     rl_map_free(map);

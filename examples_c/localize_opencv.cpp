@@ -28,6 +28,13 @@ int main(int argc, char **argv) {
         rl_image view{img.data, uint32_t(img.cols), uint32_t(img.rows), size_t(img.step), RL_PIXEL_BGR8};
         rl_result r = loc.localize(map, view, cam, prior);
         std::printf("outcome %d, inliers %u, %.0f ms\n", r.outcome, r.inliers, r.time_total_ms);
+        // With the prior's accuracy as a phone reports it (68 % radius, heading σ): inside the
+        // configured search, so the same result.
+        rl_result ra = loc.localize(map, view, cam, prior, 0.2, 10.0);
+        if (ra.outcome != r.outcome || std::memcmp(&ra.pose, &r.pose, sizeof r.pose) != 0) {
+            std::fprintf(stderr, "the accuracy overload changed the result\n");
+            return 1;
+        }
 
         // Pose → OpenCV rvec/tvec.
         double w = r.pose.q[0], x = r.pose.q[1], y = r.pose.q[2], z = r.pose.q[3];

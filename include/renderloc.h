@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 12
-#define RL_VERSION_STRING "0.3.12"
+#define RL_VERSION_PATCH 13
+#define RL_VERSION_STRING "0.3.13"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -301,6 +301,18 @@ typedef struct rl_result {
   double time_estimate_ms;
 } rl_result;
 
+// The accuracy of a prior as location APIs report it (added in 0.3.13). Set
+// `struct_size = sizeof(rl_prior_accuracy)`.
+typedef struct rl_prior_accuracy {
+  uint32_t struct_size;
+  // Horizontal accuracy, metres: the radius of 68 % confidence (Android
+  // `Location.getAccuracy()`, iOS `horizontalAccuracy`); 0 keeps the configured seed radius.
+  double horizontal_m;
+  // Heading accuracy, degrees: one standard deviation (Android `getBearingAccuracyDegrees()`,
+  // iOS `headingAccuracy`); 0 keeps the configured yaw range.
+  double heading_deg;
+} rl_prior_accuracy;
+
 // Limits and options of [`rl_map_load_ex`]. Initialise with [`rl_map_options_default`].
 // `struct_size` lets the struct grow: fields beyond an older caller's size take defaults.
 typedef struct rl_map_options {
@@ -462,6 +474,14 @@ void rl_localizer_free(struct rl_localizer *loc);
 // Returns `RL_OK` with `result->outcome` saying whether it was localized; an error status for
 // bad input (image size different from the camera, NaN prior, prior outside the map…).
 rl_status rl_localize(struct rl_localizer *loc, const struct rl_map *map, const struct rl_image *image, const struct rl_camera *camera, const struct rl_pose *prior, struct rl_result *result);
+
+// `rl_localize` with the seed search sized to the prior's `accuracy` (added in 0.3.13): the
+// seed radius becomes max(`seed_radius_m`, 1.25 × `horizontal_m`), the yaw half-range
+// max(`seed_yaw_range_deg`, 1.75 × `heading_deg`, at most 180°), the seed count grows with
+// both (at most 60, never fewer than configured), and the jump limits with them. The search
+// never narrows. `accuracy` NULL: the same as `rl_localize`. `RL_ERR_INVALID_ARGUMENT` for a
+// figure that is negative, not finite, or above 100 km / 360°; `result` is written only on success.
+rl_status rl_localize_with_accuracy(struct rl_localizer *loc, const struct rl_map *map, const struct rl_image *image, const struct rl_camera *camera, const struct rl_pose *prior, const struct rl_prior_accuracy *accuracy, struct rl_result *result);
 
 // Fills `*options` with the defaults; `size` is `sizeof(rl_map_options)` as the caller knows it
 // (only that many bytes are written).

@@ -13,6 +13,7 @@
 
 use crate::camera::Camera;
 use crate::error::{Error, Result};
+use crate::localize::PriorAccuracy;
 use crate::pose::Pose;
 use std::collections::HashSet;
 use std::fmt::Write as _;
@@ -51,6 +52,37 @@ pub fn parse_poses_str(text: &str, source: &str) -> Result<Vec<(String, Pose)>> 
             return Err(Error::parse(source, lineno, format!("duplicate name {name:?}")));
         }
         out.push((name, pose));
+    }
+    Ok(out)
+}
+
+/// Reads a prior-accuracy list (`name horizontal_m heading_deg` per line: the 68 % horizontal
+/// radius and the heading's standard deviation, see [`crate::localize::PriorAccuracy`]).
+pub fn read_prior_accuracies(path: impl AsRef<Path>) -> Result<Vec<(String, PriorAccuracy)>> {
+    let path = path.as_ref();
+    let text = read_text(path)?;
+    parse_prior_accuracies_str(&text, &path.display().to_string())
+}
+
+/// Parses the text of a prior-accuracy list; `source` names it in errors.
+pub fn parse_prior_accuracies_str(text: &str, source: &str) -> Result<Vec<(String, PriorAccuracy)>> {
+    let mut out = Vec::new();
+    let mut seen = HashSet::new();
+    for (lineno, line) in records(text) {
+        let tok: Vec<&str> = line.split_whitespace().collect();
+        if tok.len() != 3 {
+            return Err(Error::parse(source, lineno, format!("expected 3 fields \"name horizontal_m heading_deg\", got {}", tok.len())));
+        }
+        let num = |i: usize| {
+            tok[i].parse::<f64>().map_err(|_| Error::parse(source, lineno, format!("field {} is not a number: {:?}", i + 1, tok[i])))
+        };
+        let acc = PriorAccuracy { horizontal_m: num(1)?, heading_deg: num(2)? };
+        acc.validate().map_err(|e| Error::parse(source, lineno, format!("{:?}: {}", tok[0], inner_msg(&e))))?;
+        let name = tok[0].to_string();
+        if !seen.insert(name.clone()) {
+            return Err(Error::parse(source, lineno, format!("duplicate name {name:?}")));
+        }
+        out.push((name, acc));
     }
     Ok(out)
 }
@@ -331,6 +363,24 @@ mod tests {
         ));
         assert_eq!(l, 2);
         assert!(m.contains("duplicate"));
+    }
+
+    #[test]
+    fn prior_accuracies_parse_and_reject_bad_lines() {
+        let v = parse_prior_accuracies_str("# name h yaw\r\na.jpg 8 52\r\nsub/b.jpg 0.5 3.25\n", "acc.txt").unwrap();
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[1], ("sub/b.jpg".to_string(), PriorAccuracy { horizontal_m: 0.5, heading_deg: 3.25 }));
+        for (text, line, what) in [
+            ("a 1 2\nb 1\n", 2, "expected 3 fields"),
+            ("a 1 x\n", 1, "field 3 is not a number"),
+            ("a nan 2\n", 1, "must be finite"),
+            ("a 1 -2\n", 1, "must be finite, ≥ 0"),
+            ("a 1 2\n\na 3 4\n", 3, "duplicate name"),
+        ] {
+            let (l, msg) = parse_err_line(parse_prior_accuracies_str(text, "t.txt"));
+            assert_eq!(l, line, "{text:?}: {msg}");
+            assert!(msg.contains(what), "{text:?}: {msg}");
+        }
     }
 
     #[test]

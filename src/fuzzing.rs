@@ -76,13 +76,21 @@ pub fn metadata_xml(data: &[u8]) {
     }
 }
 
-/// A pose file; what parses is written and parses back to the same poses.
+/// A pose file; what parses is written and parses back to the same poses. The same text as a
+/// prior-accuracy list (the other `name numbers…` list format): what parses widens a profile.
 pub fn poses(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else { return };
     if let Ok(p) = crate::files::parse_poses_str(text, "fuzz") {
         let Ok(s) = crate::files::poses_to_string(&p) else { panic!("parsed poses must write") };
         let Ok(q) = crate::files::parse_poses_str(&s, "fuzz-roundtrip") else { panic!("written poses must parse: {s:?}") };
         assert_eq!(p.len(), q.len());
+    }
+    if let Ok(list) = crate::files::parse_prior_accuracies_str(text, "fuzz") {
+        let phone = crate::localize::LocalizerConfig::phone();
+        for (_, acc) in list.iter().take(8) {
+            let Ok(c) = phone.widened_for(acc) else { panic!("a parsed accuracy must widen the profile: {acc:?}") };
+            assert!(c.seeds.count >= phone.seeds.count && c.seeds.radius_m >= phone.seeds.radius_m);
+        }
     }
 }
 

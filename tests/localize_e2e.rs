@@ -491,3 +491,47 @@ fn a_gravity_prior_holds_the_tilt_of_the_estimate() {
         assert!(loc.set_config(LocalizerConfig { gravity_sigma_deg: bad, ..held.clone() }).is_err());
     }
 }
+
+#[test]
+fn a_prior_accuracy_widens_the_seed_search_to_reach_a_poor_prior() {
+    // Phone priors 10 m and 80° off (a street-canyon fix): beyond the profile's seeds (5 m,
+    // ±60°) and its fallback (7.5 m, ±90°). Given the accuracy the sensors would report, the
+    // search covers them.
+    use renderloc::localize::seeds::rotate_seed;
+    use renderloc::localize::PriorAccuracy;
+    let (ds, map) = tiny_town();
+    let mut loc = Localizer::from_models_dir(LocalizerConfig::phone(), &common::converted_models()).unwrap();
+    let acc = PriorAccuracy { horizontal_m: 8.0, heading_deg: 46.0 };
+    let wide = LocalizerConfig::phone().widened_for(&acc).unwrap();
+    let (lo, hi) = map.bounds();
+    let mid = (lo + hi) / 2.0;
+    let (mut rescued, mut phones) = (0, 0);
+    for q in ds.queries.iter().filter(|q| q.name.starts_with("phone")) {
+        phones += 1;
+        let gt = ds.gt.iter().find(|(n, _)| *n == q.name).unwrap().1;
+        // 10 m towards the town's middle (so the prior stays on the map), heading 80° off.
+        let c = gt.center();
+        let mut d = (mid - c).xy();
+        d /= d.norm();
+        let at = c + nalgebra::Vector3::new(10.0 * d.x, 10.0 * d.y, 0.0);
+        let prior = rotate_seed(&gt, &at, 80f64.to_radians(), 0.0);
+        let (w, h, rgb) = load_rgb8(&q.image_path).unwrap();
+        let view = ImageView::new(&rgb, w, h, w as usize * 3, PixelFormat::Rgb8).unwrap();
+        let err = |r: &renderloc::localize::LocalizeResult| r.pose().map(|p| (p.center_dist_to(&gt), p.angle_deg_to(&gt)));
+        let r0 = loc.localize(&map, &view, &q.camera, &prior).unwrap();
+        let r1 = loc.localize_with_accuracy(&map, &view, &q.camera, &prior, &acc).unwrap();
+        eprintln!("{}: default {:?} ({} seeds), with accuracy {:?} ({} seeds)", q.name, err(&r0), r0.seeds.len(), err(&r1), r1.seeds.len());
+        // The widened seeds stand within the widened radius, and some beyond the fallback's.
+        let placed = loc.prepare_prior(&map, &prior).unwrap();
+        let dist: Vec<f64> = r1.seeds.iter().map(|s| (s.pose.center() - placed.center()).xy().norm()).collect();
+        assert!(dist.iter().all(|&x| x <= wide.seeds.radius_m * wide.fallback_expand + 1e-9), "{}: {dist:?}", q.name);
+        assert!(r1.seeds.len() > LocalizerConfig::phone().seeds.count, "{}: {} seeds", q.name, r1.seeds.len());
+        let good = |e: Option<(f64, f64)>| e.is_some_and(|(m, deg)| m < 1.0 && deg < 10.0);
+        // Not asserted per query: other seeds can end another track elsewhere (here one query the
+        // profile's fallback had found to 0.18 m ended 1.2 m off; on the full towns the widened
+        // search moved results both ways, see README).
+        rescued += (good(err(&r1)) && !good(err(&r0))) as usize;
+    }
+    assert!(phones > 0);
+    assert!(rescued >= 1, "no phone query lost with the profile's search was localized with the widened one");
+}

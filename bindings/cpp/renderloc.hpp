@@ -109,6 +109,19 @@ class Localizer {
         check(rl_localize(l_.get(), map.get(), &image, &cam.c, &prior, &r));
         return r;
     }
+    // The same with the seed search widened to the prior's accuracy: the 68 % horizontal radius
+    // (metres) and the heading's standard deviation (degrees), as location APIs report them.
+    rl_result localize(const Map &map, const rl_image &image, const Camera &cam, const Pose &prior, double horizontal_accuracy_m,
+                       double heading_accuracy_deg) {
+        rl_prior_accuracy a{};
+        a.struct_size = sizeof a;
+        a.horizontal_m = horizontal_accuracy_m;
+        a.heading_deg = heading_accuracy_deg;
+        rl_result r{};
+        r.struct_size = sizeof r;
+        check(rl_localize_with_accuracy(l_.get(), map.get(), &image, &cam.c, &prior, &a, &r));
+        return r;
+    }
 
   private:
     struct Free {

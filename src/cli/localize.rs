@@ -4,10 +4,10 @@
 use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
 use renderloc::features::{ImageView, PixelFormat};
-use renderloc::localize::LocalizerConfig;
+use renderloc::localize::{LocalizerConfig, PriorAccuracy};
 use renderloc::render::{Map, MapOptions};
 use renderloc::{Error, Result};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -44,12 +44,23 @@ pub struct RunArgs {
     /// walls instead of passing out through them (`MapOptions::exit_solids` off).
     #[arg(long)]
     pub keep_solid_walls: bool,
+    /// The accuracy of every prior, `HORIZONTAL_M,HEADING_DEG`: the 68 % horizontal radius and
+    /// the heading's standard deviation, as phone location APIs report them. The seed search
+    /// widens to cover it (never narrows; see `LocalizerConfig::widened_for`).
+    #[arg(long, value_name = "HORIZONTAL_M,HEADING_DEG")]
+    pub prior_accuracy: Option<String>,
+    /// Per-query prior accuracies, lines `name horizontal_m heading_deg` (queries listed there
+    /// use theirs instead of `--prior-accuracy`).
+    #[arg(long)]
+    pub prior_accuracy_file: Option<PathBuf>,
 }
 
 /// Per-query configurations: the profile rule plus the config file, read once.
 pub struct Configs {
     profile: String,
     file: Option<(String, String)>,
+    accuracy_all: Option<PriorAccuracy>,
+    accuracy: HashMap<String, PriorAccuracy>,
 }
 
 impl Configs {
@@ -59,8 +70,21 @@ impl Configs {
         if let Some((text, origin)) = &self.file {
             c.apply_text(text, origin)?;
         }
-        Ok(c)
+        match self.accuracy.get(name).or(self.accuracy_all.as_ref()) {
+            Some(acc) => c.widened_for(acc),
+            None => Ok(c),
+        }
     }
+}
+
+/// `HORIZONTAL_M,HEADING_DEG` of `--prior-accuracy`.
+fn parse_accuracy(s: &str) -> Result<PriorAccuracy> {
+    let bad = || Error::invalid(format!("--prior-accuracy wants HORIZONTAL_M,HEADING_DEG (e.g. 8,40), got {s:?}"));
+    let (h, d) = s.split_once(',').ok_or_else(bad)?;
+    let num = |v: &str| v.trim().parse::<f64>().map_err(|_| bad());
+    let acc = PriorAccuracy { horizontal_m: num(h)?, heading_deg: num(d)? };
+    acc.validate()?;
+    Ok(acc)
 }
 
 impl RunArgs {
@@ -70,7 +94,12 @@ impl RunArgs {
             Some(p) => Some((std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?, p.display().to_string())),
             None => None,
         };
-        let c = Configs { profile: self.profile.clone(), file };
+        let accuracy_all = self.prior_accuracy.as_deref().map(parse_accuracy).transpose()?;
+        let accuracy = match &self.prior_accuracy_file {
+            Some(p) => renderloc::files::read_prior_accuracies(p)?.into_iter().collect(),
+            None => HashMap::new(),
+        };
+        let c = Configs { profile: self.profile.clone(), file, accuracy_all, accuracy };
         c.for_query("")?;
         Ok(c)
     }

@@ -1,7 +1,7 @@
 //! The localizer through the C ABI.
 
 use super::*;
-use crate::localize::{HeightMode, Localizer, LocalizerConfig, MatcherKind, NotLocalized, RefineMatcher, SeedScoring};
+use crate::localize::{HeightMode, Localizer, LocalizerConfig, MatcherKind, NotLocalized, PriorAccuracy, RefineMatcher, SeedScoring};
 
 /// Profiles of `rl_localizer_config.profile`.
 pub const RL_PROFILE_PHONE: i32 = 0;
@@ -466,54 +466,116 @@ pub unsafe extern "C" fn rl_localize(
     prior: *const rl_pose,
     result: *mut rl_result,
 ) -> rl_status {
+    guard(|| localize_into(loc, map, image, camera, prior, None, result))
+}
+
+/// The accuracy of a prior as location APIs report it (added in 0.3.13). Set
+/// `struct_size = sizeof(rl_prior_accuracy)`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct rl_prior_accuracy {
+    pub struct_size: u32,
+    /// Horizontal accuracy, metres: the radius of 68 % confidence (Android
+    /// `Location.getAccuracy()`, iOS `horizontalAccuracy`); 0 keeps the configured seed radius.
+    pub horizontal_m: f64,
+    /// Heading accuracy, degrees: one standard deviation (Android `getBearingAccuracyDegrees()`,
+    /// iOS `headingAccuracy`); 0 keeps the configured yaw range.
+    pub heading_deg: f64,
+}
+
+/// `rl_localize` with the seed search sized to the prior's `accuracy` (added in 0.3.13): the
+/// seed radius becomes max(`seed_radius_m`, 1.25 × `horizontal_m`), the yaw half-range
+/// max(`seed_yaw_range_deg`, 1.75 × `heading_deg`, at most 180°), the seed count grows with
+/// both (at most 60, never fewer than configured), and the jump limits with them. The search
+/// never narrows. `accuracy` NULL: the same as `rl_localize`. `RL_ERR_INVALID_ARGUMENT` for a
+/// figure that is negative, not finite, or above 100 km / 360°; `result` is written only on success.
+#[no_mangle]
+pub unsafe extern "C" fn rl_localize_with_accuracy(
+    loc: *mut rl_localizer,
+    map: *const rl_map,
+    image: *const rl_image,
+    camera: *const rl_camera,
+    prior: *const rl_pose,
+    accuracy: *const rl_prior_accuracy,
+    result: *mut rl_result,
+) -> rl_status {
     guard(|| {
-        let loc = &mut arg_mut(loc, "localizer")?.inner;
-        let m = &arg(map, "map")?.inner;
-        let img = arg(image, "image")?;
-        let cam = arg(camera, "camera")?.to_camera()?;
-        let prior = arg(prior, "prior")?.to_pose()?;
-        let res = arg_mut(result, "result")?;
-        let size = res.struct_size as usize;
-        if size != std::mem::size_of::<rl_result>() {
-            return err(RL_ERR_VERSION_MISMATCH, format!("rl_result.struct_size {size} != {}", std::mem::size_of::<rl_result>()));
-        }
-        let view = img.view()?;
-        let r = loc.localize(m, &view, &cam, &prior)?;
-        let (outcome, pose) = match &r.outcome {
-            Ok(p) => (RL_LOCALIZED, *p),
-            Err(NotLocalized::NoMatches) => (RL_NOT_LOCALIZED_NO_MATCHES, r.prior),
-            Err(NotLocalized::TooFewInliers { .. }) => (RL_NOT_LOCALIZED_TOO_FEW_INLIERS, r.prior),
-            Err(NotLocalized::SeedsDisagree { .. }) => (RL_NOT_LOCALIZED_SEEDS_DISAGREE, r.prior),
-            Err(NotLocalized::PoseJumped { .. }) => (RL_NOT_LOCALIZED_POSE_JUMPED, r.prior),
-            Err(NotLocalized::NotConverged { .. }) => (RL_NOT_LOCALIZED_NOT_CONVERGED, r.prior),
-            Err(NotLocalized::NotConfirmed { .. }) => (RL_NOT_LOCALIZED_NOT_CONFIRMED, r.prior),
+        let acc = if accuracy.is_null() {
+            None
+        } else {
+            let a = arg(accuracy, "accuracy")?;
+            let size = a.struct_size as usize;
+            if size != std::mem::size_of::<rl_prior_accuracy>() {
+                return err(
+                    RL_ERR_VERSION_MISMATCH,
+                    format!("rl_prior_accuracy.struct_size {size} != {}", std::mem::size_of::<rl_prior_accuracy>()),
+                );
+            }
+            Some(PriorAccuracy { horizontal_m: a.horizontal_m, heading_deg: a.heading_deg })
         };
-        let mut cov = [0.0; 36];
-        if let Some(c) = &r.covariance {
-            for i in 0..6 {
-                for j in 0..6 {
-                    cov[i * 6 + j] = c[(i, j)];
-                }
+        localize_into(loc, map, image, camera, prior, acc.as_ref(), result)
+    })
+}
+
+/// The body of `rl_localize` / `rl_localize_with_accuracy` (inside their `guard`).
+unsafe fn localize_into(
+    loc: *mut rl_localizer,
+    map: *const rl_map,
+    image: *const rl_image,
+    camera: *const rl_camera,
+    prior: *const rl_pose,
+    accuracy: Option<&PriorAccuracy>,
+    result: *mut rl_result,
+) -> FfiResult<()> {
+    let loc = &mut arg_mut(loc, "localizer")?.inner;
+    let m = &arg(map, "map")?.inner;
+    let img = arg(image, "image")?;
+    let cam = arg(camera, "camera")?.to_camera()?;
+    let prior = arg(prior, "prior")?.to_pose()?;
+    let res = arg_mut(result, "result")?;
+    let size = res.struct_size as usize;
+    if size != std::mem::size_of::<rl_result>() {
+        return err(RL_ERR_VERSION_MISMATCH, format!("rl_result.struct_size {size} != {}", std::mem::size_of::<rl_result>()));
+    }
+    let view = img.view()?;
+    let r = match accuracy {
+        Some(acc) => loc.localize_with_accuracy(m, &view, &cam, &prior, acc)?,
+        None => loc.localize(m, &view, &cam, &prior)?,
+    };
+    let (outcome, pose) = match &r.outcome {
+        Ok(p) => (RL_LOCALIZED, *p),
+        Err(NotLocalized::NoMatches) => (RL_NOT_LOCALIZED_NO_MATCHES, r.prior),
+        Err(NotLocalized::TooFewInliers { .. }) => (RL_NOT_LOCALIZED_TOO_FEW_INLIERS, r.prior),
+        Err(NotLocalized::SeedsDisagree { .. }) => (RL_NOT_LOCALIZED_SEEDS_DISAGREE, r.prior),
+        Err(NotLocalized::PoseJumped { .. }) => (RL_NOT_LOCALIZED_POSE_JUMPED, r.prior),
+        Err(NotLocalized::NotConverged { .. }) => (RL_NOT_LOCALIZED_NOT_CONVERGED, r.prior),
+        Err(NotLocalized::NotConfirmed { .. }) => (RL_NOT_LOCALIZED_NOT_CONFIRMED, r.prior),
+    };
+    let mut cov = [0.0; 36];
+    if let Some(c) = &r.covariance {
+        for i in 0..6 {
+            for j in 0..6 {
+                cov[i * 6 + j] = c[(i, j)];
             }
         }
-        *res = rl_result {
-            struct_size: size as u32,
-            outcome,
-            pose: rl_pose::from_pose(&pose),
-            prior: rl_pose::from_pose(&r.prior),
-            inliers: r.inliers as u32,
-            inlier_ratio: r.inlier_ratio,
-            confidence: r.confidence,
-            has_covariance: r.covariance.is_some() as i32,
-            covariance: cov,
-            time_total_ms: r.times.total_ms,
-            time_render_ms: r.times.render_ms,
-            time_extract_ms: r.times.extract_ms,
-            time_match_ms: r.times.match_ms,
-            time_estimate_ms: r.times.estimate_ms,
-        };
-        Ok(())
-    })
+    }
+    *res = rl_result {
+        struct_size: size as u32,
+        outcome,
+        pose: rl_pose::from_pose(&pose),
+        prior: rl_pose::from_pose(&r.prior),
+        inliers: r.inliers as u32,
+        inlier_ratio: r.inlier_ratio,
+        confidence: r.confidence,
+        has_covariance: r.covariance.is_some() as i32,
+        covariance: cov,
+        time_total_ms: r.times.total_ms,
+        time_render_ms: r.times.render_ms,
+        time_extract_ms: r.times.extract_ms,
+        time_match_ms: r.times.match_ms,
+        time_estimate_ms: r.times.estimate_ms,
+    };
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! The localization pipeline: seeds around a noisy prior, render-and-compare, PnP in
 //! LO-RANSAC, iterated; with a confidence and an explicit "not localized" outcome.
 
+pub mod accuracy;
 pub mod config;
 pub mod ground;
 pub mod imageops;
@@ -9,6 +10,7 @@ pub mod pipeline;
 pub mod result;
 pub mod seeds;
 
+pub use accuracy::PriorAccuracy;
 pub use config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedConfig, SeedScoring};
 pub use pipeline::Localizer;
 pub use result::{IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};

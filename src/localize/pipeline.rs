@@ -8,6 +8,7 @@
 //!    update is small).
 //! 4. A pose only when the evidence suffices; otherwise "not localized" with the reason.
 
+use super::accuracy::PriorAccuracy;
 use super::config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedConfig, SeedScoring};
 use super::ground::ground_near;
 use super::imageops::Rgb8;
@@ -205,13 +206,13 @@ impl Localizer {
 
     /// The prior after the profile's height rule, or `PriorOutsideMap`.
     pub fn prepare_prior(&self, map: &Map, prior: &Pose) -> Result<Pose> {
-        Ok(self.placed_prior(map, prior)?.0)
+        Ok(self.placed_prior(map, prior, &self.config)?.0)
     }
 
     /// The prior after the height rule and, when the surface under it is an object (the phone
     /// was placed on the ground beside it), the prior at that surface's height, which more
     /// seeds try (a pedestrian may stand on a bridge or a terrace after all).
-    fn placed_prior(&self, map: &Map, prior: &Pose) -> Result<(Pose, Option<Pose>)> {
+    fn placed_prior(&self, map: &Map, prior: &Pose, cfg: &LocalizerConfig) -> Result<(Pose, Option<Pose>)> {
         if !prior.is_finite() {
             return Err(Error::invalid("prior pose has non-finite values"));
         }
@@ -220,9 +221,9 @@ impl Localizer {
         // A phone stands on the map (its surface decides below); a camera keeping its own height
         // (UAV, or a handheld camera in front of an object model) may look at the map from
         // outside its footprint, up to about one map size away.
-        let margin = match self.config.height {
-            HeightMode::AboveSurface { .. } => self.config.seeds.radius_m,
-            HeightMode::KeepPrior => self.config.seeds.radius_m + (hi.x - lo.x).max(hi.y - lo.y),
+        let margin = match cfg.height {
+            HeightMode::AboveSurface { .. } => cfg.seeds.radius_m,
+            HeightMode::KeepPrior => cfg.seeds.radius_m + (hi.x - lo.x).max(hi.y - lo.y),
         };
         if c.x < lo.x - margin || c.x > hi.x + margin || c.y < lo.y - margin || c.y > hi.y + margin {
             return Err(Error::PriorOutsideMap(format!(
@@ -230,10 +231,9 @@ impl Localizer {
                 c.x, c.y, lo.x, hi.x, lo.y, hi.y
             )));
         }
-        match self.config.height {
+        match cfg.height {
             HeightMode::KeepPrior => Ok((*prior, None)),
             HeightMode::AboveSurface { height_m } => {
-                let cfg = &self.config;
                 let Some(g) = ground_near(map, c.x, c.y, cfg.ground_radius_m, cfg.object_min_height_m)? else {
                     return Err(Error::PriorOutsideMap(format!("no map surface under the prior at ({:.2}, {:.2})", c.x, c.y)));
                 };
@@ -619,13 +619,36 @@ impl Localizer {
     /// Errors for bad input (image size different from the camera's, NaN prior, prior outside
     /// the map); an `Ok` result whose `outcome` says "not localized" when evidence is lacking.
     pub fn localize(&mut self, map: &Map, image: &ImageView, camera: &Camera, prior: &Pose) -> Result<LocalizeResult> {
+        let cfg = self.config.clone();
+        self.localize_as(map, image, camera, prior, cfg)
+    }
+
+    /// [`Localizer::localize`] with the seed search sized to the accuracy the sensors report
+    /// for this prior ([`LocalizerConfig::widened_for`]: the region only grows, and the seed
+    /// count with it). Errors for an accuracy that is negative, not finite or beyond
+    /// [`PriorAccuracy::validate`]'s limits.
+    pub fn localize_with_accuracy(
+        &mut self,
+        map: &Map,
+        image: &ImageView,
+        camera: &Camera,
+        prior: &Pose,
+        accuracy: &PriorAccuracy,
+    ) -> Result<LocalizeResult> {
+        let cfg = self.config.widened_for(accuracy)?;
+        self.localize_as(map, image, camera, prior, cfg)
+    }
+
+    /// `localize` with `cfg` (this localizer's configuration or one derived from it that keeps
+    /// its keypoint counts and matchers) in place of `self.config`.
+    fn localize_as(&mut self, map: &Map, image: &ImageView, camera: &Camera, prior: &Pose, cfg: LocalizerConfig) -> Result<LocalizeResult> {
         let t_all = Instant::now();
         let mut times = StageTimes::default();
         let pixels = image.width as usize * image.height as usize;
-        if pixels > self.config.max_image_pixels {
+        if pixels > cfg.max_image_pixels {
             return Err(Error::ResourceLimit(format!(
                 "query image {}x{} has more than max_image_pixels = {} pixels",
-                image.width, image.height, self.config.max_image_pixels
+                image.width, image.height, cfg.max_image_pixels
             )));
         }
         if image.width != camera.width || image.height != camera.height {
@@ -635,11 +658,10 @@ impl Localizer {
             )));
         }
         let t = Instant::now();
-        let (prior, prior_on_object) = self.placed_prior(map, prior)?;
+        let (prior, prior_on_object) = self.placed_prior(map, prior, &cfg)?;
         // World up in the camera as the prior's gravity has it (for `gravity_sigma_deg`).
         let up_cam = prior.rotation() * Vector3::z();
         times.prior_ms = ms(t);
-        let cfg = self.config.clone();
         let threads = cfg.threads;
 
         let mut query = Rgb8::from_view(image)?;

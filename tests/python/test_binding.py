@@ -151,6 +151,15 @@ def test_localizer_localizes_a_cv2_bgr_image_of_the_fountain():
     err_deg = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
     assert err_m < 0.05 and err_deg < 2.0, (err_m, err_deg)
     assert r["inliers"] >= 30 and 0 < r["confidence"] <= 1
+    # The prior's accuracy (0.3.13): within the configured search (0.3 m, ±20°) it changes nothing;
+    # a poorer fix widens the search, which still finds the pose; a negative one is an error.
+    same = loc.localize(bgr, cam, prior, horizontal_accuracy_m=0.2, heading_accuracy_deg=10.0)
+    assert same["localized"] and np.array_equal(same["pose"].center, r["pose"].center)
+    wide = loc.localize(bgr, cam, prior, horizontal_accuracy_m=0.5, heading_accuracy_deg=15.0)
+    assert wide["localized"] and np.linalg.norm(wide["pose"].center - gt.center) < 0.05
+    with pytest.raises(rl.Error) as e:
+        loc.localize(bgr, cam, prior, horizontal_accuracy_m=-1.0)
+    assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT"
     # A grey image of the same size is a valid call that does not localize.
     r = loc.localize(np.full((480, 640), 128, np.uint8), cam, prior)
     assert not r["localized"] and r["pose"] is None

@@ -97,6 +97,10 @@ class _Result(C.Structure):
                 ("time_extract_ms", C.c_double), ("time_match_ms", C.c_double), ("time_estimate_ms", C.c_double)]
 
 
+class _PriorAccuracy(C.Structure):
+    _fields_ = [("struct_size", C.c_uint32), ("horizontal_m", C.c_double), ("heading_deg", C.c_double)]
+
+
 class _RansacStats(C.Structure):
     _fields_ = [("iterations", C.c_uint32), ("num_inliers", C.c_uint32), ("inlier_ratio", C.c_double), ("refinements", C.c_uint32),
                 ("model_score", C.c_double), ("time_ms", C.c_double)]
@@ -124,6 +128,8 @@ _sig = {
     "rl_localizer_new": ([_P(_LocalizerConfig), _P(C.c_void_p)], C.c_int32),
     "rl_localizer_free": ([C.c_void_p], None),
     "rl_localize": ([C.c_void_p, C.c_void_p, _P(_Image), _P(_Camera), _P(_Pose), _P(_Result)], C.c_int32),
+    "rl_localize_with_accuracy": ([C.c_void_p, C.c_void_p, _P(_Image), _P(_Camera), _P(_Pose), _P(_PriorAccuracy), _P(_Result)],
+                                  C.c_int32),
     "rl_ransac_config_default": ([_P(_RansacConfig)], C.c_int32),
     "rl_estimate_absolute_pose": ([_P(C.c_double), _P(C.c_double), C.c_size_t, _P(_Camera), _P(_RansacConfig), _P(_Pose),
                                    _P(C.c_uint8), _P(_RansacStats)], C.c_int32),
@@ -366,7 +372,10 @@ class Localizer:
             _lib.rl_localizer_free(h)
             self._h = None
 
-    def localize(self, image, camera, prior, rgb=False):
+    def localize(self, image, camera, prior, rgb=False, horizontal_accuracy_m=None, heading_accuracy_deg=None):
+        """The pose of `image`. The accuracies (68 % horizontal radius in metres, heading standard
+        deviation in degrees, as location APIs report them) widen the seed search to cover the
+        prior's error; None keeps the configured search."""
         img = np.ascontiguousarray(image, dtype=np.uint8) if image.dtype != np.uint8 or image.strides[-1] != 1 else image
         if img.ndim == 2:
             fmt = 2
@@ -378,7 +387,12 @@ class Localizer:
         res = _Result()
         res.struct_size = C.sizeof(_Result)
         p = prior._raw()
-        _check(_lib.rl_localize(self._h, self.map._h, C.byref(view), C.byref(camera._c), C.byref(p), C.byref(res)))
+        if horizontal_accuracy_m is None and heading_accuracy_deg is None:
+            _check(_lib.rl_localize(self._h, self.map._h, C.byref(view), C.byref(camera._c), C.byref(p), C.byref(res)))
+        else:
+            acc = _PriorAccuracy(C.sizeof(_PriorAccuracy), float(horizontal_accuracy_m or 0.0), float(heading_accuracy_deg or 0.0))
+            _check(_lib.rl_localize_with_accuracy(self._h, self.map._h, C.byref(view), C.byref(camera._c), C.byref(p), C.byref(acc),
+                                                  C.byref(res)))
         out = {
             "localized": res.outcome == 0,
             "outcome": OUTCOMES.get(res.outcome, str(res.outcome)),
