@@ -365,4 +365,15 @@ fn localize_call_inputs() {
     expect_err("localize: prior outside the map", loc.localize(&map, &view, &cam, &far), |e| matches!(e, Error::PriorOutsideMap(_)), "");
     let small = Camera::parse("PINHOLE 32 24 25 25 16 12").expect("camera");
     expect_err("localize: image size differs from intrinsics", loc.localize(&map, &view, &small, &prior), |e| matches!(e, Error::InvalidArgument(_)), "differs from its intrinsics");
+    // The prior's accuracy: checked before any work; a prior outside even the widened search is
+    // still outside the map.
+    use renderloc::localize::PriorAccuracy;
+    for (h, d, needle) in [(f64::NAN, 10.0, "horizontal_m"), (5.0, -1.0, "heading_deg"), (1e9, 10.0, "horizontal_m"), (5.0, f64::INFINITY, "heading_deg")] {
+        let acc = PriorAccuracy { horizontal_m: h, heading_deg: d };
+        expect_err(&format!("localize: accuracy ({h}, {d})"), loc.localize_with_accuracy(&map, &view, &cam, &prior, &acc), |e| matches!(e, Error::InvalidArgument(_)), needle);
+    }
+    let acc = PriorAccuracy { horizontal_m: 20.0, heading_deg: 40.0 };
+    expect_err("localize: prior outside the widened search", loc.localize_with_accuracy(&map, &view, &cam, &far, &acc), |e| matches!(e, Error::PriorOutsideMap(_)), "");
+    let r = loc.localize_with_accuracy(&map, &view, &cam, &prior, &acc).expect("blank query with an accuracy localizes to an outcome");
+    assert!(r.outcome.is_err() && r.pose().is_none(), "a blank image must not be localized");
 }
