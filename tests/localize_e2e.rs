@@ -521,11 +521,16 @@ fn a_prior_accuracy_widens_the_seed_search_to_reach_a_poor_prior() {
         let r0 = loc.localize(&map, &view, &q.camera, &prior).unwrap();
         let r1 = loc.localize_with_accuracy(&map, &view, &q.camera, &prior, &acc).unwrap();
         eprintln!("{}: default {:?} ({} seeds), with accuracy {:?} ({} seeds)", q.name, err(&r0), r0.seeds.len(), err(&r1), r1.seeds.len());
-        // The widened seeds stand within the widened radius, and some beyond the fallback's.
+        // The widened seeds stand within the widened radius (times the fallback's factor), and
+        // some beyond the profile's reach.
         let placed = loc.prepare_prior(&map, &prior).unwrap();
         let dist: Vec<f64> = r1.seeds.iter().map(|s| (s.pose.center() - placed.center()).xy().norm()).collect();
         assert!(dist.iter().all(|&x| x <= wide.seeds.radius_m * wide.fallback_expand + 1e-9), "{}: {dist:?}", q.name);
-        assert!(r1.seeds.len() > LocalizerConfig::phone().seeds.count, "{}: {} seeds", q.name, r1.seeds.len());
+        let profile_reach = LocalizerConfig::phone().seeds.radius_m * LocalizerConfig::phone().fallback_expand;
+        assert!(dist.iter().any(|&x| x > profile_reach), "{}: no seed beyond {profile_reach} m", q.name);
+        // The widened count is scored unless a seed good enough to stop the round came first.
+        let stopped = r1.seeds.iter().any(|s| s.inliers >= wide.seed_stop_inliers);
+        assert!(wide.seeds.count > 15 && (r1.seeds.len() >= wide.seeds.count || stopped), "{}: {} seeds", q.name, r1.seeds.len());
         let good = |e: Option<(f64, f64)>| e.is_some_and(|(m, deg)| m < 1.0 && deg < 10.0);
         // Not asserted per query: other seeds can end another track elsewhere (here one query the
         // profile's fallback had found to 0.18 m ended 1.2 m off; on the full towns the widened
