@@ -59,10 +59,12 @@ impl LocalizerConfig {
     /// range added. An accuracy within the configured region returns the configuration as is.
     pub fn widened_for(&self, acc: &PriorAccuracy) -> Result<LocalizerConfig> {
         acc.validate()?;
+        // The count arithmetic below needs the configured count within its caps.
+        self.validate()?;
         let mut c = self.clone();
         let s = &self.seeds;
         let radius = s.radius_m.max(RADIUS_PER_HORIZONTAL * acc.horizontal_m);
-        let yaw = s.yaw_range_deg.max(YAW_PER_HEADING * acc.heading_deg).min(180.0);
+        let yaw = s.yaw_range_deg.max((YAW_PER_HEADING * acc.heading_deg).min(180.0));
         // Growth factors; a zero-sized configured range counts as growing from 1 m / 1°
         // (a fixed-position or fixed-heading configuration given an accuracy).
         let grow = |new: f64, old: f64| if new > old { new / old.max(1.0) } else { 1.0 };
@@ -115,6 +117,12 @@ mod tests {
         let mut many = p.clone();
         many.seeds.count = 80;
         assert_eq!(many.widened_for(&PriorAccuracy { horizontal_m: 20.0, heading_deg: 0.0 }).unwrap().seeds.count, 80);
+        // A configured yaw range beyond 180° is kept, not narrowed to the cap.
+        let mut round = p.clone();
+        round.seeds.yaw_range_deg = 200.0;
+        round.max_yaw_jump_deg = 230.0;
+        let r = round.widened_for(&PriorAccuracy { horizontal_m: 0.0, heading_deg: 150.0 }).unwrap();
+        assert_eq!((r.seeds.yaw_range_deg, r.max_yaw_jump_deg, r.seeds.count), (200.0, 230.0, 15));
     }
 
     #[test]
@@ -128,6 +136,10 @@ mod tests {
     #[test]
     fn bad_accuracy_is_an_error() {
         let p = LocalizerConfig::phone();
+        // An invalid configuration is refused before its count is scaled (no overflow, no panic).
+        let mut huge = p.clone();
+        huge.seeds.count = usize::MAX;
+        assert!(huge.widened_for(&PriorAccuracy { horizontal_m: 50.0, heading_deg: 90.0 }).is_err());
         for (h, d) in [(f64::NAN, 0.0), (0.0, f64::INFINITY), (-1.0, 10.0), (3.0, -0.5), (1.7e308, 0.0), (1e5 + 1.0, 0.0), (1.0, 361.0)] {
             let e = p.widened_for(&PriorAccuracy { horizontal_m: h, heading_deg: d }).unwrap_err();
             assert!(e.to_string().contains("prior accuracy"), "{e}");
