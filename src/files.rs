@@ -28,30 +28,39 @@ pub fn read_poses(path: impl AsRef<Path>) -> Result<Vec<(String, Pose)>> {
 
 /// Parses the text of a pose file; `source` names it in errors (a path, or e.g. `"<string>"`).
 pub fn parse_poses_str(text: &str, source: &str) -> Result<Vec<(String, Pose)>> {
+    parse_named_numbers::<7, _>(text, source, "name qw qx qy qz tx ty tz", |name, v| {
+        pose_from_fields(v).map_err(|e| format!("pose of {name:?}: {}", inner_msg(&e)))
+    })
+}
+
+/// The records of a `name number…` list (pose files, prior-accuracy lists): exactly `N` numbers
+/// after the name (`fields` spells the line out in the error), each record converted by
+/// `convert` (its error message gets the file and line), names unique.
+fn parse_named_numbers<const N: usize, T>(
+    text: &str,
+    source: &str,
+    fields: &str,
+    convert: impl Fn(&str, &[f64; N]) -> std::result::Result<T, String>,
+) -> Result<Vec<(String, T)>> {
     let mut out = Vec::new();
     let mut seen = HashSet::new();
     for (lineno, line) in records(text) {
         let tok: Vec<&str> = line.split_whitespace().collect();
-        if tok.len() != 8 {
-            return Err(Error::parse(
-                source,
-                lineno,
-                format!("expected 8 fields \"name qw qx qy qz tx ty tz\", got {}", tok.len()),
-            ));
+        if tok.len() != N + 1 {
+            return Err(Error::parse(source, lineno, format!("expected {} fields \"{fields}\", got {}", N + 1, tok.len())));
         }
-        let mut v = [0.0f64; 7];
+        let mut v = [0.0f64; N];
         for (i, s) in tok[1..].iter().enumerate() {
             v[i] = s
                 .parse::<f64>()
                 .map_err(|_| Error::parse(source, lineno, format!("field {} is not a number: {s:?}", i + 2)))?;
         }
-        let pose = pose_from_fields(&v)
-            .map_err(|e| Error::parse(source, lineno, format!("pose of {:?}: {}", tok[0], inner_msg(&e))))?;
+        let value = convert(tok[0], &v).map_err(|m| Error::parse(source, lineno, m))?;
         let name = tok[0].to_string();
         if !seen.insert(name.clone()) {
             return Err(Error::parse(source, lineno, format!("duplicate name {name:?}")));
         }
-        out.push((name, pose));
+        out.push((name, value));
     }
     Ok(out)
 }
@@ -66,25 +75,10 @@ pub fn read_prior_accuracies(path: impl AsRef<Path>) -> Result<Vec<(String, Prio
 
 /// Parses the text of a prior-accuracy list; `source` names it in errors.
 pub fn parse_prior_accuracies_str(text: &str, source: &str) -> Result<Vec<(String, PriorAccuracy)>> {
-    let mut out = Vec::new();
-    let mut seen = HashSet::new();
-    for (lineno, line) in records(text) {
-        let tok: Vec<&str> = line.split_whitespace().collect();
-        if tok.len() != 3 {
-            return Err(Error::parse(source, lineno, format!("expected 3 fields \"name horizontal_m heading_deg\", got {}", tok.len())));
-        }
-        let num = |i: usize| {
-            tok[i].parse::<f64>().map_err(|_| Error::parse(source, lineno, format!("field {} is not a number: {:?}", i + 1, tok[i])))
-        };
-        let acc = PriorAccuracy { horizontal_m: num(1)?, heading_deg: num(2)? };
-        acc.validate().map_err(|e| Error::parse(source, lineno, format!("{:?}: {}", tok[0], inner_msg(&e))))?;
-        let name = tok[0].to_string();
-        if !seen.insert(name.clone()) {
-            return Err(Error::parse(source, lineno, format!("duplicate name {name:?}")));
-        }
-        out.push((name, acc));
-    }
-    Ok(out)
+    parse_named_numbers::<2, _>(text, source, "name horizontal_m heading_deg", |name, v| {
+        let acc = PriorAccuracy { horizontal_m: v[0], heading_deg: v[1] };
+        acc.validate().map(|()| acc).map_err(|e| format!("{name:?}: {}", inner_msg(&e)))
+    })
 }
 
 /// Writes a pose file, one `name qw qx qy qz tx ty tz` line per pose (qw ≥ 0, full precision).
