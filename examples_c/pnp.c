@@ -1,4 +1,5 @@
-/* Pose from 2D-3D correspondences with rl_estimate_absolute_pose, plus the error paths. */
+/* Pose from 2D-3D correspondences with rl_estimate_absolute_pose and, gravity known,
+   rl_estimate_upright_pose, plus the error paths. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -53,6 +54,26 @@ int main(void) {
            pose.q[3], pose.t[0], pose.t[1], pose.t[2], st.num_inliers, n, st.iterations);
     if (sqrt(dt) > 1e-6 || dot < 1 - 1e-12 || st.num_inliers < 150) { fprintf(stderr, "pose is wrong\n"); return 1; }
 
+    /* Gravity known (an IMU's): world up in the camera is R e_z, the third column of R. */
+    double up[3] = {2 * R[2], 2 * R[5], 2 * R[8]}; /* any positive length */
+    rl_pose upose;
+    rl_ransac_stats ust;
+    s = rl_estimate_upright_pose(x2, x3, n, up, &cam, NULL, &upose, mask, &ust);
+    if (s != RL_OK) {
+        char msg[256];
+        rl_last_error_message(msg, sizeof msg);
+        fprintf(stderr, "upright pnp failed: %s: %s\n", rl_status_name(s), msg);
+        return 1;
+    }
+    double UR[9], dup = 0;
+    quat_to_r(upose.q, UR);
+    for (int k = 0; k < 3; k++) dup = fmax(dup, fabs(UR[3 * k + 2] - R[3 * k + 2]));
+    double udt = 0;
+    for (int k = 0; k < 3; k++) udt += (upose.t[k] - gt.t[k]) * (upose.t[k] - gt.t[k]);
+    printf("upright pose t = (%.6f %.6f %.6f); inliers %u/%zu, %u iterations (P3P: %u); up kept to %.1e\n", upose.t[0], upose.t[1],
+           upose.t[2], ust.num_inliers, n, ust.iterations, st.iterations, dup);
+    if (sqrt(udt) > 1e-6 || dup > 1e-10 || ust.num_inliers < 150) { fprintf(stderr, "upright pose is wrong\n"); return 1; }
+
     /* Error paths: a status and a message, outputs untouched. */
     rl_pose untouched = {{7, 7, 7, 7}, {7, 7, 7}};
     s = rl_estimate_absolute_pose(NULL, x3, n, &cam, NULL, &untouched, NULL, NULL);
@@ -64,6 +85,17 @@ int main(void) {
     rl_last_error_message(msg, sizeof msg);
     printf("2 points: %s (%s)\n", rl_status_name(s), msg);
     if (s == RL_OK || untouched.q[0] != 7) return 1;
+    s = rl_estimate_upright_pose(x2, x3, n, NULL, &cam, NULL, &untouched, NULL, NULL);
+    rl_last_error_message(msg, sizeof msg);
+    printf("NULL up: %s (%s)\n", rl_status_name(s), msg);
+    if (s != RL_ERR_NULL_POINTER || untouched.q[0] != 7) return 1;
+    double zero_up[3] = {0, 0, 0}, nan_up[3] = {NAN, 0, 1};
+    s = rl_estimate_upright_pose(x2, x3, n, zero_up, &cam, NULL, &untouched, NULL, NULL);
+    rl_last_error_message(msg, sizeof msg);
+    printf("zero up: %s (%s)\n", rl_status_name(s), msg);
+    if (s != RL_ERR_INVALID_ARGUMENT || untouched.q[0] != 7) return 1;
+    s = rl_estimate_upright_pose(x2, x3, n, nan_up, &cam, NULL, &untouched, NULL, NULL);
+    if (s != RL_ERR_INVALID_ARGUMENT || untouched.q[0] != 7) return 1;
     s = rl_camera_parse("PINHOLE 640 480 0 500 320 240", &cam);
     rl_last_error_message(msg, sizeof msg);
     printf("f = 0: %s (%s)\n", rl_status_name(s), msg);

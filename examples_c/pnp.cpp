@@ -15,6 +15,18 @@ int main() {
     auto r = rl::estimate_absolute_pose(x2, x3, cam);
     std::printf("t = (%.6f %.6f %.6f), %u inliers\n", r.pose.t[0], r.pose.t[1], r.pose.t[2], r.stats.num_inliers);
     if (std::fabs(r.pose.t[2] - 1) > 1e-6) return 1;
+    // Gravity known: identity rotation, so world up in the camera is e_z.
+    auto u = rl::estimate_upright_pose(x2, x3, {0.0, 0.0, 1.0}, cam);
+    std::printf("upright: t = (%.6f %.6f %.6f), %u inliers, %u iterations\n", u.pose.t[0], u.pose.t[1], u.pose.t[2],
+                u.stats.num_inliers, u.stats.iterations);
+    if (std::fabs(u.pose.t[2] - 1) > 1e-6 || std::fabs(u.pose.q[0]) < 1 - 1e-12) return 1;
+    try {
+        rl::estimate_upright_pose(x2, x3, {0.0, 0.0, 0.0}, cam);
+        return 1;
+    } catch (const rl::Error &e) {
+        std::printf("expected error: %s\n", e.what());
+        if (e.status() != RL_ERR_INVALID_ARGUMENT) return 1;
+    }
     try {
         rl::Camera::parse("NOT_A_MODEL 1 1 1");
         return 1;

@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 13
-#define RL_VERSION_STRING "0.3.13"
+#define RL_VERSION_PATCH 14
+#define RL_VERSION_STRING "0.3.14"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -453,6 +453,17 @@ rl_status rl_ransac_config_default(struct rl_ransac_config *config);
 // outliers). Outputs: `pose` (required), `inlier_mask` (n bytes, optional), `stats` (optional);
 // written only on success.
 rl_status rl_estimate_absolute_pose(const double *points2d, const double *points3d, size_t n, const struct rl_camera *camera, const struct rl_ransac_config *config, struct rl_pose *pose_out, uint8_t *inlier_mask, struct rl_ransac_stats *stats);
+
+// Absolute pose with known gravity from `n` 2D-3D correspondences (added in 0.3.14; as
+// [`rl_estimate_absolute_pose`]; world +Z up): `world_up_in_camera` (3 doubles, any positive
+// length) is the world's up direction in camera coordinates (`R·e_z`; e.g. an accelerometer
+// reading at rest, which points up — iOS's gravity points down: negate it —, rotated into the
+// OpenCV camera axes). LO-RANSAC on the upright two-point
+// solver, then the same refinement, inlier growing and maximum-likelihood polish, all turning about
+// up only: the returned rotation keeps `R·e_z = up` exactly and only the yaw and the position are
+// estimated (two points per sample instead of three, so far fewer iterations at high outlier
+// rates). Outputs as `rl_estimate_absolute_pose`; written only on success.
+rl_status rl_estimate_upright_pose(const double *points2d, const double *points3d, size_t n, const double *world_up_in_camera, const struct rl_camera *camera, const struct rl_ransac_config *config, struct rl_pose *pose_out, uint8_t *inlier_mask, struct rl_ransac_stats *stats);
 
 // Fundamental matrix from `n` matches (`points0`, `points1`: n×2 pixels) with LO-RANSAC
 // (7-point, normalised 8-point, Sampson error). `f_out`: 9 doubles, row-major, with

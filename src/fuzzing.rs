@@ -230,6 +230,15 @@ pub fn c_api(data: &[u8]) {
                     if st != RL_OK {
                         assert!(pose.q == [5.0; 4] && mask.iter().all(|&m| m == 9), "pose written on failure");
                     }
+                    // The same data with a fuzzed gravity (zero, NaN, huge, any direction).
+                    let up = [b.f64(), b.f64(), b.f64()];
+                    let mut umask = vec![9u8; n];
+                    let mut upose = rl_pose { q: [5.0; 4], t: [5.0; 3] };
+                    let st = rl_estimate_upright_pose(x2.as_ptr(), x3.as_ptr(), n, up.as_ptr(), &cam, cfgp, &mut upose, umask.as_mut_ptr(), &mut stats);
+                    no_panic(st);
+                    if st != RL_OK {
+                        assert!(upose.q == [5.0; 4] && umask.iter().all(|&m| m == 9), "upright pose written on failure");
+                    }
                 } else {
                     let mut f = [5.0; 9];
                     let st = rl_estimate_fundamental(x2.as_ptr(), x3.as_ptr(), n, cfgp, f.as_mut_ptr(), mask.as_mut_ptr(), &mut stats);

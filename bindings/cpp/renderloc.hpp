@@ -149,4 +149,20 @@ inline AbsolutePose estimate_absolute_pose(const std::vector<double> &points2d, 
     return out;
 }
 
+// Gravity known: world_up_in_camera is the world +Z axis in camera coordinates (R * e_z, any
+// positive length). Only the yaw and the position are estimated; the rotation keeps that up.
+inline AbsolutePose estimate_upright_pose(const std::vector<double> &points2d, const std::vector<double> &points3d,
+                                          const std::array<double, 3> &world_up_in_camera, const Camera &cam,
+                                          const rl_ransac_config *cfg = nullptr) {
+    if (points2d.size() % 2 || points3d.size() != points2d.size() / 2 * 3)
+        throw Error(RL_ERR_INVALID_ARGUMENT, "points2d must be n x 2 and points3d n x 3");
+    size_t n = points2d.size() / 2;
+    AbsolutePose out{};
+    std::vector<uint8_t> mask(n);
+    check(rl_estimate_upright_pose(points2d.data(), points3d.data(), n, world_up_in_camera.data(), &cam.c, cfg, &out.pose,
+                                   mask.data(), &out.stats));
+    out.inliers = std::move(mask);
+    return out;
+}
+
 }  // namespace rl

@@ -1,9 +1,11 @@
 //! `renderloc bench pnp FILE`: PnP RANSAC on a problem file of `../shared/bench/pnp_problems.py gen`,
 //! printing one JSON line per problem (`{"index", "ok", "q", "t", "inliers", "time_ms"}`, the format
 //! `pnp_problems.py score|vs` reads). `time_ms` is the solve time only, single thread.
+//! `--upright` solves with known gravity instead (the up2p LO-RANSAC), given the true up
+//! direction from each problem's ground-truth rotation, as an IMU would give it.
 
 use nalgebra::{Vector2, Vector3};
-use renderloc::estimate::{estimate_absolute_pose, AbsolutePoseOptions, LossKind};
+use renderloc::estimate::{estimate_absolute_pose, estimate_upright_pose, AbsolutePoseOptions, LossKind, UprightPoseOptions};
 use renderloc::{Camera, Error, Result};
 use std::io::Write;
 use std::time::Instant;
@@ -42,10 +44,16 @@ pub struct Args {
     /// Do not grow small inlier sets by the points a refit brings inside the threshold.
     #[arg(long)]
     no_grow: bool,
+    /// Gravity known: the upright two-point solver with the world up of the problem's true
+    /// rotation (`R·e_z`).
+    #[arg(long)]
+    upright: bool,
 }
 
 struct Problem {
     camera: Camera,
+    /// World +Z in camera coordinates under the ground truth.
+    up: Vector3<f64>,
     x2: Vec<Vector2<f64>>,
     x3: Vec<Vector3<f64>>,
 }
@@ -79,6 +87,12 @@ fn parse(path: &std::path::Path) -> Result<Vec<Problem>> {
             .collect::<Result<_>>()?;
         let camera = Camera::pinhole(v[4] as u32, v[5] as u32, v[0], v[1], v[2], v[3])
             .map_err(|e| Error::parse(path, ln + 1, e.to_string()))?;
+        let q: Vec<f64> = tok[8..12].iter().map(|s| num(s, ln)).collect::<Result<_>>()?;
+        let quat = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
+        if !(quat.norm() > 1e-12) {
+            return Err(Error::parse(path, ln + 1, "zero ground-truth quaternion"));
+        }
+        let up = nalgebra::UnitQuaternion::from_quaternion(quat) * Vector3::z();
         let mut x2 = Vec::with_capacity(n);
         let mut x3 = Vec::with_capacity(n);
         for _ in 0..n {
@@ -95,7 +109,7 @@ fn parse(path: &std::path::Path) -> Result<Vec<Problem>> {
             x2.push(Vector2::new(p[0], p[1]));
             x3.push(Vector3::new(p[2], p[3], p[4]));
         }
-        out.push(Problem { camera, x2, x3 });
+        out.push(Problem { camera, up, x2, x3 });
     }
     Ok(out)
 }
@@ -130,6 +144,15 @@ pub fn run(a: Args) -> Result<()> {
     }
     opts.grow_inliers = !a.no_grow;
     opts.validate()?;
+    let upright = UprightPoseOptions {
+        ransac: opts.ransac.clone(),
+        lo_iterations: opts.lo_iterations,
+        refine: opts.refine.clone(),
+        final_refine: opts.final_refine,
+        mixture_rounds: opts.mixture_rounds,
+        grow_inliers: opts.grow_inliers,
+    };
+    upright.validate()?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let f = |v: f64| {
@@ -141,7 +164,11 @@ pub fn run(a: Args) -> Result<()> {
     };
     for (i, p) in problems.iter().enumerate() {
         let t0 = Instant::now();
-        let r = estimate_absolute_pose(&p.x2, &p.x3, &p.camera, &opts);
+        let r = if a.upright {
+            estimate_upright_pose(&p.x2, &p.x3, &p.up, &p.camera, &upright)
+        } else {
+            estimate_absolute_pose(&p.x2, &p.x3, &p.camera, &opts)
+        };
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         let line = match r {
             Ok(r) => {

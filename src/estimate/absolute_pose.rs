@@ -244,12 +244,12 @@ fn estimate_impl(
     if opts.final_refine && stats.num_inliers >= 4 {
         polish_on_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, th * th, 4, None);
         if opts.grow_inliers {
-            grow_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, th * th);
+            grow_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, th * th, 4, None);
         }
         if opts.mixture_rounds > 0 {
             // The outliers' density: uniform over the image, in normalised units².
             let area = camera.width as f64 * camera.height as f64 / (f * f);
-            polish_mixture(&mut model, &xs, points3d, &mut inliers, &mut stats, area, th, opts.mixture_rounds);
+            polish_mixture(&mut model, &xs, points3d, &mut inliers, &mut stats, area, th, opts.mixture_rounds, None);
         }
     }
     let pose = model.to_pose()?;

@@ -16,7 +16,7 @@ use super::PoseRt;
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::pose::Pose;
-use nalgebra::{Matrix2x6, Matrix3, Matrix6, Rotation3, UnitQuaternion, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix2x6, Matrix3, Matrix6, Matrix6x4, Rotation3, UnitQuaternion, Vector2, Vector3, Vector6};
 
 /// Robust loss applied to the squared residual norm `s = |r|²`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -351,7 +351,8 @@ pub(crate) const GROW_MAX_INLIERS: usize = 60;
 /// tried once. Why: with 10–20 inliers, LO can settle in a pose that leaves a true inlier out
 /// (its residual beyond the threshold, where the truncated loss has no gradient) and it stays
 /// out: on the pnp_problems sets such points had 0.1–0.7 px of noise and 6.5 px of residual, and
-/// the pose was 3–7 cm from the least squares on all the true inliers.
+/// the pose was 3–7 cm from the least squares on all the true inliers. `yaw_axis` (unit, camera
+/// frame) keeps the refits in 4 DoF as in [`refine_core_axis`]; a refit must use `min_used` points.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn grow_inliers(
     model: &mut PoseRt,
@@ -362,9 +363,11 @@ pub(crate) fn grow_inliers(
     opts: &RefineOptions,
     focal: f64,
     th_sq: f64,
+    min_used: usize,
+    yaw_axis: Option<&Vector3<f64>>,
 ) {
     let count = inliers.iter().filter(|&&b| b).count();
-    if count < 4 || count > GROW_MAX_INLIERS {
+    if count < min_used || count > GROW_MAX_INLIERS {
         return;
     }
     // Only where the noise is well below the threshold (σ̂ per axis ≤ threshold / 3, σ̂ from the
@@ -392,9 +395,10 @@ pub(crate) fn grow_inliers(
             continue;
         }
         let (ix, iw) = subset(xs, xw, |i| inliers[i] || i == c);
-        let r = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, None, None);
+        let r = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis, None);
         stats.refinements += 1;
-        if r.num_used < 4 || reprojection_sq(&r.pose, &xw[c], &xs[c]) >= th_sq {
+        let rc = reprojection_sq(&r.pose, &xw[c], &xs[c]);
+        if r.num_used < min_used || rc >= th_sq {
             continue;
         }
         let s = msac(&r.pose);
@@ -902,6 +906,8 @@ mod tests {
 /// threshold of 2σ), where a robust loss also down-weights the good ones. Starts from σ and the
 /// share of the current inliers. The result is kept only when it loses at most 1 % of the inliers
 /// (it must not trade support for likelihood) and is finite; then the mask and counts are updated.
+/// With `yaw_axis` (unit, camera frame) the steps turn about that axis only (4 DoF: a known
+/// gravity stays exact).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn polish_mixture(
     model: &mut PoseRt,
@@ -912,6 +918,7 @@ pub(crate) fn polish_mixture(
     area: f64,
     threshold: f64,
     rounds: usize,
+    yaw_axis: Option<&Vector3<f64>>,
 ) {
     let n = xs.len();
     let th_sq = threshold * threshold;
@@ -973,10 +980,24 @@ pub(crate) fn polish_mixture(
                 h += (jt * j) * w[i];
                 g += jt * r * w[i];
             }
-            let Some(ch) = h.cholesky() else {
-                return;
+            let d = match yaw_axis {
+                None => {
+                    let Some(ch) = h.cholesky() else {
+                        return;
+                    };
+                    ch.solve(&(-g))
+                }
+                // The 4-DoF step d = B·δ with B = [[axis, 0], [0, I]]: solve Bᵀ H B δ = −Bᵀ g.
+                Some(a) => {
+                    let mut b = Matrix6x4::zeros();
+                    b.fixed_view_mut::<3, 1>(0, 0).copy_from(a);
+                    b.fixed_view_mut::<3, 3>(3, 1).fill_with_identity();
+                    let Some(ch) = (b.transpose() * h * b).cholesky() else {
+                        return;
+                    };
+                    b * ch.solve(&(-(b.transpose() * g)))
+                }
             };
-            let d = ch.solve(&(-g));
             if !d.iter().all(|v| v.is_finite()) {
                 return;
             }

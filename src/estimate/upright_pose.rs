@@ -1,18 +1,19 @@
 //! Gravity-known absolute pose by LO-RANSAC: the upright two-point solver ([`super::up2p`]) on
 //! minimal samples of two, MSAC scoring of the reprojection error, local optimisation by
 //! truncated-loss LM in 4 DoF (yaw about world up and translation, so the known gravity is kept)
-//! and a final robust refinement on the inliers, also in 4 DoF.
+//! and, as in [`super::absolute_pose`], a final robust refinement on the inliers, the growing of
+//! small inlier sets and the maximum-likelihood (EM) polish, all in 4 DoF.
 //!
-//! Gravity is given as world up (+Z) expressed in camera coordinates, `u = R·e_z` (e.g. minus
-//! the normalised accelerometer reading of a camera at rest, rotated into the OpenCV camera
-//! axes). Any rotation `R_tilt` with `R_tilt·e_z = u` parametrises the poses as
+//! Gravity is given as world up (+Z) expressed in camera coordinates, `u = R·e_z` (e.g. the
+//! accelerometer reading of a camera at rest, which points up as in [`crate::geo::prior`] —
+//! iOS's gravity points down: negate it —, rotated into the OpenCV camera axes). Any rotation `R_tilt` with `R_tilt·e_z = u` parametrises the poses as
 //! `R = R_tilt·R_z(θ)`; the yaw `θ` absorbs the choice of `R_tilt`.
 
 use super::absolute_pose::AbsolutePoseResult;
 use super::ransac::{ransac, Estimator, RansacOptions, ScoreOutcome, SprtTest};
 use super::refine::{
-    check_correspondences, normalise_points, polish_on_inliers, refine_core_axis, reprojection_sq, Loss,
-    LossKind, RefineOptions,
+    check_correspondences, grow_inliers, normalise_points, polish_mixture, polish_on_inliers, refine_core_axis,
+    reprojection_sq, Loss, LossKind, RefineOptions,
 };
 use super::reprojection_score::ReprojectionData;
 use super::up2p::up2p;
@@ -31,6 +32,14 @@ pub struct UprightPoseOptions {
     /// Final refinement on the inliers (skipped when `final_refine` is false).
     pub refine: RefineOptions,
     pub final_refine: bool,
+    /// Rounds of the maximum-likelihood polish after the final refinement (EM on Gaussian inliers
+    /// and outliers uniform over the image, turning about up only); 0 turns it off. As in
+    /// [`super::AbsolutePoseOptions::mixture_rounds`]: it uses the inliers a hard threshold cuts off.
+    pub mixture_rounds: usize,
+    /// After the final refinement, let points outside the threshold join small inlier sets where
+    /// a 4-DoF refit brings them inside and lowers the MSAC score (as
+    /// [`super::AbsolutePoseOptions::grow_inliers`]).
+    pub grow_inliers: bool,
 }
 
 impl Default for UprightPoseOptions {
@@ -51,6 +60,8 @@ impl Default for UprightPoseOptions {
                 step_tol: 1e-12,
             },
             final_refine: true,
+            mixture_rounds: 8,
+            grow_inliers: true,
         }
     }
 }
@@ -62,6 +73,9 @@ impl UprightPoseOptions {
         self.refine.validate()?;
         if self.lo_iterations == 0 {
             return Err(Error::invalid("lo_iterations must be positive"));
+        }
+        if self.mixture_rounds > 100 {
+            return Err(Error::invalid(format!("mixture_rounds must be at most 100, got {}", self.mixture_rounds)));
         }
         Ok(())
     }
@@ -209,6 +223,14 @@ pub fn estimate_upright_pose(
     let mut inliers = out.inliers;
     if opts.final_refine && stats.num_inliers >= 3 {
         polish_on_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, est.th_sq, 3, Some(&up));
+        if opts.grow_inliers {
+            grow_inliers(&mut model, &xs, points3d, &mut inliers, &mut stats, &opts.refine, f, est.th_sq, 3, Some(&up));
+        }
+        if opts.mixture_rounds > 0 {
+            // The outliers' density: uniform over the image, in normalised units².
+            let area = camera.width as f64 * camera.height as f64 / (f * f);
+            polish_mixture(&mut model, &xs, points3d, &mut inliers, &mut stats, area, th, opts.mixture_rounds, Some(&up));
+        }
     }
     let pose = model.to_pose()?;
     if !pose.is_finite() {
@@ -346,6 +368,88 @@ mod tests {
         // One world point seen twenty times: every sample is rejected, no pose.
         let same = vec![x3[0]; 20];
         assert!(estimate_upright_pose(&x2, &same, &up, &cam, &o).is_err());
+    }
+
+    /// The 4-DoF least squares from the truth on the points `keep` takes (index, squared pixel
+    /// distance to the true projection): the oracle the polish and the growing aim at.
+    fn oracle(gt: &Pose, cam: &Camera, x2: &[Vector2<f64>], x3: &[Vector3<f64>], keep: impl Fn(usize, f64) -> bool) -> Pose {
+        let truth = PoseRt::from_pose(gt);
+        let f = cam.mean_focal();
+        let xs = normalise_points(x2, cam).unwrap();
+        let (k2, k3): (Vec<_>, Vec<_>) =
+            (0..xs.len()).filter(|&i| keep(i, reprojection_sq(&truth, &x3[i], &xs[i]) * f * f)).map(|i| (xs[i], x3[i])).unzip();
+        let up = up_of(gt);
+        let loss = Loss { kind: LossKind::Trivial, scale: 1.0 };
+        refine_core_axis(&truth, &k2, &k3, &loss, 50, 1e-16, 1e-14, Some(&up), None).pose.to_pose().unwrap()
+    }
+
+    /// The maximum-likelihood polish in 4 DoF must lower the median centre error at 2 px noise
+    /// (where the 4 px threshold cuts 13 % of the inliers off), keep gravity exact and every
+    /// inlier, bring the poses nearer the least squares on every true inlier, and change nothing on
+    /// exact data.
+    #[test]
+    fn mixture_polish_lowers_the_error_at_2px_noise() {
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let on = UprightPoseOptions::default();
+        let off = UprightPoseOptions { mixture_rounds: 0, ..on.clone() };
+        let (mut e_on, mut e_off, mut o_on, mut o_off) = (Vec::new(), Vec::new(), 0.0, 0.0);
+        for seed in 0..15 {
+            let (gt, cam, x2, x3) = problem(600, 0.5, 2.0, 100 + seed);
+            let up = up_of(&gt);
+            let a = estimate_upright_pose(&x2, &x3, &up, &cam, &on).unwrap();
+            let b = estimate_upright_pose(&x2, &x3, &up, &cam, &off).unwrap();
+            assert!(a.num_inliers as f64 >= 0.99 * b.num_inliers as f64, "{} {}", a.num_inliers, b.num_inliers);
+            assert_eq!(a.num_inliers, a.inliers.iter().filter(|&&v| v).count());
+            assert!((up_of(&a.pose) - up).amax() < 1e-10, "gravity moved by {:e}", (up_of(&a.pose) - up).amax());
+            e_on.push(a.pose.center_dist_to(&gt));
+            e_off.push(b.pose.center_dist_to(&gt));
+            // Every true inlier (the problem's outliers come first), however far its noise took it.
+            let o = oracle(&gt, &cam, &x2, &x3, |i, _| i >= 300);
+            o_on += a.pose.center_dist_to(&o);
+            o_off += b.pose.center_dist_to(&o);
+        }
+        let (m_on, m_off) = (median(e_on), median(e_off));
+        eprintln!("median centre error {:.2} mm polished, {:.2} mm not; mean distance to the oracle {:.3} / {:.3} mm",
+            1e3 * m_on, 1e3 * m_off, 1e3 * o_on / 15.0, 1e3 * o_off / 15.0);
+        assert!(m_on < 0.9 * m_off, "median centre error {m_on} with the polish, {m_off} without");
+        assert!(o_on < 0.5 * o_off, "mean distance to the oracle {o_on} polished, {o_off} not");
+        let (gt, cam, x2, x3) = problem(100, 0.3, 0.0, 9);
+        let r = estimate_upright_pose(&x2, &x3, &up_of(&gt), &cam, &on).unwrap();
+        assert!(r.pose.angle_deg_to(&gt) < 1e-9 && (r.pose.t - gt.t).norm() < 1e-9);
+        assert!(UprightPoseOptions { mixture_rounds: 101, ..on }.validate().is_err());
+    }
+
+    /// With 15 inliers among 100 at 1 px noise, LO can leave a true inlier out. Growing must bring
+    /// the poses nearer the 4-DoF least squares on the true inliers on the whole: over these 200
+    /// problems it grew 3 sets, each nearer, and moved none away (at 10 % inliers, not tested here, two
+    /// of three grown sets went 1–5 cm away: an outlier near its projection that a refit on ten points
+    /// can pull inside is indistinguishable from an inlier; README, session 25).
+    #[test]
+    fn small_inlier_sets_are_grown_to_the_true_inliers() {
+        let on = UprightPoseOptions { mixture_rounds: 0, ..UprightPoseOptions::default() };
+        let off = UprightPoseOptions { grow_inliers: false, ..on.clone() };
+        let (mut d_on, mut d_off, mut grown, mut nearer, mut away) = (0.0, 0.0, 0, 0, 0);
+        for seed in 0..200 {
+            let (gt, cam, x2, x3) = problem(100, 0.85, 1.0, 300 + seed);
+            let up = up_of(&gt);
+            let o = oracle(&gt, &cam, &x2, &x3, |_, d2| d2 < 16.0);
+            let a = estimate_upright_pose(&x2, &x3, &up, &cam, &on).unwrap();
+            let b = estimate_upright_pose(&x2, &x3, &up, &cam, &off).unwrap();
+            assert!((up_of(&a.pose) - up).amax() < 1e-10, "gravity moved by {:e}", (up_of(&a.pose) - up).amax());
+            let (da, db) = (a.pose.center_dist_to(&o), b.pose.center_dist_to(&o));
+            nearer += (da < db - 1e-4) as usize;
+            away += (da > db + 1e-4) as usize;
+            grown += (a.num_inliers > b.num_inliers) as usize;
+            d_on += da;
+            d_off += db;
+        }
+        eprintln!("grown {grown}/200, {nearer} nearer the oracle, {away} away; mean distance to it {:.3} mm grown, {:.3} mm not",
+            1e3 * d_on / 200.0, 1e3 * d_off / 200.0);
+        assert!(nearer >= 3 && away == 0, "{nearer} nearer, {away} away");
+        assert!(d_on < 0.9 * d_off, "mean distance to the oracle {} m grown, {} m not", d_on / 200.0, d_off / 200.0);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Robust estimators through the C ABI.
 
 use super::*;
-use crate::estimate::{self, AbsolutePoseOptions, RansacOptions, RansacStats};
+use crate::estimate::{self, AbsolutePoseOptions, RansacOptions, RansacStats, UprightPoseOptions};
 use nalgebra::{Vector2, Vector3};
 
 /// RANSAC options (NULL wherever accepted: the defaults).
@@ -109,6 +109,50 @@ pub unsafe extern "C" fn rl_estimate_absolute_pose(
         let pose_out = arg_mut(pose_out, "pose_out")?;
         let opts = AbsolutePoseOptions { ransac: ransac_options(config)?, ..AbsolutePoseOptions::default() };
         let r = estimate::estimate_absolute_pose(&x2, &x3, &cam, &opts)?;
+        *pose_out = rl_pose::from_pose(&r.pose);
+        if !inlier_mask.is_null() {
+            for (i, &b) in r.inliers.iter().enumerate() {
+                *inlier_mask.add(i) = b as u8;
+            }
+        }
+        if let Some(s) = stats.as_mut() {
+            *s = stats_out(&r.stats);
+        }
+        Ok(())
+    })
+}
+
+/// Absolute pose with known gravity from `n` 2D-3D correspondences (added in 0.3.14; as
+/// [`rl_estimate_absolute_pose`]; world +Z up): `world_up_in_camera` (3 doubles, any positive
+/// length) is the world's up direction in camera coordinates (`R·e_z`; e.g. an accelerometer
+/// reading at rest, which points up — iOS's gravity points down: negate it —, rotated into the
+/// OpenCV camera axes). LO-RANSAC on the upright two-point
+/// solver, then the same refinement, inlier growing and maximum-likelihood polish, all turning about
+/// up only: the returned rotation keeps `R·e_z = up` exactly and only the yaw and the position are
+/// estimated (two points per sample instead of three, so far fewer iterations at high outlier
+/// rates). Outputs as `rl_estimate_absolute_pose`; written only on success.
+#[no_mangle]
+pub unsafe extern "C" fn rl_estimate_upright_pose(
+    points2d: *const f64,
+    points3d: *const f64,
+    n: usize,
+    world_up_in_camera: *const f64,
+    camera: *const rl_camera,
+    config: *const rl_ransac_config,
+    pose_out: *mut rl_pose,
+    inlier_mask: *mut u8,
+    stats: *mut rl_ransac_stats,
+) -> rl_status {
+    guard(|| {
+        let x2 = points2(points2d, n, "points2d")?;
+        let s3 = arg_slice(points3d, n.saturating_mul(3), "points3d")?;
+        let x3: Vec<Vector3<f64>> = s3.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+        let u = arg_slice(world_up_in_camera, 3, "world_up_in_camera")?;
+        let up = Vector3::new(u[0], u[1], u[2]);
+        let cam = arg(camera, "camera")?.to_camera()?;
+        let pose_out = arg_mut(pose_out, "pose_out")?;
+        let opts = UprightPoseOptions { ransac: ransac_options(config)?, ..UprightPoseOptions::default() };
+        let r = estimate::estimate_upright_pose(&x2, &x3, &up, &cam, &opts)?;
         *pose_out = rl_pose::from_pose(&r.pose);
         if !inlier_mask.is_null() {
             for (i, &b) in r.inliers.iter().enumerate() {

@@ -84,6 +84,45 @@ def test_absolute_pose_matches_ground_truth_like_opencv():
     assert stats["num_inliers"] == int(mask.sum())
 
 
+def test_upright_pose_keeps_gravity_and_beats_poselib_6dof():
+    """Gravity known (the true R·e_z): the upright estimator keeps it exactly, needs far fewer
+    iterations than PoseLib's P3P LO-RANSAC at 85 % outliers, and its median centre error over ten
+    problems is no worse than PoseLib's 6-DoF estimate on the same data."""
+    poselib = pytest.importorskip("poselib")
+    rng = np.random.default_rng(11)
+    K = np.array([[800.0, 0, 512], [0, 800, 384], [0, 0, 1]])
+    cam = rl.Camera.from_opencv(K, [], 1024, 768)
+    ours_err, ref_err, ours_it, ref_it = [], [], [], []
+    for _ in range(10):
+        rvec = rng.normal(size=3)
+        R, _ = cv2.Rodrigues(rvec)
+        t = rng.normal(size=3) * 5
+        n = 300
+        uv = np.stack([rng.uniform(0, 1024, n), rng.uniform(0, 768, n)], 1)
+        d = rng.uniform(5, 80, n)
+        xc = np.concatenate([(uv - [512, 384]) / 800, np.ones((n, 1))], 1) * d[:, None]
+        X = (R.T @ (xc - t).T).T
+        uv = uv + rng.normal(scale=1.0, size=uv.shape)
+        bad = rng.choice(n, int(0.85 * n), replace=False)
+        uv[bad] = np.stack([rng.uniform(0, 1024, len(bad)), rng.uniform(0, 768, len(bad))], 1)
+        up = R @ np.array([0.0, 0.0, 1.0])
+        # OpenCV pixel centres (0, 0) -> COLMAP (0.5, 0.5).
+        pose, mask, stats = rl.estimate_upright_pose(uv + 0.5, X, 3.0 * up, cam, threshold_px=4.0, seed=2)
+        Rq = pose.R
+        assert np.abs(Rq @ [0.0, 0.0, 1.0] - up).max() < 1e-9
+        assert stats["num_inliers"] == int(mask.sum())
+        c_true = -R.T @ t
+        ours_err.append(np.linalg.norm(pose.center - c_true))
+        ours_it.append(stats["iterations"])
+        camd = {"model": "PINHOLE", "width": 1024, "height": 768, "params": [800.0, 800.0, 512.0, 384.0]}
+        ref, info = poselib.estimate_absolute_pose(uv + 0.5, X, camd, {"max_reproj_error": 4.0}, {})
+        ref_err.append(np.linalg.norm(-ref.R.T @ ref.t - c_true))
+        ref_it.append(info["iterations"])
+    assert max(ours_err) < 0.1, ours_err
+    assert np.median(ours_err) <= np.median(ref_err), (np.median(ours_err), np.median(ref_err))
+    assert np.median(ours_it) < 0.5 * np.median(ref_it), (ours_it, ref_it)
+
+
 def test_bad_input_raises_with_status():
     with pytest.raises(rl.Error) as e:
         rl.Camera.from_colmap("PINHOLE 640 480 0 500 320 240")
@@ -99,6 +138,16 @@ def test_bad_input_raises_with_status():
         rl.estimate_absolute_pose(np.zeros((2, 2)), np.zeros((2, 3)), cam)
     with pytest.raises(rl.Error):
         rl.estimate_absolute_pose(np.full((10, 2), np.nan), np.zeros((10, 3)), cam)
+    rng = np.random.default_rng(5)
+    x2, x3 = rng.uniform(0, 400, (10, 2)), rng.uniform(1, 5, (10, 3))
+    for up in ([0.0, 0.0, 0.0], [np.nan, 0.0, 1.0], [np.inf, 0.0, 0.0]):
+        with pytest.raises(rl.Error) as e:
+            rl.estimate_upright_pose(x2, x3, up, cam)
+        assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT"
+    with pytest.raises(ValueError):
+        rl.estimate_upright_pose(x2, x3, [0.0, 1.0], cam)
+    with pytest.raises(rl.Error):
+        rl.estimate_upright_pose(x2[:2], x3[:2], [0.0, -1.0, 0.0], cam)
 
 
 def test_map_render_and_height_on_fountain():

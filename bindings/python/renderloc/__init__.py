@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Error", "Camera", "Pose", "Map", "Localizer", "LocalizerConfig", "estimate_absolute_pose", "version"]
+__all__ = ["Error", "Camera", "Pose", "Map", "Localizer", "LocalizerConfig", "estimate_absolute_pose", "estimate_upright_pose", "version"]
 
 
 def _load():
@@ -133,6 +133,8 @@ _sig = {
     "rl_ransac_config_default": ([_P(_RansacConfig)], C.c_int32),
     "rl_estimate_absolute_pose": ([_P(C.c_double), _P(C.c_double), C.c_size_t, _P(_Camera), _P(_RansacConfig), _P(_Pose),
                                    _P(C.c_uint8), _P(_RansacStats)], C.c_int32),
+    "rl_estimate_upright_pose": ([_P(C.c_double), _P(C.c_double), C.c_size_t, _P(C.c_double), _P(_Camera), _P(_RansacConfig),
+                                  _P(_Pose), _P(C.c_uint8), _P(_RansacStats)], C.c_int32),
 }
 for _name, (_args, _res) in _sig.items():
     _f = getattr(_lib, _name)
@@ -407,8 +409,7 @@ class Localizer:
         return out
 
 
-def estimate_absolute_pose(x2d, X3d, camera, threshold_px=None, seed=0, max_iterations=None):
-    """LO-RANSAC absolute pose. x2d: n×2 pixels (COLMAP convention), X3d: n×3. Returns (Pose, inlier mask, stats dict)."""
+def _pnp_inputs(x2d, X3d, threshold_px, seed, max_iterations):
     x2 = np.ascontiguousarray(x2d, dtype=np.float64).reshape(-1, 2)
     x3 = np.ascontiguousarray(X3d, dtype=np.float64).reshape(-1, 3)
     if x2.shape[0] != x3.shape[0]:
@@ -420,10 +421,33 @@ def estimate_absolute_pose(x2d, X3d, camera, threshold_px=None, seed=0, max_iter
     if max_iterations is not None:
         cfg.max_iterations = max_iterations
     cfg.seed = seed
+    return x2, x3, cfg
+
+
+def estimate_absolute_pose(x2d, X3d, camera, threshold_px=None, seed=0, max_iterations=None):
+    """LO-RANSAC absolute pose. x2d: n×2 pixels (COLMAP convention), X3d: n×3. Returns (Pose, inlier mask, stats dict)."""
+    x2, x3, cfg = _pnp_inputs(x2d, X3d, threshold_px, seed, max_iterations)
     pose = _Pose()
     mask = np.zeros(x2.shape[0], np.uint8)
     st = _RansacStats()
     _check(_lib.rl_estimate_absolute_pose(_dptr(x2), _dptr(x3), x2.shape[0], C.byref(camera._c), C.byref(cfg), C.byref(pose),
                                           mask.ctypes.data_as(_P(C.c_uint8)), C.byref(st)))
+    stats = {k: getattr(st, k) for k, _ in _RansacStats._fields_}
+    return Pose._from_raw(pose), mask.astype(bool), stats
+
+
+def estimate_upright_pose(x2d, X3d, world_up_in_camera, camera, threshold_px=None, seed=0, max_iterations=None):
+    """Absolute pose with known gravity (world +Z up): world_up_in_camera is R·e_z (3 values, any positive length),
+    e.g. an accelerometer reading at rest (it points up; iOS's gravity points down: negate it) in the OpenCV camera axes. Only the yaw and the position are
+    estimated; the rotation keeps that up. Otherwise as estimate_absolute_pose."""
+    x2, x3, cfg = _pnp_inputs(x2d, X3d, threshold_px, seed, max_iterations)
+    up = np.ascontiguousarray(world_up_in_camera, dtype=np.float64).reshape(-1)
+    if up.shape[0] != 3:
+        raise ValueError("world_up_in_camera must have 3 values")
+    pose = _Pose()
+    mask = np.zeros(x2.shape[0], np.uint8)
+    st = _RansacStats()
+    _check(_lib.rl_estimate_upright_pose(_dptr(x2), _dptr(x3), x2.shape[0], _dptr(up), C.byref(camera._c), C.byref(cfg),
+                                         C.byref(pose), mask.ctypes.data_as(_P(C.c_uint8)), C.byref(st)))
     stats = {k: getattr(st, k) for k, _ in _RansacStats._fields_}
     return Pose._from_raw(pose), mask.astype(bool), stats
