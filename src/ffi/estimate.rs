@@ -84,6 +84,26 @@ unsafe fn points2(p: *const f64, n: usize, name: &str) -> FfiResult<Vec<Vector2<
     Ok(s.chunks_exact(2).map(|c| Vector2::new(c[0], c[1])).collect())
 }
 
+/// The `n` correspondences of the PnP entry points (`points2d` n×2, `points3d` n×3).
+unsafe fn correspondences(points2d: *const f64, points3d: *const f64, n: usize) -> FfiResult<(Vec<Vector2<f64>>, Vec<Vector3<f64>>)> {
+    let x2 = points2(points2d, n, "points2d")?;
+    let s3 = arg_slice(points3d, n.saturating_mul(3), "points3d")?;
+    Ok((x2, s3.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect()))
+}
+
+/// Writes a PnP result to the caller's outputs (after every check has passed).
+unsafe fn write_pose_result(r: &estimate::AbsolutePoseResult, pose_out: &mut rl_pose, inlier_mask: *mut u8, stats: *mut rl_ransac_stats) {
+    *pose_out = rl_pose::from_pose(&r.pose);
+    if !inlier_mask.is_null() {
+        for (i, &b) in r.inliers.iter().enumerate() {
+            *inlier_mask.add(i) = b as u8;
+        }
+    }
+    if let Some(s) = stats.as_mut() {
+        *s = stats_out(&r.stats);
+    }
+}
+
 /// Absolute pose from `n` 2D-3D correspondences (`points2d` n×2 pixels, COLMAP convention;
 /// `points3d` n×3 world) with LO-RANSAC (P3P + non-minimal refinement), a robust refinement on
 /// the inliers (sets of at most 60 then grown by the points a refit brings inside the threshold,
@@ -102,22 +122,12 @@ pub unsafe extern "C" fn rl_estimate_absolute_pose(
     stats: *mut rl_ransac_stats,
 ) -> rl_status {
     guard(|| {
-        let x2 = points2(points2d, n, "points2d")?;
-        let s3 = arg_slice(points3d, n.saturating_mul(3), "points3d")?;
-        let x3: Vec<Vector3<f64>> = s3.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+        let (x2, x3) = correspondences(points2d, points3d, n)?;
         let cam = arg(camera, "camera")?.to_camera()?;
         let pose_out = arg_mut(pose_out, "pose_out")?;
         let opts = AbsolutePoseOptions { ransac: ransac_options(config)?, ..AbsolutePoseOptions::default() };
         let r = estimate::estimate_absolute_pose(&x2, &x3, &cam, &opts)?;
-        *pose_out = rl_pose::from_pose(&r.pose);
-        if !inlier_mask.is_null() {
-            for (i, &b) in r.inliers.iter().enumerate() {
-                *inlier_mask.add(i) = b as u8;
-            }
-        }
-        if let Some(s) = stats.as_mut() {
-            *s = stats_out(&r.stats);
-        }
+        write_pose_result(&r, pose_out, inlier_mask, stats);
         Ok(())
     })
 }
@@ -144,24 +154,14 @@ pub unsafe extern "C" fn rl_estimate_upright_pose(
     stats: *mut rl_ransac_stats,
 ) -> rl_status {
     guard(|| {
-        let x2 = points2(points2d, n, "points2d")?;
-        let s3 = arg_slice(points3d, n.saturating_mul(3), "points3d")?;
-        let x3: Vec<Vector3<f64>> = s3.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+        let (x2, x3) = correspondences(points2d, points3d, n)?;
         let u = arg_slice(world_up_in_camera, 3, "world_up_in_camera")?;
         let up = Vector3::new(u[0], u[1], u[2]);
         let cam = arg(camera, "camera")?.to_camera()?;
         let pose_out = arg_mut(pose_out, "pose_out")?;
         let opts = UprightPoseOptions { ransac: ransac_options(config)?, ..UprightPoseOptions::default() };
         let r = estimate::estimate_upright_pose(&x2, &x3, &up, &cam, &opts)?;
-        *pose_out = rl_pose::from_pose(&r.pose);
-        if !inlier_mask.is_null() {
-            for (i, &b) in r.inliers.iter().enumerate() {
-                *inlier_mask.add(i) = b as u8;
-            }
-        }
-        if let Some(s) = stats.as_mut() {
-            *s = stats_out(&r.stats);
-        }
+        write_pose_result(&r, pose_out, inlier_mask, stats);
         Ok(())
     })
 }
