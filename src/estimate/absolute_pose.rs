@@ -6,10 +6,10 @@
 //! threshold is converted with the camera's mean focal length.
 
 use super::p3p_lambda_twist::p3p_lambda_twist;
-use super::ransac::{ransac, Estimator, RansacOptions, RansacStats, ScoreOutcome, SprtTest};
-use super::reprojection_score::ReprojectionData;
+use super::ransac::{ransac, Estimator, RansacOptions, RansacStats};
+use super::reprojection_score::{reprojection_scoring_methods, ReprojectionData};
 use super::refine::{
-    check_correspondences, grow_inliers, normalise_points, polish_mixture, polish_on_inliers, refine_core, reprojection_sq, Loss, LossKind,
+    check_correspondences, grow_inliers, normalise_points, polish_mixture, polish_on_inliers, refine_core, Loss, LossKind,
     RefineOptions,
 };
 use super::PoseRt;
@@ -133,12 +133,7 @@ impl Estimator for AbsolutePoseEstimator<'_> {
     const SAMPLE_SIZE: usize = 3;
     const MAX_MODELS: usize = 4;
 
-    fn num_data(&self) -> usize {
-        self.xs.len()
-    }
-    fn threshold_sq(&self) -> f64 {
-        self.th_sq
-    }
+    reprojection_scoring_methods!();
     fn minimal_solve(&mut self, s: &[usize], models: &mut Vec<PoseRt>) {
         let y = [
             self.bearings[s[0]],
@@ -147,21 +142,6 @@ impl Estimator for AbsolutePoseEstimator<'_> {
         ];
         let x = [self.xw[s[0]], self.xw[s[1]], self.xw[s[2]]];
         p3p_lambda_twist(&y, &x, models);
-    }
-    #[inline(always)]
-    fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
-        reprojection_sq(m, &self.xw[i], &self.xs[i])
-    }
-    fn set_score_order(&mut self, order: &[u32]) {
-        self.scored.set_order(self.xw, self.xs, order);
-    }
-    #[inline(always)]
-    fn score_block(&self, m: &PoseRt, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
-        self.scored.score_block(m, pos, idx.len(), th_sq)
-    }
-    #[inline(always)]
-    fn score_model(&self, m: &PoseRt, order: &[u32], th_sq: f64, bound: f64, test: Option<&SprtTest>) -> ScoreOutcome {
-        self.scored.score_model(m, order.len(), th_sq, bound, test)
     }
     fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
         let loss = Loss {
@@ -267,6 +247,7 @@ fn estimate_impl(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimate::refine::reprojection_sq;
     use crate::estimate::sampler::SplitMix64;
     use nalgebra::UnitQuaternion;
 

@@ -12,6 +12,45 @@ use super::ransac::{score_blocks, BlockScorer, ScoreOutcome, SprtTest, SCORE_BLO
 use super::PoseRt;
 use nalgebra::{Vector2, Vector3};
 
+/// The [`Estimator`](super::ransac::Estimator) methods an absolute-pose estimator shares with
+/// every other: data count, threshold, residual and the three scoring entry points, all on its
+/// fields `xs` (normalised points), `xw` (world points), `scored` ([`ReprojectionData`]) and
+/// `th_sq`. Expanded inside each estimator's `impl Estimator` so that the P3P and the upright
+/// estimators cannot drift apart in how they score.
+macro_rules! reprojection_scoring_methods {
+    () => {
+        fn num_data(&self) -> usize {
+            self.xs.len()
+        }
+        fn threshold_sq(&self) -> f64 {
+            self.th_sq
+        }
+        #[inline(always)]
+        fn residual_sq(&self, m: &$crate::estimate::PoseRt, i: usize) -> f64 {
+            $crate::estimate::refine::reprojection_sq(m, &self.xw[i], &self.xs[i])
+        }
+        fn set_score_order(&mut self, order: &[u32]) {
+            self.scored.set_order(self.xw, self.xs, order);
+        }
+        #[inline(always)]
+        fn score_block(&self, m: &$crate::estimate::PoseRt, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
+            self.scored.score_block(m, pos, idx.len(), th_sq)
+        }
+        #[inline(always)]
+        fn score_model(
+            &self,
+            m: &$crate::estimate::PoseRt,
+            order: &[u32],
+            th_sq: f64,
+            bound: f64,
+            test: Option<&$crate::estimate::ransac::SprtTest>,
+        ) -> $crate::estimate::ransac::ScoreOutcome {
+            self.scored.score_model(m, order.len(), th_sq, bound, test)
+        }
+    };
+}
+pub(crate) use reprojection_scoring_methods;
+
 /// World points and normalised image points in score order, one vector per coordinate.
 pub(crate) struct ReprojectionData {
     /// `X, Y, Z, u, v`.

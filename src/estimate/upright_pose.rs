@@ -10,12 +10,12 @@
 //! `R = R_tilt·R_z(θ)`; the yaw `θ` absorbs the choice of `R_tilt`.
 
 use super::absolute_pose::AbsolutePoseResult;
-use super::ransac::{ransac, Estimator, RansacOptions, ScoreOutcome, SprtTest};
+use super::ransac::{ransac, Estimator, RansacOptions};
 use super::refine::{
     check_correspondences, grow_inliers, normalise_points, polish_mixture, polish_on_inliers, refine_core_axis,
-    reprojection_sq, Loss, LossKind, RefineOptions,
+    Loss, LossKind, RefineOptions,
 };
-use super::reprojection_score::ReprojectionData;
+use super::reprojection_score::{reprojection_scoring_methods, ReprojectionData};
 use super::up2p::up2p;
 use super::PoseRt;
 use crate::camera::Camera;
@@ -115,12 +115,7 @@ impl Estimator for UprightEstimator<'_> {
     const SAMPLE_SIZE: usize = 2;
     const MAX_MODELS: usize = 2;
 
-    fn num_data(&self) -> usize {
-        self.xs.len()
-    }
-    fn threshold_sq(&self) -> f64 {
-        self.th_sq
-    }
+    reprojection_scoring_methods!();
     fn minimal_solve(&mut self, s: &[usize], models: &mut Vec<PoseRt>) {
         let y = [self.bearings[s[0]], self.bearings[s[1]]];
         let x = [self.xw[s[0]], self.xw[s[1]]];
@@ -130,21 +125,6 @@ impl Estimator for UprightEstimator<'_> {
         // Two copies of one world point (or of one bearing) do not fix the yaw.
         (self.xw[s[0]] - self.xw[s[1]]).norm_squared() > 1e-18
             && self.bearings[s[0]].dot(&self.bearings[s[1]]) < 1.0 - 1e-14
-    }
-    #[inline(always)]
-    fn residual_sq(&self, m: &PoseRt, i: usize) -> f64 {
-        reprojection_sq(m, &self.xw[i], &self.xs[i])
-    }
-    fn set_score_order(&mut self, order: &[u32]) {
-        self.scored.set_order(self.xw, self.xs, order);
-    }
-    #[inline(always)]
-    fn score_block(&self, m: &PoseRt, pos: usize, idx: &[u32], th_sq: f64) -> (usize, f64) {
-        self.scored.score_block(m, pos, idx.len(), th_sq)
-    }
-    #[inline(always)]
-    fn score_model(&self, m: &PoseRt, order: &[u32], th_sq: f64, bound: f64, test: Option<&SprtTest>) -> ScoreOutcome {
-        self.scored.score_model(m, order.len(), th_sq, bound, test)
     }
     fn refine(&mut self, m: &PoseRt, final_pass: bool) -> Option<PoseRt> {
         let loss = Loss {
@@ -247,6 +227,7 @@ pub fn estimate_upright_pose(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimate::refine::reprojection_sq;
     use crate::estimate::sampler::SplitMix64;
     use crate::pose::Pose;
     use nalgebra::{Rotation3, UnitQuaternion};
