@@ -136,16 +136,22 @@ struct AbsolutePose {
     rl_ransac_stats stats;
 };
 
+namespace detail {
+// The correspondence count of the PnP wrappers; an out sized for it.
+inline size_t pnp_count(const std::vector<double> &points2d, const std::vector<double> &points3d, AbsolutePose &out) {
+    if (points2d.size() % 2 || points3d.size() != points2d.size() / 2 * 3)
+        throw Error(RL_ERR_INVALID_ARGUMENT, "points2d must be n x 2 and points3d n x 3");
+    out.inliers.resize(points2d.size() / 2);
+    return points2d.size() / 2;
+}
+}  // namespace detail
+
 // points2d: n x 2 pixels (COLMAP convention), points3d: n x 3 world.
 inline AbsolutePose estimate_absolute_pose(const std::vector<double> &points2d, const std::vector<double> &points3d, const Camera &cam,
                                            const rl_ransac_config *cfg = nullptr) {
-    if (points2d.size() % 2 || points3d.size() != points2d.size() / 2 * 3)
-        throw Error(RL_ERR_INVALID_ARGUMENT, "points2d must be n x 2 and points3d n x 3");
-    size_t n = points2d.size() / 2;
     AbsolutePose out{};
-    std::vector<uint8_t> mask(n);
-    check(rl_estimate_absolute_pose(points2d.data(), points3d.data(), n, &cam.c, cfg, &out.pose, mask.data(), &out.stats));
-    out.inliers = std::move(mask);
+    size_t n = detail::pnp_count(points2d, points3d, out);
+    check(rl_estimate_absolute_pose(points2d.data(), points3d.data(), n, &cam.c, cfg, &out.pose, out.inliers.data(), &out.stats));
     return out;
 }
 
@@ -154,14 +160,10 @@ inline AbsolutePose estimate_absolute_pose(const std::vector<double> &points2d, 
 inline AbsolutePose estimate_upright_pose(const std::vector<double> &points2d, const std::vector<double> &points3d,
                                           const std::array<double, 3> &world_up_in_camera, const Camera &cam,
                                           const rl_ransac_config *cfg = nullptr) {
-    if (points2d.size() % 2 || points3d.size() != points2d.size() / 2 * 3)
-        throw Error(RL_ERR_INVALID_ARGUMENT, "points2d must be n x 2 and points3d n x 3");
-    size_t n = points2d.size() / 2;
     AbsolutePose out{};
-    std::vector<uint8_t> mask(n);
+    size_t n = detail::pnp_count(points2d, points3d, out);
     check(rl_estimate_upright_pose(points2d.data(), points3d.data(), n, world_up_in_camera.data(), &cam.c, cfg, &out.pose,
-                                   mask.data(), &out.stats));
-    out.inliers = std::move(mask);
+                                   out.inliers.data(), &out.stats));
     return out;
 }
 
