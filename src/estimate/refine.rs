@@ -397,8 +397,7 @@ pub(crate) fn grow_inliers(
         let (ix, iw) = subset(xs, xw, |i| inliers[i] || i == c);
         let r = refine_core_axis(model, &ix, &iw, &loss, opts.max_iterations, opts.gradient_tol, opts.step_tol, yaw_axis, None);
         stats.refinements += 1;
-        let rc = reprojection_sq(&r.pose, &xw[c], &xs[c]);
-        if r.num_used < min_used || rc >= th_sq {
+        if r.num_used < min_used || reprojection_sq(&r.pose, &xw[c], &xs[c]) >= th_sq {
             continue;
         }
         let s = msac(&r.pose);
@@ -907,7 +906,7 @@ mod tests {
 /// share of the current inliers. The result is kept only when it loses at most 1 % of the inliers
 /// (it must not trade support for likelihood) and is finite; then the mask and counts are updated.
 /// With `yaw_axis` (unit, camera frame) the steps turn about that axis only (4 DoF: a known
-/// gravity stays exact).
+/// gravity is kept, to rounding).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn polish_mixture(
     model: &mut PoseRt,

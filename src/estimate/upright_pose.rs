@@ -6,8 +6,9 @@
 //!
 //! Gravity is given as world up (+Z) expressed in camera coordinates, `u = R·e_z` (e.g. the
 //! accelerometer reading of a camera at rest, which points up as in [`crate::geo::prior`] —
-//! iOS's gravity points down: negate it —, rotated into the OpenCV camera axes). Any rotation `R_tilt` with `R_tilt·e_z = u` parametrises the poses as
-//! `R = R_tilt·R_z(θ)`; the yaw `θ` absorbs the choice of `R_tilt`.
+//! iOS's gravity points down: negate it —, rotated into the OpenCV camera axes). Any rotation
+//! `R_tilt` with `R_tilt·e_z = u` parametrises the poses as `R = R_tilt·R_z(θ)`; the yaw `θ`
+//! absorbs the choice of `R_tilt`.
 
 use super::absolute_pose::AbsolutePoseResult;
 use super::ransac::{ransac, Estimator, RansacOptions};

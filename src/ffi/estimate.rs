@@ -136,10 +136,9 @@ pub unsafe extern "C" fn rl_estimate_absolute_pose(
 /// [`rl_estimate_absolute_pose`]; world +Z up): `world_up_in_camera` (3 doubles, any positive
 /// length) is the world's up direction in camera coordinates (`R·e_z`; e.g. an accelerometer
 /// reading at rest, which points up — iOS's gravity points down: negate it —, rotated into the
-/// OpenCV camera axes). LO-RANSAC on the upright two-point
-/// solver, then the same refinement, inlier growing and maximum-likelihood polish, all turning about
-/// up only: the returned rotation keeps `R·e_z = up` exactly and only the yaw and the position are
-/// estimated (two points per sample instead of three, so far fewer iterations at high outlier
+/// OpenCV camera axes). LO-RANSAC on the upright two-point solver, then the same refinement,
+/// inlier growing and maximum-likelihood polish, all turning about up only: the returned rotation
+/// keeps `R·e_z = up` (to rounding, ~1e-12) and only the yaw and the position are estimated (two points per sample instead of three, so far fewer iterations at high outlier
 /// rates). Outputs as `rl_estimate_absolute_pose`; written only on success.
 #[no_mangle]
 pub unsafe extern "C" fn rl_estimate_upright_pose(
