@@ -941,6 +941,13 @@ pub(crate) fn polish_mixture(
     let mut gamma = (sw / n as f64).clamp(1e-3, 1.0 - 1e-3);
     let mut w = vec![0.0; n];
     let mut pose = *model;
+    // The 4-DoF step d = B·δ with B = [[axis, 0], [0, I]]: solve Bᵀ H B δ = −Bᵀ g.
+    let basis = yaw_axis.map(|a| {
+        let mut b = Matrix6x4::zeros();
+        b.fixed_view_mut::<3, 1>(0, 0).copy_from(a);
+        b.fixed_view_mut::<3, 3>(3, 1).fill_with_identity();
+        b
+    });
     for _ in 0..rounds {
         // E step: posterior inlier probabilities.
         let a = gamma / (2.0 * std::f64::consts::PI * var);
@@ -979,18 +986,14 @@ pub(crate) fn polish_mixture(
                 h += (jt * j) * w[i];
                 g += jt * r * w[i];
             }
-            let d = match yaw_axis {
+            let d = match &basis {
                 None => {
                     let Some(ch) = h.cholesky() else {
                         return;
                     };
                     ch.solve(&(-g))
                 }
-                // The 4-DoF step d = B·δ with B = [[axis, 0], [0, I]]: solve Bᵀ H B δ = −Bᵀ g.
-                Some(a) => {
-                    let mut b = Matrix6x4::zeros();
-                    b.fixed_view_mut::<3, 1>(0, 0).copy_from(a);
-                    b.fixed_view_mut::<3, 3>(3, 1).fill_with_identity();
+                Some(b) => {
                     let Some(ch) = (b.transpose() * h * b).cholesky() else {
                         return;
                     };

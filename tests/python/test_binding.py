@@ -60,6 +60,19 @@ def test_mrcal_cameramodel_is_read():
     assert np.abs(ours - 0.5 - ref).max() < 1e-6
 
 
+def _pnp_problem(rng, K, w, h, R, t, n, depth, noise_px, n_bad):
+    """n pixels uniform over the image (OpenCV centres), their world points at uniform depths, Gaussian
+    noise, then n_bad of them replaced by uniform pixels."""
+    uv = np.stack([rng.uniform(0, w, n), rng.uniform(0, h, n)], 1)
+    d = rng.uniform(depth[0], depth[1], n)
+    xc = np.concatenate([(uv - K[:2, 2]) / K[0, 0], np.ones((n, 1))], 1) * d[:, None]
+    X = (R.T @ (xc - t).T).T
+    uv = uv + rng.normal(scale=noise_px, size=uv.shape)
+    bad = rng.choice(n, n_bad, replace=False)
+    uv[bad] = np.stack([rng.uniform(0, w, len(bad)), rng.uniform(0, h, len(bad))], 1)
+    return uv, X
+
+
 def test_absolute_pose_matches_ground_truth_like_opencv():
     rng = np.random.default_rng(3)
     K = np.array([[700.0, 0, 400], [0, 700, 300], [0, 0, 1]])
@@ -67,13 +80,7 @@ def test_absolute_pose_matches_ground_truth_like_opencv():
     rvec, tvec = np.array([0.1, 0.2, -0.1]), np.array([0.3, -0.2, 5.0])
     R, _ = cv2.Rodrigues(rvec)
     n = 300
-    uv = np.stack([rng.uniform(0, 800, n), rng.uniform(0, 600, n)], 1)
-    d = rng.uniform(2, 20, n)
-    xc = np.concatenate([(uv - [400, 300]) / 700, np.ones((n, 1))], 1) * d[:, None]
-    X = (R.T @ (xc - tvec).T).T
-    uv = uv + rng.normal(scale=0.5, size=uv.shape)
-    bad = rng.choice(n, n // 2, replace=False)
-    uv[bad] = np.stack([rng.uniform(0, 800, len(bad)), rng.uniform(0, 600, len(bad))], 1)
+    uv, X = _pnp_problem(rng, K, 800, 600, R, tvec, n, (2, 20), 0.5, n // 2)
     pose, mask, stats = rl.estimate_absolute_pose(uv + 0.5, X, cam, threshold_px=4.0, seed=1)
     ok, rv, tv, inl = cv2.solvePnPRansac(X, uv, K, None, reprojectionError=4.0, iterationsCount=1000)
     assert ok
@@ -97,14 +104,7 @@ def test_upright_pose_keeps_gravity_and_beats_poselib_6dof():
         rvec = rng.normal(size=3)
         R, _ = cv2.Rodrigues(rvec)
         t = rng.normal(size=3) * 5
-        n = 300
-        uv = np.stack([rng.uniform(0, 1024, n), rng.uniform(0, 768, n)], 1)
-        d = rng.uniform(5, 80, n)
-        xc = np.concatenate([(uv - [512, 384]) / 800, np.ones((n, 1))], 1) * d[:, None]
-        X = (R.T @ (xc - t).T).T
-        uv = uv + rng.normal(scale=1.0, size=uv.shape)
-        bad = rng.choice(n, int(0.85 * n), replace=False)
-        uv[bad] = np.stack([rng.uniform(0, 1024, len(bad)), rng.uniform(0, 768, len(bad))], 1)
+        uv, X = _pnp_problem(rng, K, 1024, 768, R, t, 300, (5, 80), 1.0, int(0.85 * 300))
         up = R @ np.array([0.0, 0.0, 1.0])
         # OpenCV pixel centres (0, 0) -> COLMAP (0.5, 0.5).
         pose, mask, stats = rl.estimate_upright_pose(uv + 0.5, X, 3.0 * up, cam, threshold_px=4.0, seed=2)
