@@ -34,6 +34,11 @@ int main(int argc, char **argv) {
     expect("map: missing file", rl_map_load("/nonexistent/map.ply", &map), RL_ERR_IO);
     if (map != NULL) { printf("map written on failure\n"); failures++; }
     expect("map: NULL path", rl_map_load(NULL, &map), RL_ERR_NULL_POINTER);
+    rl_map_options mo;
+    expect("map options: defaults", rl_map_options_default(&mo, sizeof mo), RL_OK);
+    mo.lod_level = -2;
+    expect("map: lod_level -2", rl_map_load_ex(argv[1], &mo, &map), RL_ERR_INVALID_ARGUMENT);
+    if (map != NULL) { printf("map written on failure\n"); failures++; }
     expect("map: real", rl_map_load(argv[1], &map), RL_OK);
     expect("camera: good", rl_camera_parse("PINHOLE 64 48 52.5 52.5 32 24", &cam), RL_OK);
     rl_pose pose = {{1, 0, 0, 0}, {0, 0, 2}}, nanpose = {{NAN, 0, 0, 0}, {0, 0, 0}}, zero = {{0, 0, 0, 0}, {0, 0, 0}};

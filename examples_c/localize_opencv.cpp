@@ -23,7 +23,8 @@ int main(int argc, char **argv) {
             cfg.c.seed_yaw_range_deg = 20;
             cfg.c.max_center_jump_m = 1.0;
         }
-        rl::Map map(argv[1]);
+        rl::MapOptions mo;  // the defaults, as rl::Map(path) loads with
+        rl::Map map(argv[1], mo);
         rl::Localizer loc(cfg);
         rl_image view{img.data, uint32_t(img.cols), uint32_t(img.rows), size_t(img.step), RL_PIXEL_BGR8};
         rl_result r = loc.localize(map, view, cam, prior);

@@ -40,6 +40,16 @@ int main() {
     } catch (const rl::Error &e) {
         std::printf("expected error: %s\n", e.what());
     }
+    try {
+        rl::MapOptions mo;
+        if (mo.o.lod_level != 0 || mo.o.exit_solids != 1) return 1;
+        mo.o.lod_level = -2;
+        rl::Map m("/nonexistent/map.obj", mo);
+        return 1;
+    } catch (const rl::Error &e) {
+        std::printf("expected error: %s (status %d)\n", e.what(), e.status());
+        if (e.status() != RL_ERR_INVALID_ARGUMENT) return 1;
+    }
     std::printf("C++ example OK (renderloc %s)\n", rl::version().c_str());
     return 0;
 }

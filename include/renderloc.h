@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 14
-#define RL_VERSION_STRING "0.3.14"
+#define RL_VERSION_PATCH 15
+#define RL_VERSION_STRING "0.3.15"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -336,6 +336,10 @@ typedef struct rl_map_options {
   // Appended in 0.3.5 (it sits in what was the struct's tail padding: a caller of 0.3.4 that
   // zero-filled the struct instead of calling `rl_map_options_default` gets 0).
   int32_t exit_solids;
+  // Level of detail of a tile folder whose files are ContextCapture LOD nodes
+  // (`Tile_*_L<level>_<key>.obj`): 0 (default) the finest (each branch's last node), L > 0 the
+  // finest nodes at or coarser than level L, -1 every file. Appended in 0.3.15.
+  int32_t lod_level;
 } rl_map_options;
 
 // Sensor readings for a prior. Fields with a `has_` flag are optional.

@@ -321,6 +321,8 @@ pub fn c_api(data: &[u8]) {
                 o.max_texture_bytes %= 1 << 24;
                 o.max_memory_bytes %= 1 << 28;
                 o.skip_textures = 1;
+                // Mostly valid levels (-1 ..= 21), sometimes the invalid -2.
+                o.lod_level = o.lod_level.rem_euclid(24) - 2;
                 let p = scratch().join("opts.obj");
                 if std::fs::write(&p, b.0).is_err() {
                     return;

@@ -124,6 +124,14 @@ fn map_inputs() {
     let mut small = o;
     small.max_memory_bytes = 100;
     expect_status("map: over the memory budget", c_map_load(&quad, Some(&small)), RL_ERR_RESOURCE_LIMIT, "memory budget");
+    let mut bad_lod = o;
+    bad_lod.lod_level = -5;
+    expect_status("map: lod_level below -1", c_map_load(&quad, Some(&bad_lod)), RL_ERR_INVALID_ARGUMENT, "lod_level");
+    // A caller of 0.3.14 (the struct without `lod_level`) gets the default level.
+    let mut older = o;
+    older.lod_level = -5;
+    older.struct_size = std::mem::offset_of!(rl_map_options, lod_level) as u32;
+    assert_eq!(c_map_load(&quad, Some(&older)), RL_OK, "an older struct size takes the default lod_level");
     let mut newer = o;
     newer.struct_size += 8;
     expect_status("map: options from a newer header", c_map_load(&quad, Some(&newer)), RL_ERR_VERSION_MISMATCH, "struct_size");

@@ -882,3 +882,59 @@ fn writers_reject_inconsistent_meshes() {
     .is_err());
     assert!(mesh::write_obj(&m, &d, "a/b", &ObjWriteOptions::default()).is_err());
 }
+
+/// A square `[x0, x0 + s] × [y0, y0 + s]` at height `z`, two triangles, as OBJ text.
+fn square_obj(x0: f64, y0: f64, s: f64, z: f64) -> String {
+    let mut t = String::new();
+    for (x, y) in [(x0, y0), (x0 + s, y0), (x0 + s, y0 + s), (x0, y0 + s)] {
+        t += &format!("v {x} {y} {z}\n");
+    }
+    t + "f 1 2 3\nf 1 3 4\n"
+}
+
+#[test]
+fn a_level_of_detail_export_loads_its_finest_surface_once() {
+    // ContextCapture LOD naming: tile A is a 20 m square as a root (0.4 m up), one L15 node
+    // (0.3 m), four L16 quadrants (0.2 m; key digit 0 SW, 1 SE, 2 NW, 3 NE) and the SW quadrant
+    // refined at L17 (0 m). Tile B, beside it, has no levels. Each coarser level stands above the
+    // finer one, so a vertical ray tells which level a map holds.
+    let root = common::scratch("lod_tiles");
+    let a = root.join("Data/Tile_A");
+    let b = root.join("Data/Tile_B");
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let write = |p: std::path::PathBuf, t: String| std::fs::write(p, t).unwrap();
+    write(a.join("Tile_A.obj"), square_obj(0.0, 0.0, 20.0, 0.4));
+    write(a.join("Tile_A_L15_0.obj"), square_obj(0.0, 0.0, 20.0, 0.3));
+    for k in 0..4 {
+        let (x, y) = (f64::from(k % 2) * 10.0, f64::from(k / 2) * 10.0);
+        write(a.join(format!("Tile_A_L16_0{k}.obj")), square_obj(x, y, 10.0, 0.2));
+        let (x, y) = (f64::from(k % 2) * 5.0, f64::from(k / 2) * 5.0);
+        write(a.join(format!("Tile_A_L17_00{k}.obj")), square_obj(x, y, 5.0, 0.0));
+    }
+    write(b.join("Tile_B.obj"), square_obj(0.0, 20.0, 20.0, 1.0));
+    use renderloc::mesh::LodSelection;
+    use renderloc::render::{Map, MapOptions};
+    // (selection, triangles, files skipped, height in the SW L17 area, in the NE quadrant)
+    let cases = [
+        (LodSelection::Finest, 6 + 8 + 2, 3, 0.0, 0.2),
+        (LodSelection::UpToLevel(16), 8 + 2, 6, 0.2, 0.2),
+        (LodSelection::UpToLevel(15), 2 + 2, 9, 0.3, 0.3),
+        (LodSelection::AllFiles, 22, 0, 0.4, 0.4),
+    ];
+    for (lod, tris, skipped, z_sw, z_ne) in cases {
+        let mut o = MapOptions::default();
+        o.load.lod = lod;
+        let map = Map::load(&root, &o).unwrap();
+        assert_eq!(map.mesh().num_triangles(), tris, "{lod:?}");
+        assert_eq!(map.mesh().stats.lod_files_skipped, skipped, "{lod:?}");
+        assert_eq!(map.mesh().stats.files + skipped, 11, "{lod:?}");
+        let h = |x, y| map.surface_height(x, y).unwrap().unwrap();
+        assert!((h(2.5, 2.5) - z_sw).abs() < 1e-6, "{lod:?}: SW {}", h(2.5, 2.5));
+        assert!((h(15.0, 15.0) - z_ne).abs() < 1e-6, "{lod:?}: NE {}", h(15.0, 15.0));
+        assert!((h(10.0, 30.0) - 1.0).abs() < 1e-6, "{lod:?}: tile B");
+    }
+    // A single file loads whole, whatever its name.
+    let one = Map::load(&a.join("Tile_A_L15_0.obj"), &MapOptions::default()).unwrap();
+    assert_eq!(one.mesh().num_triangles(), 2);
+}

@@ -60,11 +60,22 @@ struct Camera {
 
 using Pose = rl_pose;
 
+// Map limits and options (`rl_map_options`), initialised to the defaults.
+struct MapOptions {
+    rl_map_options o{};
+    MapOptions() { check(rl_map_options_default(&o, sizeof o)); }
+};
+
 class Map {
   public:
     explicit Map(const std::string &path) {
         rl_map *m = nullptr;
         check(rl_map_load(path.c_str(), &m));
+        m_.reset(m);
+    }
+    Map(const std::string &path, const MapOptions &opts) {
+        rl_map *m = nullptr;
+        check(rl_map_load_ex(path.c_str(), &opts.o, &m));
         m_.reset(m);
     }
     const rl_map *get() const { return m_.get(); }

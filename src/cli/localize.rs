@@ -5,6 +5,7 @@ use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
 use renderloc::features::{ImageView, PixelFormat};
 use renderloc::localize::{LocalizerConfig, PriorAccuracy};
+use renderloc::mesh::LodSelection;
 use renderloc::render::{Map, MapOptions};
 use renderloc::{Error, Result};
 use std::collections::{BTreeMap, HashMap};
@@ -44,6 +45,10 @@ pub struct RunArgs {
     /// walls instead of passing out through them (`MapOptions::exit_solids` off).
     #[arg(long)]
     pub keep_solid_walls: bool,
+    /// Level of detail of a ContextCapture LOD tile folder (`Tile_*_L<level>_<key>.obj`):
+    /// `finest` (each branch's last node), `all` (every file) or a level number.
+    #[arg(long, default_value = "finest")]
+    pub lod: LodSelection,
     /// The accuracy of every prior, `HORIZONTAL_M,HEADING_DEG`: the 68 % horizontal radius and
     /// the heading's standard deviation, as phone location APIs report them. The seed search
     /// widens to cover it (never narrows; see `LocalizerConfig::widened_for`).
@@ -106,7 +111,9 @@ impl RunArgs {
 
     /// The map options these arguments ask for.
     pub fn map_options(&self) -> MapOptions {
-        MapOptions { exit_solids: !self.keep_solid_walls, ..MapOptions::default() }
+        let mut o = MapOptions { exit_solids: !self.keep_solid_walls, ..MapOptions::default() };
+        o.load.lod = self.lod;
+        o
     }
 
     /// The dataset (queries, intrinsics, priors, optional GT).
@@ -195,10 +202,12 @@ pub fn run(a: Args) -> Result<()> {
     let ds = a.run.dataset()?;
     let t = Instant::now();
     let map = Map::load(&a.run.map, &a.run.map_options())?;
+    let skipped = map.mesh().stats.lod_files_skipped;
     eprintln!(
-        "map: {} triangles ({} on closed solids), loaded in {:.2} s",
+        "map: {} triangles ({} on closed solids){}, loaded in {:.2} s",
         map.mesh().num_triangles(),
         map.stats().solid_triangles,
+        if skipped > 0 { format!(", {skipped} level-of-detail files not loaded (--lod)") } else { String::new() },
         t.elapsed().as_secs_f64()
     );
     let t = Instant::now();

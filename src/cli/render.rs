@@ -1,6 +1,7 @@
 //! `renderloc render --map PATH --camera "PINHOLE W H fx fy cx cy" --pose "qw qx qy qz tx ty tz"
 //! [--color out.png] [--depth out.exr|out.npy] [--scale S]`: renders colour and z-depth.
 
+use renderloc::mesh::LodSelection;
 use renderloc::render::{io, Map, MapOptions, RenderRequest};
 use renderloc::{Camera, Error, Pose, Result};
 use std::path::PathBuf;
@@ -32,6 +33,9 @@ pub struct Args {
     /// instead of through them (`MapOptions::exit_solids` off).
     #[arg(long)]
     keep_solid_walls: bool,
+    /// Level of detail of a ContextCapture LOD tile folder: `finest`, `all` or a level number.
+    #[arg(long, default_value = "finest")]
+    lod: LodSelection,
 }
 
 /// Parses "qw qx qy qz tx ty tz".
@@ -53,7 +57,9 @@ pub fn run(a: Args) -> Result<()> {
     let camera = Camera::parse(&a.camera)?;
     let pose = parse_pose(&a.pose)?;
     let t0 = std::time::Instant::now();
-    let map = Map::load(&a.map, &MapOptions { exit_solids: !a.keep_solid_walls, ..MapOptions::default() })?;
+    let mut mo = MapOptions { exit_solids: !a.keep_solid_walls, ..MapOptions::default() };
+    mo.load.lod = a.lod;
+    let map = Map::load(&a.map, &mo)?;
     let load_s = t0.elapsed().as_secs_f64();
     let req = RenderRequest {
         color: a.color.is_some(),

@@ -3,6 +3,7 @@
 use super::*;
 use crate::geo::crs::Crs;
 use crate::geo::prior::{prior_pose, PriorKind, SensorPrior};
+use crate::mesh::LodSelection;
 use crate::render::{Map, MapOptions, RenderRequest};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
@@ -37,6 +38,10 @@ pub struct rl_map_options {
     /// Appended in 0.3.5 (it sits in what was the struct's tail padding: a caller of 0.3.4 that
     /// zero-filled the struct instead of calling `rl_map_options_default` gets 0).
     pub exit_solids: i32,
+    /// Level of detail of a tile folder whose files are ContextCapture LOD nodes
+    /// (`Tile_*_L<level>_<key>.obj`): 0 (default) the finest (each branch's last node), L > 0 the
+    /// finest nodes at or coarser than level L, -1 every file. Appended in 0.3.15.
+    pub lod_level: i32,
 }
 
 fn map_options_from(o: &MapOptions) -> rl_map_options {
@@ -49,6 +54,11 @@ fn map_options_from(o: &MapOptions) -> rl_map_options {
         max_memory_bytes: o.load.max_memory_bytes as u64,
         skip_textures: o.load.skip_textures as i32,
         exit_solids: o.exit_solids as i32,
+        lod_level: match o.load.lod {
+            LodSelection::Finest => 0,
+            LodSelection::UpToLevel(l) => i32::try_from(l).unwrap_or(i32::MAX),
+            LodSelection::AllFiles => -1,
+        },
     }
 }
 
@@ -94,6 +104,12 @@ pub unsafe extern "C" fn rl_map_load_ex(path: *const c_char, options: *const rl_
             mo.load.max_memory_bytes = cap(o.max_memory_bytes);
             mo.load.skip_textures = o.skip_textures != 0;
             mo.exit_solids = o.exit_solids != 0;
+            mo.load.lod = match o.lod_level {
+                0 => LodSelection::Finest,
+                -1 => LodSelection::AllFiles,
+                l if l > 0 => LodSelection::UpToLevel(l as u32),
+                l => return err(RL_ERR_INVALID_ARGUMENT, format!("rl_map_options.lod_level {l}: 0 (finest), a level > 0 or -1 (every file)")),
+            };
         }
         let map = Map::load(std::path::Path::new(p), &mo)?;
         *out = Box::into_raw(Box::new(rl_map { inner: map }));
@@ -305,6 +321,35 @@ mod tests {
                 assert_eq!(rl_map_load_ex(path.as_ptr(), &o, &mut m), RL_OK);
                 assert_eq!((*m).inner.stats().solid_triangles, solid, "exit_solids = {flag}");
                 rl_map_free(m);
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn lod_level_reaches_the_map_and_is_checked() {
+        // Two levels of one tile: the L2 node (2 triangles) refines the L1 node (2 triangles).
+        let dir = std::env::temp_dir().join(format!("rl_ffi_lod_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let quad = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n";
+        std::fs::write(dir.join("T_L1_0.obj"), quad).unwrap();
+        std::fs::write(dir.join("T_L2_00.obj"), quad).unwrap();
+        let path = std::ffi::CString::new(dir.to_str().unwrap()).unwrap();
+        for (level, status, tris) in [(0, RL_OK, 2), (-1, RL_OK, 4), (1, RL_OK, 2), (7, RL_OK, 2), (-2, RL_ERR_INVALID_ARGUMENT, 0)] {
+            let mut o: rl_map_options = unsafe { std::mem::zeroed() };
+            // SAFETY: `o` is a whole rl_map_options; `path` is a C string; `m` receives the map.
+            unsafe {
+                assert_eq!(rl_map_options_default(&mut o, std::mem::size_of::<rl_map_options>()), RL_OK);
+                assert_eq!(o.lod_level, 0, "the default");
+                o.lod_level = level;
+                let mut m: *mut rl_map = std::ptr::null_mut();
+                assert_eq!(rl_map_load_ex(path.as_ptr(), &o, &mut m), status, "lod_level {level}");
+                if status == RL_OK {
+                    assert_eq!((*m).inner.mesh().num_triangles(), tris, "lod_level {level}");
+                    rl_map_free(m);
+                } else {
+                    assert!(m.is_null(), "no map on failure");
+                }
             }
         }
         let _ = std::fs::remove_dir_all(&dir);

@@ -74,6 +74,9 @@ pub struct LoadOptions {
     pub skip_textures: bool,
     /// An explicit `metadata.xml`; `None` searches beside the mesh (see [`find_metadata`]).
     pub metadata_xml: Option<PathBuf>,
+    /// Which levels of a level-of-detail tile folder load (see `crate::mesh::tiles`); default
+    /// the finest. A single mesh file always loads whole.
+    pub lod: super::tiles::LodSelection,
 }
 
 impl Default for LoadOptions {
@@ -86,6 +89,7 @@ impl Default for LoadOptions {
             max_memory_bytes: 0,
             skip_textures: false,
             metadata_xml: None,
+            lod: super::tiles::LodSelection::Finest,
         }
     }
 }
@@ -103,20 +107,25 @@ impl LoadOptions {
                 "max_triangles / max_vertices must fit in u32",
             ));
         }
+        if self.lod == super::tiles::LodSelection::UpToLevel(0) {
+            return Err(Error::invalid("lod UpToLevel(0): levels start at 1"));
+        }
         Ok(())
     }
 }
 
 /// Loads a map from an `.obj` file, a `.ply` file or a directory of tiles (all `*.obj`
-/// found recursively, else all `*.ply`, loaded as one mesh in sorted path order).
+/// found recursively, else all `*.ply`, one level of a level-of-detail export as
+/// `opts.lod` selects, loaded as one mesh in sorted path order).
 pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
     opts.validate()?;
     let meta = fs_meta(path)?;
-    let files = if meta.is_dir() {
-        super::tiles::find_tiles(path)?
+    let tiles = if meta.is_dir() {
+        super::tiles::find_tiles(path, opts.lod)?
     } else {
-        vec![path.to_path_buf()]
+        super::tiles::TileList { files: vec![path.to_path_buf()], lod_files_skipped: 0 }
     };
+    let files = tiles.files;
     let georef = match &opts.metadata_xml {
         Some(p) => Some(super::metadata::read_metadata_xml(p)?),
         None => match find_metadata(path) {
@@ -143,6 +152,7 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
         }
         b.mesh.stats.files += 1;
     }
+    b.mesh.stats.lod_files_skipped = tiles.lod_files_skipped;
     b.finish(path)
 }
 

@@ -13,10 +13,11 @@ mod obj;
 mod ply;
 pub mod solids;
 mod subdivide;
-mod tiles;
+pub mod tiles;
 pub mod write;
 
 pub use load::{load, LoadOptions};
+pub use tiles::LodSelection;
 pub use metadata::{read_metadata_xml, write_metadata_xml};
 pub use write::{write_obj, write_ply, ObjWriteOptions, TextureFormat};
 
@@ -62,6 +63,8 @@ pub struct Georef {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LoadStats {
     pub files: usize,
+    /// Files of a level-of-detail folder left out (see `tiles::LodSelection`).
+    pub lod_files_skipped: usize,
     pub degenerate_triangles_skipped: usize,
     pub missing_textures: Vec<String>,
 }
