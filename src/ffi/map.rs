@@ -295,6 +295,28 @@ pub unsafe extern "C" fn rl_prior_from_sensors(map: *const rl_map, sensors: *con
 mod tests {
     use super::*;
 
+    /// Loads `path` by `rl_map_load_ex` with the default options as `set` changes them; the
+    /// status and the map's triangles / solid triangles (`None`: no map, checked NULL).
+    fn load_ex(path: &std::path::Path, set: impl FnOnce(&mut rl_map_options)) -> (rl_status, Option<(usize, usize)>) {
+        let path = std::ffi::CString::new(path.to_str().unwrap()).unwrap();
+        let mut o: rl_map_options = unsafe { std::mem::zeroed() };
+        // SAFETY: `o` is a whole rl_map_options; `path` is a C string; `m` receives the map.
+        unsafe {
+            assert_eq!(rl_map_options_default(&mut o, std::mem::size_of::<rl_map_options>()), RL_OK);
+            assert_eq!((o.exit_solids, o.lod_level), (1, 0), "the defaults");
+            set(&mut o);
+            let mut m: *mut rl_map = std::ptr::null_mut();
+            let st = rl_map_load_ex(path.as_ptr(), &o, &mut m);
+            if st != RL_OK {
+                assert!(m.is_null(), "no map on failure");
+                return (st, None);
+            }
+            let got = ((*m).inner.mesh().num_triangles(), (*m).inner.stats().solid_triangles);
+            rl_map_free(m);
+            (st, Some(got))
+        }
+    }
+
     #[test]
     fn exit_solids_reaches_the_map() {
         // A closed unit cube, wound outward.
@@ -309,19 +331,9 @@ mod tests {
             text += &format!("f {} {} {}\nf {} {} {}\n", q[0], q[1], q[2], q[0], q[2], q[3]);
         }
         std::fs::write(&obj, text).unwrap();
-        let path = std::ffi::CString::new(obj.to_str().unwrap()).unwrap();
         for (flag, solid) in [(1, 12), (0, 0)] {
-            let mut o: rl_map_options = unsafe { std::mem::zeroed() };
-            // SAFETY: `o` is a whole rl_map_options; `path` is a C string; `m` receives the map.
-            unsafe {
-                assert_eq!(rl_map_options_default(&mut o, std::mem::size_of::<rl_map_options>()), RL_OK);
-                assert_eq!(o.exit_solids, 1, "the default");
-                o.exit_solids = flag;
-                let mut m: *mut rl_map = std::ptr::null_mut();
-                assert_eq!(rl_map_load_ex(path.as_ptr(), &o, &mut m), RL_OK);
-                assert_eq!((*m).inner.stats().solid_triangles, solid, "exit_solids = {flag}");
-                rl_map_free(m);
-            }
+            let got = load_ex(&obj, |o| o.exit_solids = flag);
+            assert_eq!(got, (RL_OK, Some((12, solid))), "exit_solids = {flag}");
         }
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -334,23 +346,14 @@ mod tests {
         let quad = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n";
         std::fs::write(dir.join("T_L1_0.obj"), quad).unwrap();
         std::fs::write(dir.join("T_L2_00.obj"), quad).unwrap();
-        let path = std::ffi::CString::new(dir.to_str().unwrap()).unwrap();
-        for (level, status, tris) in [(0, RL_OK, 2), (-1, RL_OK, 4), (1, RL_OK, 2), (7, RL_OK, 2), (-2, RL_ERR_INVALID_ARGUMENT, 0)] {
-            let mut o: rl_map_options = unsafe { std::mem::zeroed() };
-            // SAFETY: `o` is a whole rl_map_options; `path` is a C string; `m` receives the map.
-            unsafe {
-                assert_eq!(rl_map_options_default(&mut o, std::mem::size_of::<rl_map_options>()), RL_OK);
-                assert_eq!(o.lod_level, 0, "the default");
-                o.lod_level = level;
-                let mut m: *mut rl_map = std::ptr::null_mut();
-                assert_eq!(rl_map_load_ex(path.as_ptr(), &o, &mut m), status, "lod_level {level}");
-                if status == RL_OK {
-                    assert_eq!((*m).inner.mesh().num_triangles(), tris, "lod_level {level}");
-                    rl_map_free(m);
-                } else {
-                    assert!(m.is_null(), "no map on failure");
-                }
-            }
+        for (level, want) in [
+            (0, (RL_OK, Some((2, 0)))),
+            (-1, (RL_OK, Some((4, 0)))),
+            (1, (RL_OK, Some((2, 0)))),
+            (7, (RL_OK, Some((2, 0)))),
+            (-2, (RL_ERR_INVALID_ARGUMENT, None)),
+        ] {
+            assert_eq!(load_ex(&dir, |o| o.lod_level = level), want, "lod_level {level}");
         }
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -199,31 +199,22 @@ mod tests {
         ])
     }
 
+    /// `tree()` without the files of tile A named in `left_out`.
+    fn tree_without(left_out: &[&str]) -> Vec<PathBuf> {
+        let out: Vec<PathBuf> = left_out.iter().map(|n| Path::new("D/Tile_A").join(n)).collect();
+        tree().into_iter().filter(|f| !out.contains(f)).collect()
+    }
+
     #[test]
     fn the_finest_node_of_each_branch_loads() {
         let kept = select_lod(tree(), LodSelection::Finest);
-        let want = paths(&[
-            "D/Tile_A/Tile_A_L16_01.obj",
-            "D/Tile_A/Tile_A_L16_02.obj",
-            "D/Tile_A/Tile_A_L16_03.obj",
-            "D/Tile_A/Tile_A_L17_000.obj",
-            "D/Tile_A/Tile_A_L17_003.obj",
-            "D/Tile_B/Tile_B.obj",
-        ]);
-        assert_eq!(kept, want);
+        assert_eq!(kept, tree_without(&["Tile_A.obj", "Tile_A_L15_0.obj", "Tile_A_L16_00.obj"]));
     }
 
     #[test]
     fn a_level_cap_keeps_the_finest_nodes_at_or_above_it() {
         let kept = select_lod(tree(), LodSelection::UpToLevel(16));
-        let want = paths(&[
-            "D/Tile_A/Tile_A_L16_00.obj",
-            "D/Tile_A/Tile_A_L16_01.obj",
-            "D/Tile_A/Tile_A_L16_02.obj",
-            "D/Tile_A/Tile_A_L16_03.obj",
-            "D/Tile_B/Tile_B.obj",
-        ]);
-        assert_eq!(kept, want);
+        assert_eq!(kept, tree_without(&["Tile_A.obj", "Tile_A_L15_0.obj", "Tile_A_L17_000.obj", "Tile_A_L17_003.obj"]));
         // Coarser than every node: the coarsest level there is.
         let kept = select_lod(tree(), LodSelection::UpToLevel(3));
         assert_eq!(kept, paths(&["D/Tile_A/Tile_A_L15_0.obj", "D/Tile_B/Tile_B.obj"]));

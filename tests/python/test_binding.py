@@ -150,6 +150,24 @@ def test_bad_input_raises_with_status():
         rl.estimate_upright_pose(x2[:2], x3[:2], [0.0, -1.0, 0.0], cam)
 
 
+def test_map_options_pick_the_level_of_detail(tmp_path):
+    # One tile in ContextCapture LOD naming: an L1 node 0.3 m up refined by an L2 node at 0 m.
+    quad = "v 0 0 {z}\nv 1 0 {z}\nv 1 1 {z}\nv 0 1 {z}\nf 1 2 3\nf 1 3 4\n"
+    (tmp_path / "T_L1_0.obj").write_text(quad.format(z=0.3))
+    (tmp_path / "T_L2_00.obj").write_text(quad.format(z=0.0))
+    assert rl.Map(tmp_path).surface_height(0.5, 0.5) == pytest.approx(0.0, abs=1e-6)
+    assert rl.Map(tmp_path, lod_level=-1).surface_height(0.5, 0.5) == pytest.approx(0.3, abs=1e-6)
+    assert rl.Map(tmp_path, lod_level=1).surface_height(0.5, 0.5) == pytest.approx(0.3, abs=1e-6)
+    with pytest.raises(rl.Error) as e:
+        rl.Map(tmp_path, lod_level=-2)
+    assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT"
+    with pytest.raises(rl.Error) as e:
+        rl.Map(tmp_path, max_triangles=1)
+    assert e.value.status_name == "RL_ERR_RESOURCE_LIMIT"
+    with pytest.raises(AttributeError):
+        rl.Map(tmp_path, lod=1)
+
+
 def test_map_render_and_height_on_fountain():
     m = rl.Map(SHARED / "data" / "fountain" / "mesh.ply")
     cam = rl.Camera.from_colmap("PINHOLE 320 240 262.5 262.5 160 120")

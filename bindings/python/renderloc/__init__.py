@@ -97,6 +97,12 @@ class _Result(C.Structure):
                 ("time_extract_ms", C.c_double), ("time_match_ms", C.c_double), ("time_estimate_ms", C.c_double)]
 
 
+class _MapOptions(C.Structure):
+    _fields_ = [("struct_size", C.c_uint32), ("strict_textures", C.c_int32), ("max_triangles", C.c_uint64),
+                ("max_vertices", C.c_uint64), ("max_texture_bytes", C.c_uint64), ("max_memory_bytes", C.c_uint64),
+                ("skip_textures", C.c_int32), ("exit_solids", C.c_int32), ("lod_level", C.c_int32)]
+
+
 class _PriorAccuracy(C.Structure):
     _fields_ = [("struct_size", C.c_uint32), ("horizontal_m", C.c_double), ("heading_deg", C.c_double)]
 
@@ -121,6 +127,8 @@ _sig = {
     "rl_camera_from_mrcal": ([C.c_char_p, _P(_Camera)], C.c_int32),
     "rl_camera_project": ([_P(_Camera), _P(_Pose), _P(C.c_double), C.c_size_t, _P(C.c_double)], C.c_int32),
     "rl_map_load": ([C.c_char_p, _P(C.c_void_p)], C.c_int32),
+    "rl_map_options_default": ([_P(_MapOptions), C.c_size_t], C.c_int32),
+    "rl_map_load_ex": ([C.c_char_p, _P(_MapOptions), _P(C.c_void_p)], C.c_int32),
     "rl_map_free": ([C.c_void_p], None),
     "rl_map_render": ([C.c_void_p, _P(_Camera), _P(_Pose), _P(C.c_uint8), C.c_size_t, _P(C.c_float)], C.c_int32),
     "rl_map_surface_height": ([C.c_void_p, C.c_double, C.c_double, _P(C.c_double)], C.c_int32),
@@ -299,11 +307,20 @@ def _rot_to_quat(R):
 
 
 class Map:
-    """A loaded map; immutable, shareable between threads."""
+    """A loaded map; immutable, shareable between threads.
 
-    def __init__(self, path):
+    Keyword options are `rl_map_options` fields over its defaults, e.g. `lod_level=-1` (every file of a
+    level-of-detail tile folder), `lod_level=18`, `exit_solids=0`, `skip_textures=1`, `max_triangles=...`."""
+
+    def __init__(self, path, **options):
+        o = _MapOptions()
+        _check(_lib.rl_map_options_default(C.byref(o), C.sizeof(_MapOptions)))
+        for k, v in options.items():
+            if k == "struct_size" or k not in dict(_MapOptions._fields_):
+                raise AttributeError("rl_map_options has no field %r" % k)
+            setattr(o, k, v)
         h = C.c_void_p()
-        _check(_lib.rl_map_load(str(path).encode(), C.byref(h)))
+        _check(_lib.rl_map_load_ex(str(path).encode(), C.byref(o), C.byref(h)))
         self._h = h
 
     def __del__(self):
