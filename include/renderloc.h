@@ -340,6 +340,9 @@ typedef struct rl_map_options {
   // (`Tile_*_L<level>_<key>.obj`): 0 (default) the finest (each branch's last node), L > 0 the
   // finest nodes at or coarser than level L, -1 every file. Appended in 0.3.15.
   int32_t lod_level;
+  // Textures with a longer side above this are halved (2×2 means) at load until it fits,
+  // each halving a quarter of their memory; 0 (default): full resolution. Appended in 0.3.15.
+  uint32_t max_texture_side_px;
 } rl_map_options;
 
 // Sensor readings for a prior. Fields with a `has_` flag are optional.

@@ -938,3 +938,34 @@ fn a_level_of_detail_export_loads_its_finest_surface_once() {
     let one = Map::load(&a.join("Tile_A_L15_0.obj"), &MapOptions::default()).unwrap();
     assert_eq!(one.mesh().num_triangles(), 2);
 }
+
+#[test]
+fn a_texture_side_cap_halves_large_textures_at_load() {
+    let d = common::scratch("tex_cap");
+    // 64×40 with a pattern whose 4×4 block means are known: value = 8·(x / 4) + (y / 4) per block,
+    // plus a ±1 checker inside each block that the means cancel.
+    let img = image::RgbImage::from_fn(64, 40, |x, y| {
+        let v = (8 * (x / 4) + (y / 4)) as u8 + 1 - ((x + y) % 2) as u8 * 2 + 1;
+        image::Rgb([v, 200, 0])
+    });
+    img.save(d.join("big.png")).unwrap();
+    write(&d, "m.mtl", "newmtl A\nmap_Kd big.png\n");
+    let p = write(&d, "m.obj", &format!("mtllib m.mtl\n{QUAD}vt 0 0\nusemtl A\nf 1/1 2/1 3/1\n"));
+    let load = |cap: u32, bytes: usize| mesh::load(&p, &LoadOptions { max_texture_side_px: cap, max_texture_bytes: bytes, ..Default::default() });
+    let full = load(0, usize::MAX).unwrap();
+    assert_eq!((full.textures[0].width, full.textures[0].height), (64, 40));
+    // 64 → 32 → 16 (40 → 20 → 10): each texel the mean of a 4×4 source block.
+    let m = load(16, usize::MAX).unwrap();
+    let t = &m.textures[0];
+    assert_eq!((t.width, t.height), (16, 10));
+    for (x, y) in [(0, 0), (5, 3), (15, 9)] {
+        let want = (8 * x + y) as u8 + 1;
+        assert_eq!(t.rgb[(y * 16 + x) * 3..][..3], [want, 200, 0], "texel ({x}, {y})");
+    }
+    assert_eq!(m.texture_bytes(), 16 * 10 * 3);
+    // The byte cap counts the reduced size: 480 bytes pass with the side cap, not without it.
+    assert!(load(16, 16 * 10 * 3).is_ok());
+    assert!(matches!(load(0, 16 * 10 * 3), Err(Error::ResourceLimit(_))));
+    // Within the cap: untouched.
+    assert_eq!(load(64, usize::MAX).unwrap().textures[0].rgb, full.textures[0].rgb);
+}

@@ -49,6 +49,10 @@ pub struct RunArgs {
     /// `finest` (each branch's last node), `all` (every file) or a level number.
     #[arg(long, default_value = "finest")]
     pub lod: LodSelection,
+    /// Halve textures whose longer side exceeds this (pixels) at load: less memory, blurrier
+    /// close surfaces (`LoadOptions::max_texture_side_px`; 0 keeps them whole).
+    #[arg(long, default_value_t = 0)]
+    pub max_texture_side: u32,
     /// The accuracy of every prior, `HORIZONTAL_M,HEADING_DEG`: the 68 % horizontal radius and
     /// the heading's standard deviation, as phone location APIs report them. The seed search
     /// widens to cover it (never narrows; see `LocalizerConfig::widened_for`).
@@ -113,6 +117,7 @@ impl RunArgs {
     pub fn map_options(&self) -> MapOptions {
         let mut o = MapOptions { exit_solids: !self.keep_solid_walls, ..MapOptions::default() };
         o.load.lod = self.lod;
+        o.load.max_texture_side_px = self.max_texture_side;
         o
     }
 

@@ -36,6 +36,9 @@ pub struct Args {
     /// Level of detail of a ContextCapture LOD tile folder: `finest`, `all` or a level number.
     #[arg(long, default_value = "finest")]
     lod: LodSelection,
+    /// Halve textures whose longer side exceeds this (pixels) at load; 0 keeps them whole.
+    #[arg(long, default_value_t = 0)]
+    max_texture_side: u32,
 }
 
 /// Parses "qw qx qy qz tx ty tz".
@@ -59,6 +62,7 @@ pub fn run(a: Args) -> Result<()> {
     let t0 = std::time::Instant::now();
     let mut mo = MapOptions { exit_solids: !a.keep_solid_walls, ..MapOptions::default() };
     mo.load.lod = a.lod;
+    mo.load.max_texture_side_px = a.max_texture_side;
     let map = Map::load(&a.map, &mo)?;
     let load_s = t0.elapsed().as_secs_f64();
     let req = RenderRequest {

@@ -42,6 +42,9 @@ pub struct rl_map_options {
     /// (`Tile_*_L<level>_<key>.obj`): 0 (default) the finest (each branch's last node), L > 0 the
     /// finest nodes at or coarser than level L, -1 every file. Appended in 0.3.15.
     pub lod_level: i32,
+    /// Textures with a longer side above this are halved (2×2 means) at load until it fits,
+    /// each halving a quarter of their memory; 0 (default): full resolution. Appended in 0.3.15.
+    pub max_texture_side_px: u32,
 }
 
 fn map_options_from(o: &MapOptions) -> rl_map_options {
@@ -59,6 +62,7 @@ fn map_options_from(o: &MapOptions) -> rl_map_options {
             LodSelection::UpToLevel(l) => i32::try_from(l).unwrap_or(i32::MAX),
             LodSelection::AllFiles => -1,
         },
+        max_texture_side_px: o.load.max_texture_side_px,
     }
 }
 
@@ -104,6 +108,7 @@ pub unsafe extern "C" fn rl_map_load_ex(path: *const c_char, options: *const rl_
             mo.load.max_memory_bytes = cap(o.max_memory_bytes);
             mo.load.skip_textures = o.skip_textures != 0;
             mo.exit_solids = o.exit_solids != 0;
+            mo.load.max_texture_side_px = o.max_texture_side_px;
             mo.load.lod = match o.lod_level {
                 0 => LodSelection::Finest,
                 -1 => LodSelection::AllFiles,

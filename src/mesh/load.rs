@@ -74,6 +74,12 @@ pub struct LoadOptions {
     pub skip_textures: bool,
     /// An explicit `metadata.xml`; `None` searches beside the mesh (see [`find_metadata`]).
     pub metadata_xml: Option<PathBuf>,
+    /// Textures whose longer side exceeds this many pixels are halved (2×2 box filter) at decode
+    /// until it fits: each halving a quarter of the texture memory, for machines a city model's
+    /// 8k atlases do not fit; close surfaces render blurrier. 0 (default): full resolution.
+    /// The byte cap and the memory budget count the reduced size (while loading, each decoding
+    /// thread holds one full-size image besides).
+    pub max_texture_side_px: u32,
     /// Which levels of a level-of-detail tile folder load (see `crate::mesh::tiles`); default
     /// the finest. A single mesh file always loads whole.
     pub lod: super::tiles::LodSelection,
@@ -90,6 +96,7 @@ impl Default for LoadOptions {
             skip_textures: false,
             metadata_xml: None,
             lod: super::tiles::LodSelection::Finest,
+            max_texture_side_px: 0,
         }
     }
 }
@@ -486,7 +493,8 @@ impl<'a> Builder<'a> {
                 .ok()
                 .and_then(|r| r.with_guessed_format().ok())
                 .and_then(|r| r.into_dimensions().ok());
-            if let Some((w, h)) = d {
+            if let Some((w0, h0)) = d {
+                let (w, h) = halved_to(w0, h0, self.opts.max_texture_side_px);
                 total = total.saturating_add(w as usize * h as usize * 3);
                 if total > self.opts.max_texture_bytes {
                     return Err(Error::ResourceLimit(format!(
@@ -499,7 +507,7 @@ impl<'a> Builder<'a> {
             dims.push(d);
         }
         self.check_memory(self.mesh.triangles.len(), total)?;
-        let decoded = decode_parallel(&paths);
+        let decoded = decode_parallel(&paths, self.opts.max_texture_side_px);
         // Undecodable textures fall back like missing ones; indices are remapped.
         let mut remap = vec![None; paths.len()];
         for (i, (p, r)) in paths.iter().zip(decoded).enumerate() {
@@ -520,7 +528,7 @@ impl<'a> Builder<'a> {
 
 /// Decodes images to RGB8 on up to the available cores (texture decoding dominates the load time
 /// of large textured maps).
-fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, String>> {
+fn decode_parallel(paths: &[PathBuf], max_side: u32) -> Vec<std::result::Result<TextureImage, String>> {
     let n = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
@@ -537,7 +545,7 @@ fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, S
                 if i >= paths.len() {
                     break;
                 }
-                let r = decode_one(&paths[i]);
+                let r = decode_one(&paths[i], max_side);
                 if let Ok(mut g) = results.lock() {
                     g[i] = Some(r);
                 }
@@ -550,7 +558,7 @@ fn decode_parallel(paths: &[PathBuf]) -> Vec<std::result::Result<TextureImage, S
         .collect()
 }
 
-fn decode_one(p: &Path) -> std::result::Result<TextureImage, String> {
+fn decode_one(p: &Path, max_side: u32) -> std::result::Result<TextureImage, String> {
     let mut r = image::ImageReader::open(p)
         .map_err(|e| e.to_string())?
         .with_guessed_format()
@@ -565,12 +573,49 @@ fn decode_one(p: &Path) -> std::result::Result<TextureImage, String> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    Ok(TextureImage {
+    let mut t = TextureImage {
         name,
         width,
         height,
         rgb: rgb.into_raw(),
-    })
+    };
+    while max_side > 0 && t.width.max(t.height) > max_side {
+        t = halve(&t);
+    }
+    Ok(t)
+}
+
+/// `(w, h)` after the halvings [`decode_one`] makes for `max_side` (0: none).
+fn halved_to(mut w: u32, mut h: u32, max_side: u32) -> (u32, u32) {
+    while max_side > 0 && w.max(h) > max_side {
+        (w, h) = (w.div_ceil(2), h.div_ceil(2));
+    }
+    (w, h)
+}
+
+/// Half the size (rounded up), each pixel the mean of its 2×2 source block (an odd last row or
+/// column averages the pixels it has).
+fn halve(t: &TextureImage) -> TextureImage {
+    let (w, h) = (t.width as usize, t.height as usize);
+    let (nw, nh) = (w.div_ceil(2), h.div_ceil(2));
+    let mut rgb = vec![0u8; nw * nh * 3];
+    for y in 0..nh {
+        let rows = [2 * y, (2 * y + 1).min(h - 1)];
+        for x in 0..nw {
+            let cols = [2 * x, (2 * x + 1).min(w - 1)];
+            for c in 0..3 {
+                let mut sum = 0u32;
+                for r in rows {
+                    for k in cols {
+                        sum += u32::from(t.rgb[(r * w + k) * 3 + c]);
+                    }
+                }
+                // Duplicated taps at an odd edge keep the weights equal; +2 rounds to nearest.
+                rgb[(y * nw + x) * 3 + c] = ((sum + 2) / 4) as u8;
+            }
+        }
+    }
+    TextureImage { name: t.name.clone(), width: nw as u32, height: nh as u32, rgb }
 }
 
 fn bounds_f64(ps: &[[f32; 3]]) -> Option<(Vector3<f64>, Vector3<f64>)> {
@@ -637,4 +682,26 @@ fn is_degenerate(ps: &[[f32; 3]], t: [u32; 3]) -> bool {
     // Zero area up to f32 rounding of the vertices: |u×v| ≤ 1e-12·max(|u|², |v|²).
     let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
     area2 <= 1e-24 * s * s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_texture_is_halved_by_2x2_means_until_it_fits() {
+        // 3×2, one channel varying: an odd last column averages its own pixel twice.
+        let px = |v: u8| [v, 255 - v, 7];
+        let src: Vec<u8> = [0u8, 10, 20, 30, 40, 51].iter().flat_map(|&v| px(v)).collect();
+        let t = TextureImage { name: "t".into(), width: 3, height: 2, rgb: src };
+        let h = halve(&t);
+        assert_eq!((h.width, h.height), (2, 1));
+        // (0 + 10 + 30 + 40) / 4 = 20; (20 + 20 + 51 + 51) / 4 = 35.5 → 36 and
+        // (235 + 235 + 204 + 204) / 4 = 219.5 → 220 (rounded).
+        assert_eq!(h.rgb, [px(20), [36, 220, 7]].concat(), "{:?}", h.rgb);
+        assert_eq!(halved_to(8192, 4096, 2048), (2048, 1024));
+        assert_eq!(halved_to(5000, 3, 1000), (625, 1));
+        assert_eq!(halved_to(8192, 8192, 0), (8192, 8192), "0: no cap");
+        assert_eq!(halved_to(1000, 999, 1000), (1000, 999), "within the cap");
+    }
 }

@@ -100,7 +100,8 @@ class _Result(C.Structure):
 class _MapOptions(C.Structure):
     _fields_ = [("struct_size", C.c_uint32), ("strict_textures", C.c_int32), ("max_triangles", C.c_uint64),
                 ("max_vertices", C.c_uint64), ("max_texture_bytes", C.c_uint64), ("max_memory_bytes", C.c_uint64),
-                ("skip_textures", C.c_int32), ("exit_solids", C.c_int32), ("lod_level", C.c_int32)]
+                ("skip_textures", C.c_int32), ("exit_solids", C.c_int32), ("lod_level", C.c_int32),
+                ("max_texture_side_px", C.c_uint32)]
 
 
 class _PriorAccuracy(C.Structure):
