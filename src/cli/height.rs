@@ -1,8 +1,7 @@
 //! `renderloc height --map PATH --xy X Y`: height of the map surface under (x, y) (map CRS),
 //! printed as one number, or an error when no surface lies under the point.
 
-use renderloc::mesh::LodSelection;
-use renderloc::render::{Map, MapOptions};
+use renderloc::render::Map;
 use renderloc::{Error, Result};
 use std::path::PathBuf;
 
@@ -14,18 +13,15 @@ pub struct Args {
     /// World (map CRS) x and y.
     #[arg(long, num_args = 2, value_names = ["X", "Y"], allow_hyphen_values = true)]
     xy: Vec<f64>,
-    /// Level of detail of a ContextCapture LOD tile folder: `finest`, `all` or a level number.
-    #[arg(long, default_value = "finest")]
-    lod: LodSelection,
+    #[command(flatten)]
+    map_args: super::map_args::MapArgs,
 }
 
 pub fn run(a: Args) -> Result<()> {
     if a.xy.len() != 2 {
         return Err(Error::invalid("--xy takes two numbers"));
     }
-    let mut mo = MapOptions::default();
-    mo.load.lod = a.lod;
-    let map = Map::load(&a.map, &mo)?;
+    let map = Map::load(&a.map, &a.map_args.options())?;
     match map.surface_height(a.xy[0], a.xy[1])? {
         Some(z) => {
             println!("{z:.4}");

@@ -5,7 +5,6 @@ use renderloc::eval::dataset::load_rgb8;
 use renderloc::eval::{evaluate, format_table, Dataset, DEFAULT_THRESHOLDS};
 use renderloc::features::{ImageView, PixelFormat};
 use renderloc::localize::{LocalizerConfig, PriorAccuracy};
-use renderloc::mesh::LodSelection;
 use renderloc::render::{Map, MapOptions};
 use renderloc::{Error, Result};
 use std::collections::{BTreeMap, HashMap};
@@ -41,18 +40,8 @@ pub struct RunArgs {
     /// else ./build/models).
     #[arg(long)]
     pub models: Option<PathBuf>,
-    /// Renders from inside a closed solid of the map (a tree-crown blob) stop on its inside
-    /// walls instead of passing out through them (`MapOptions::exit_solids` off).
-    #[arg(long)]
-    pub keep_solid_walls: bool,
-    /// Level of detail of a ContextCapture LOD tile folder (`Tile_*_L<level>_<key>.obj`):
-    /// `finest` (each branch's last node), `all` (every file) or a level number.
-    #[arg(long, default_value = "finest")]
-    pub lod: LodSelection,
-    /// Halve textures whose longer side exceeds this (pixels) at load: less memory, blurrier
-    /// close surfaces (`LoadOptions::max_texture_side_px`; 0 keeps them whole).
-    #[arg(long, default_value_t = 0)]
-    pub max_texture_side: u32,
+    #[command(flatten)]
+    pub map_args: super::map_args::MapArgs,
     /// The accuracy of every prior, `HORIZONTAL_M,HEADING_DEG`: the 68 % horizontal radius and
     /// the heading's standard deviation, as phone location APIs report them. The seed search
     /// widens to cover it (never narrows; see `LocalizerConfig::widened_for`).
@@ -115,10 +104,7 @@ impl RunArgs {
 
     /// The map options these arguments ask for.
     pub fn map_options(&self) -> MapOptions {
-        let mut o = MapOptions { exit_solids: !self.keep_solid_walls, ..MapOptions::default() };
-        o.load.lod = self.lod;
-        o.load.max_texture_side_px = self.max_texture_side;
-        o
+        self.map_args.options()
     }
 
     /// The dataset (queries, intrinsics, priors, optional GT).

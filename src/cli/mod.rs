@@ -11,6 +11,7 @@ mod bench_soak;
 mod eval;
 mod height;
 mod localize;
+mod map_args;
 mod match_cmd;
 mod render;
 mod synth;

@@ -1,8 +1,7 @@
 //! `renderloc render --map PATH --camera "PINHOLE W H fx fy cx cy" --pose "qw qx qy qz tx ty tz"
 //! [--color out.png] [--depth out.exr|out.npy] [--scale S]`: renders colour and z-depth.
 
-use renderloc::mesh::LodSelection;
-use renderloc::render::{io, Map, MapOptions, RenderRequest};
+use renderloc::render::{io, Map, RenderRequest};
 use renderloc::{Camera, Error, Pose, Result};
 use std::path::PathBuf;
 
@@ -29,16 +28,8 @@ pub struct Args {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
-    /// A camera inside a closed solid of the map (a tree-crown blob) sees its inside walls
-    /// instead of through them (`MapOptions::exit_solids` off).
-    #[arg(long)]
-    keep_solid_walls: bool,
-    /// Level of detail of a ContextCapture LOD tile folder: `finest`, `all` or a level number.
-    #[arg(long, default_value = "finest")]
-    lod: LodSelection,
-    /// Halve textures whose longer side exceeds this (pixels) at load; 0 keeps them whole.
-    #[arg(long, default_value_t = 0)]
-    max_texture_side: u32,
+    #[command(flatten)]
+    map_args: super::map_args::MapArgs,
 }
 
 /// Parses "qw qx qy qz tx ty tz".
@@ -60,10 +51,7 @@ pub fn run(a: Args) -> Result<()> {
     let camera = Camera::parse(&a.camera)?;
     let pose = parse_pose(&a.pose)?;
     let t0 = std::time::Instant::now();
-    let mut mo = MapOptions { exit_solids: !a.keep_solid_walls, ..MapOptions::default() };
-    mo.load.lod = a.lod;
-    mo.load.max_texture_side_px = a.max_texture_side;
-    let map = Map::load(&a.map, &mo)?;
+    let map = Map::load(&a.map, &a.map_args.options())?;
     let load_s = t0.elapsed().as_secs_f64();
     let req = RenderRequest {
         color: a.color.is_some(),

@@ -579,7 +579,8 @@ fn decode_one(p: &Path, max_side: u32) -> std::result::Result<TextureImage, Stri
         height,
         rgb: rgb.into_raw(),
     };
-    while max_side > 0 && t.width.max(t.height) > max_side {
+    let (w, _) = halved_to(width, height, max_side);
+    while t.width > w {
         t = halve(&t);
     }
     Ok(t)
