@@ -121,12 +121,25 @@ impl LoadOptions {
     }
 }
 
-/// Loads a map from an `.obj` file, a `.ply` file or a directory of tiles (all `*.obj`
-/// found recursively, else all `*.ply`, one level of a level-of-detail export as
-/// `opts.lod` selects, loaded as one mesh in sorted path order).
+/// Loads a map from an `.obj`, `.ply`, `.glb` or `.gltf` file, a 3D Tiles `tileset.json` (or a
+/// directory holding one; see `tileset`), or a directory of tiles (all `*.obj` found
+/// recursively, else all `*.ply`, else all `*.glb` / `*.gltf`, one level of a level-of-detail
+/// export as `opts.lod` selects, loaded as one mesh in sorted path order).
 pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
     opts.validate()?;
     let meta = fs_meta(path)?;
+    if let Some(ts) = super::tileset::tileset_file(path) {
+        // An Earth-centred tileset carries its own georeference (a local ENU frame).
+        let frame = super::tileset::frame(&ts)?;
+        let georef = match (frame.georef, &opts.metadata_xml) {
+            (Some(g), _) => Some(g),
+            (None, Some(p)) => Some(super::metadata::read_metadata_xml(p)?),
+            (None, None) => find_metadata(path).map(|p| super::metadata::read_metadata_xml(&p)).transpose()?,
+        };
+        let mut b = Builder::new(opts, georef);
+        super::tileset::load_tileset(&ts, &frame.to_map, opts.lod, &mut b)?;
+        return b.finish(path);
+    }
     let tiles = if meta.is_dir() {
         super::tiles::find_tiles(path, opts.lod)?
     } else {
@@ -150,9 +163,10 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
         match ext.as_str() {
             "obj" => super::obj::load_obj(f, &mut b)?,
             "ply" => super::ply::load_ply(f, &mut b)?,
+            "glb" | "gltf" => super::gltf::load_gltf(f, &mut b)?,
             _ => {
                 return Err(Error::Unsupported(format!(
-                    "{}: not an .obj or .ply mesh",
+                    "{}: not an .obj, .ply, .glb or .gltf mesh",
                     f.display()
                 )))
             }
@@ -204,9 +218,9 @@ pub(crate) struct Builder<'a> {
     srs_origin: Vector3<f64>,
     /// Provisional origin, fixed at the first vertex.
     origin: Option<Vector3<f64>>,
-    /// Texture files by path → index into `tex_paths`.
+    /// Texture files by path → index into `tex_sources`.
     tex_index: HashMap<PathBuf, usize>,
-    tex_paths: Vec<PathBuf>,
+    tex_sources: Vec<TexSource>,
     /// Index of the shared (0, 0) texcoord given to untextured faces of a textured mesh.
     dummy_uv: Option<u32>,
     default_material: Option<u16>,
@@ -230,7 +244,7 @@ impl<'a> Builder<'a> {
             srs_origin,
             origin: None,
             tex_index: HashMap::new(),
-            tex_paths: Vec::new(),
+            tex_sources: Vec::new(),
             dummy_uv: None,
             default_material: None,
             budget: memory_budget(opts),
@@ -373,18 +387,43 @@ impl<'a> Builder<'a> {
         diffuse: [u8; 3],
         texture: Option<PathBuf>,
     ) -> Result<u16> {
-        let mut tex = None;
-        if let Some(p) = texture.filter(|_| !self.opts.skip_textures) {
-            if p.is_file() {
-                let n = self.tex_paths.len();
-                tex = Some(*self.tex_index.entry(p.clone()).or_insert_with(|| n));
-                if tex == Some(n) {
-                    self.tex_paths.push(p);
-                }
-            } else {
-                self.missing(&p, "texture file not found")?;
-            }
+        let tex = match texture {
+            Some(p) => self.texture_file(p)?,
+            None => None,
+        };
+        self.add_material_with(name, diffuse, tex)
+    }
+
+    /// The texture index of image file `p` (each path once), `None` when textures are skipped
+    /// or the file is missing (recorded, or an error when strict).
+    pub fn texture_file(&mut self, p: PathBuf) -> Result<Option<usize>> {
+        if self.opts.skip_textures {
+            return Ok(None);
         }
+        if !p.is_file() {
+            self.missing(&p, "texture file not found")?;
+            return Ok(None);
+        }
+        let n = self.tex_sources.len();
+        let i = *self.tex_index.entry(p.clone()).or_insert(n);
+        if i == n {
+            self.tex_sources.push(TexSource::File(p));
+        }
+        Ok(Some(i))
+    }
+
+    /// The texture index of an encoded image held in memory (a glTF buffer or data URI), named
+    /// `name` in messages; `None` when textures are skipped. The caller shares one index per image.
+    pub fn texture_bytes(&mut self, name: String, bytes: Vec<u8>) -> Option<usize> {
+        if self.opts.skip_textures {
+            return None;
+        }
+        self.tex_sources.push(TexSource::Bytes { name, bytes });
+        Some(self.tex_sources.len() - 1)
+    }
+
+    /// Adds a material with a texture index from [`Self::texture_file`] / [`Self::texture_bytes`].
+    pub fn add_material_with(&mut self, name: String, diffuse: [u8; 3], tex: Option<usize>) -> Result<u16> {
         if self.mesh.materials.len() >= u16::MAX as usize {
             return Err(Error::ResourceLimit(format!(
                 "more than {} materials",
@@ -481,30 +520,24 @@ impl<'a> Builder<'a> {
     }
 
     fn decode_textures(&mut self) -> Result<()> {
-        let paths = std::mem::take(&mut self.tex_paths);
+        let paths = std::mem::take(&mut self.tex_sources);
         if paths.is_empty() {
             return Ok(());
         }
         // Header pass: the byte cap is checked before any pixel is decoded.
         let mut total: usize = 0;
-        let mut dims = Vec::with_capacity(paths.len());
         for p in &paths {
-            let d = image::ImageReader::open(p)
-                .ok()
-                .and_then(|r| r.with_guessed_format().ok())
-                .and_then(|r| r.into_dimensions().ok());
-            if let Some((w0, h0)) = d {
+            if let Some((w0, h0)) = p.dimensions() {
                 let (w, h) = halved_to(w0, h0, self.opts.max_texture_side_px);
                 total = total.saturating_add(w as usize * h as usize * 3);
                 if total > self.opts.max_texture_bytes {
                     return Err(Error::ResourceLimit(format!(
                         "textures exceed max_texture_bytes = {} at {} ({w}x{h})",
                         self.opts.max_texture_bytes,
-                        p.display()
+                        p.name()
                     )));
                 }
             }
-            dims.push(d);
         }
         self.check_memory(self.mesh.triangles.len(), total)?;
         let decoded = decode_parallel(&paths, self.opts.max_texture_side_px);
@@ -516,7 +549,7 @@ impl<'a> Builder<'a> {
                     remap[i] = Some(self.mesh.textures.len());
                     self.mesh.textures.push(t);
                 }
-                Err(e) => self.missing(p, &format!("cannot decode texture: {e}"))?,
+                Err(e) => self.missing(Path::new(&p.name()), &format!("cannot decode texture: {e}"))?,
             }
         }
         for m in &mut self.mesh.materials {
@@ -528,7 +561,7 @@ impl<'a> Builder<'a> {
 
 /// Decodes images to RGB8 on up to the available cores (texture decoding dominates the load time
 /// of large textured maps).
-fn decode_parallel(paths: &[PathBuf], max_side: u32) -> Vec<std::result::Result<TextureImage, String>> {
+fn decode_parallel(paths: &[TexSource], max_side: u32) -> Vec<std::result::Result<TextureImage, String>> {
     let n = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
@@ -558,21 +591,46 @@ fn decode_parallel(paths: &[PathBuf], max_side: u32) -> Vec<std::result::Result<
         .collect()
 }
 
-fn decode_one(p: &Path, max_side: u32) -> std::result::Result<TextureImage, String> {
-    let mut r = image::ImageReader::open(p)
-        .map_err(|e| e.to_string())?
-        .with_guessed_format()
-        .map_err(|e| e.to_string())?;
-    // The byte cap was checked from the header; image's default 512 MiB limit would reject
-    // legitimate 16k photogrammetry atlases.
-    r.no_limits();
-    let img = r.decode().map_err(|e| e.to_string())?;
+/// Where a texture's encoded image is: a file, or bytes from inside the mesh file.
+enum TexSource {
+    File(PathBuf),
+    Bytes { name: String, bytes: Vec<u8> },
+}
+
+impl TexSource {
+    /// The name messages give it (the path, or the mesh file's image name).
+    fn name(&self) -> String {
+        match self {
+            TexSource::File(p) => p.display().to_string(),
+            TexSource::Bytes { name, .. } => name.clone(),
+        }
+    }
+
+    /// Width and height from the image header; `None` when unreadable.
+    fn dimensions(&self) -> Option<(u32, u32)> {
+        match self {
+            TexSource::File(p) => image::ImageReader::open(p).ok()?.with_guessed_format().ok()?.into_dimensions().ok(),
+            TexSource::Bytes { bytes, .. } => {
+                image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().ok()?.into_dimensions().ok()
+            }
+        }
+    }
+}
+
+fn decode_one(src: &TexSource, max_side: u32) -> std::result::Result<TextureImage, String> {
+    let e = |e: std::io::Error| e.to_string();
+    let img = match src {
+        TexSource::File(p) => decode_reader(image::ImageReader::open(p).map_err(e)?.with_guessed_format().map_err(e)?),
+        TexSource::Bytes { bytes, .. } => {
+            decode_reader(image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(e)?)
+        }
+    }?;
     let rgb = img.into_rgb8();
     let (width, height) = rgb.dimensions();
-    let name = p
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = match src {
+        TexSource::File(p) => p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        TexSource::Bytes { name, .. } => name.clone(),
+    };
     let mut t = TextureImage {
         name,
         width,
@@ -584,6 +642,15 @@ fn decode_one(p: &Path, max_side: u32) -> std::result::Result<TextureImage, Stri
         t = halve(&t);
     }
     Ok(t)
+}
+
+fn decode_reader<R: std::io::BufRead + std::io::Seek>(
+    mut r: image::ImageReader<R>,
+) -> std::result::Result<image::DynamicImage, String> {
+    // The byte cap was checked from the header; image's default 512 MiB limit would reject
+    // legitimate 16k photogrammetry atlases.
+    r.no_limits();
+    r.decode().map_err(|e| e.to_string())
 }
 
 /// `(w, h)` after the halvings [`decode_one`] makes for `max_side` (0: none).

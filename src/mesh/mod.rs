@@ -6,6 +6,7 @@
 
 use nalgebra::Vector3;
 
+mod gltf;
 pub mod load;
 pub mod metadata;
 mod mtl;
@@ -14,6 +15,7 @@ mod ply;
 pub mod solids;
 mod subdivide;
 pub mod tiles;
+mod tileset;
 pub mod write;
 
 pub use load::{load, LoadOptions};

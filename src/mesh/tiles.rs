@@ -57,16 +57,16 @@ pub struct TileList {
 }
 
 /// All `*.obj` files under `dir` (recursively, sorted by path), or, when there is none, all
-/// `*.ply` files, reduced to one level of detail by `lod`. `Parse` error when the directory holds
-/// neither.
+/// `*.ply` files, or else all `*.glb` / `*.gltf` files, reduced to one level of detail by `lod`.
+/// `Parse` error when the directory holds none.
 pub fn find_tiles(dir: &Path, lod: LodSelection) -> Result<TileList> {
-    let mut obj = Vec::new();
-    let mut ply = Vec::new();
-    walk(dir, &mut obj, &mut ply, 0)?;
-    let mut files = if obj.is_empty() { ply } else { obj };
-    if files.is_empty() {
-        return Err(Error::parse(dir, 0, "directory holds no .obj or .ply mesh"));
-    }
+    // By format, in order of preference: a folder holding an OBJ export beside its PLY or glTF
+    // copies loads one of them, not the surface twice.
+    let mut found: [Vec<PathBuf>; 3] = Default::default();
+    walk(dir, &mut found, 0)?;
+    let Some(mut files) = found.into_iter().find(|f| !f.is_empty()) else {
+        return Err(Error::parse(dir, 0, "directory holds no .obj, .ply, .glb or .gltf mesh"));
+    };
     files.sort();
     let all = files.len();
     let files = select_lod(files, lod);
@@ -146,7 +146,7 @@ fn lod_dropped(t: &LodTile, lod: LodSelection) -> Vec<PathBuf> {
     out
 }
 
-fn walk(dir: &Path, obj: &mut Vec<PathBuf>, ply: &mut Vec<PathBuf>, depth: usize) -> Result<()> {
+fn walk(dir: &Path, found: &mut [Vec<PathBuf>; 3], depth: usize) -> Result<()> {
     // Deep enough for any export layout; bounds symlink loops.
     if depth > 16 {
         return Ok(());
@@ -156,7 +156,7 @@ fn walk(dir: &Path, obj: &mut Vec<PathBuf>, ply: &mut Vec<PathBuf>, depth: usize
         let entry = entry.map_err(|e| Error::io(dir, e))?;
         let p = entry.path();
         if p.is_dir() {
-            walk(&p, obj, ply, depth + 1)?;
+            walk(&p, found, depth + 1)?;
             continue;
         }
         match p
@@ -165,8 +165,9 @@ fn walk(dir: &Path, obj: &mut Vec<PathBuf>, ply: &mut Vec<PathBuf>, depth: usize
             .map(|e| e.to_ascii_lowercase())
             .as_deref()
         {
-            Some("obj") => obj.push(p),
-            Some("ply") => ply.push(p),
+            Some("obj") => found[0].push(p),
+            Some("ply") => found[1].push(p),
+            Some("glb" | "gltf") => found[2].push(p),
             _ => {}
         }
     }

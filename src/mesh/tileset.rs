@@ -1,0 +1,397 @@
+//! 3D Tiles tilesets (`tileset.json`, versions 1.0 and 1.1): the Cesium / ContextCapture /
+//! RealityCapture streaming export of a city model, read as one map.
+//!
+//! The tile tree is walked from the root with each tile's `transform` composed in f64; a
+//! tile's content is a `.b3dm` (batched model: a GLB after its feature and batch tables, whose
+//! `RTC_CENTER` is applied), a `.glb` / `.gltf`, or an external `tileset.json` (followed). Which
+//! tiles load is the map's [`LodSelection`]: `Finest` (default) loads the leaves of every
+//! `REPLACE` branch and every `ADD` tile's content (an `ADD` child refines by adding to its
+//! parent); `UpToLevel(L)` cuts the tree at depth `L` (the root is level 1) and loads the tiles
+//! there as leaves; `AllFiles` loads every content, all levels stacked.
+//!
+//! Frame: tilesets of the Earth are in ECEF (metres, +Z through the pole), where "up" is not
+//! +Z. When the root lies within 100 km of the WGS84 surface, the map is turned into a local
+//! East-North-Up frame about the root's centre on the ellipsoid (`Georef::srs =
+//! "ENU:lat,lon,h"`, which GPS priors convert through), so the map is +Z up and metric as every
+//! other map. A tileset in a local frame keeps its coordinates.
+//!
+//! Bad input: malformed JSON or headers, unknown tile content (`.pnts`, `.i3dm`, `.cmpt`:
+//! points and instances are not read) and recursion deeper than 32 external tilesets are
+//! errors naming the file; a content file that is missing is `Error::Io`.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix4, Vector3};
+use serde_json::Value;
+
+use super::load::Builder;
+use super::tiles::LodSelection;
+use super::Georef;
+use crate::geo::ecef::{ecef_to_geodetic, Geodetic, LocalEnu};
+use crate::geo::ellipsoid::Ellipsoid;
+use crate::{Error, Result};
+
+/// Deepest chain of external tilesets followed.
+const MAX_TILESET_DEPTH: usize = 32;
+/// Deepest tile tree followed within one tileset.
+const MAX_TILE_DEPTH: usize = 64;
+
+/// The `tileset.json` to load for `path`: the file itself (a `.json`), or `tileset.json` in a
+/// directory.
+pub(crate) fn tileset_file(path: &Path) -> Option<PathBuf> {
+    if path.is_dir() {
+        let p = path.join("tileset.json");
+        return p.is_file().then_some(p);
+    }
+    let json = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    json.then(|| path.to_path_buf())
+}
+
+/// What a tileset's frame is, found before loading: the ENU frame an ECEF tileset is turned
+/// into (with its georeference), or none for a local tileset.
+pub(crate) struct Frame {
+    pub to_map: Matrix4<f64>,
+    pub georef: Option<Georef>,
+}
+
+/// Reads the root of `file` and decides the map frame (see the module comment).
+pub(crate) fn frame(file: &Path) -> Result<Frame> {
+    let ts = read_json(file)?;
+    let root = ts.get("root").ok_or_else(|| Error::parse(file, 0, "tileset has no root tile"))?;
+    let m = tile_transform(file, root)?;
+    let centre = m.transform_point(&bounding_centre(root).unwrap_or_default().into()).coords;
+    let r = centre.norm();
+    // The WGS84 surface is 6 356 752 – 6 378 137 m from the centre.
+    if !(6_256_000.0..=6_478_137.0).contains(&r) {
+        return Ok(Frame { to_map: Matrix4::identity(), georef: None });
+    }
+    let g = ecef_to_geodetic(&Ellipsoid::WGS84, &centre)?;
+    // The origin on the ellipsoid below the centre: heights are then ellipsoidal heights.
+    let origin = Geodetic::new(g.lat_deg, g.lon_deg, 0.0)?;
+    let enu = LocalEnu::new(Ellipsoid::WGS84, origin)?;
+    let r = enu.enu_from_ecef().into_inner();
+    let o = enu.ecef_to_enu(&Vector3::zeros());
+    let mut to_map = r.to_homogeneous();
+    to_map.fixed_view_mut::<3, 1>(0, 3).copy_from(&o);
+    let srs = crate::geo::crs::Crs::Enu(enu).to_string();
+    Ok(Frame { to_map, georef: Some(Georef { srs, srs_origin: [0.0; 3] }) })
+}
+
+/// Loads every selected tile content of `file` into `b`, placed by `to_map`.
+pub(crate) fn load_tileset(file: &Path, to_map: &Matrix4<f64>, lod: LodSelection, b: &mut Builder) -> Result<()> {
+    let mut w = Walker { lod, skipped: 0, loaded: 0, nesting: 0 };
+    w.tileset(file, to_map, 1, None, b)?;
+    b.mesh.stats.lod_files_skipped += w.skipped;
+    if w.loaded == 0 {
+        return Err(Error::parse(file, 0, "the tileset selects no tile content"));
+    }
+    Ok(())
+}
+
+struct Walker {
+    lod: LodSelection,
+    /// Contents left out by the level-of-detail selection.
+    skipped: usize,
+    /// Content files loaded (b3dm / glb / gltf).
+    loaded: usize,
+    /// External tilesets entered on the way to the current tile.
+    nesting: usize,
+}
+
+impl Walker {
+    /// `level` is the depth of this tileset's root in the whole tree (1 for the top tileset).
+    fn tileset(&mut self, file: &Path, parent: &Matrix4<f64>, level: u32, refine: Option<bool>, b: &mut Builder) -> Result<()> {
+        let ts = read_json(file)?;
+        let version = ts.pointer("/asset/version").and_then(Value::as_str).unwrap_or("");
+        if !matches!(version, "0.0" | "1.0" | "1.1") {
+            return Err(Error::Unsupported(format!("{}: 3D Tiles version {version:?} (1.0 and 1.1 are read)", file.display())));
+        }
+        let root = ts.get("root").ok_or_else(|| Error::parse(file, 0, "tileset has no root tile"))?;
+        self.tile(file, root, parent, level, 0, refine.unwrap_or(false), b)
+    }
+
+    /// `add`: the inherited refinement is `ADD` (else `REPLACE`).
+    #[allow(clippy::too_many_arguments)]
+    fn tile(&mut self, file: &Path, tile: &Value, parent: &Matrix4<f64>, level: u32, depth: usize, add: bool, b: &mut Builder) -> Result<()> {
+        if depth > MAX_TILE_DEPTH {
+            return Err(Error::parse(file, 0, format!("tile tree deeper than {MAX_TILE_DEPTH}")));
+        }
+        let m = parent * tile_transform(file, tile)?;
+        let add = match tile.get("refine").and_then(Value::as_str) {
+            Some(r) if r.eq_ignore_ascii_case("ADD") => true,
+            Some(r) if r.eq_ignore_ascii_case("REPLACE") => false,
+            Some(r) => return Err(Error::parse(file, 0, format!("tile refine {r:?}"))),
+            None => add,
+        };
+        let children = tile.get("children").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
+        let cut = matches!(self.lod, LodSelection::UpToLevel(l) if level >= l);
+        let leaf = children.is_empty() || cut;
+        let take = match self.lod {
+            LodSelection::AllFiles => true,
+            _ => leaf || add,
+        };
+        let dir = file.parent().unwrap_or(Path::new(""));
+        for uri in content_uris(tile) {
+            let p = dir.join(percent_decoded(&uri));
+            if is_json(&p) {
+                // An external tileset continues this tile's tree (a cycle of them ends here).
+                if self.nesting >= MAX_TILESET_DEPTH {
+                    return Err(Error::parse(file, 0, format!("more than {MAX_TILESET_DEPTH} nested external tilesets")));
+                }
+                self.nesting += 1;
+                let r = self.tileset(&p, &m, level, Some(add), b);
+                self.nesting -= 1;
+                r?;
+            } else if take {
+                self.content(&p, &m, b)?;
+            } else {
+                self.skipped += 1;
+            }
+        }
+        if cut {
+            self.skipped += count_contents(children);
+            return Ok(());
+        }
+        for c in children {
+            self.tile(file, c, &m, level + 1, depth + 1, add, b)?;
+        }
+        Ok(())
+    }
+
+    fn content(&mut self, p: &Path, m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
+        let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
+        let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
+        match (ext.as_str(), bytes.get(..4)) {
+            (_, Some(b"b3dm")) => {
+                let (glb, rtc) = b3dm(p, &bytes)?;
+                let place = m * Matrix4::new_translation(&rtc);
+                super::gltf::load_gltf_bytes(p, glb, &place, b)?;
+            }
+            (_, Some(b"glTF")) | ("gltf", _) => super::gltf::load_gltf_bytes(p, &bytes, m, b)?,
+            _ => {
+                return Err(Error::Unsupported(format!(
+                    "{}: tile content that is not b3dm or glTF (point clouds, instances and composites are not read)",
+                    p.display()
+                )))
+            }
+        }
+        self.loaded += 1;
+        b.mesh.stats.files += 1;
+        Ok(())
+    }
+}
+
+/// The GLB inside a Batched 3D Model and its `RTC_CENTER` (zero when absent).
+fn b3dm<'a>(p: &Path, bytes: &'a [u8]) -> Result<(&'a [u8], Vector3<f64>)> {
+    let err = |m: String| Error::parse(p, 0, format!("b3dm: {m}"));
+    let u32_at = |o: usize| bytes.get(o..o + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+    let h: Vec<usize> = (0..7).map(|k| u32_at(4 * k)).collect::<Option<_>>().ok_or_else(|| err("header truncated".into()))?;
+    if h[1] != 1 {
+        return Err(err(format!("version {}", h[1])));
+    }
+    let total = h[2];
+    if total > bytes.len() {
+        return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
+    }
+    let (ft_json, ft_bin, bt_json, bt_bin) = (h[3], h[4], h[5], h[6]);
+    let glb_at = 28usize.checked_add(ft_json).and_then(|v| v.checked_add(ft_bin)).and_then(|v| v.checked_add(bt_json)).and_then(|v| v.checked_add(bt_bin));
+    let glb_at = glb_at.filter(|&o| o <= total).ok_or_else(|| err("tables run past the file".into()))?;
+    let mut rtc = Vector3::zeros();
+    if ft_json > 0 {
+        let ft: Value = serde_json::from_slice(&bytes[28..28 + ft_json]).map_err(|e| err(format!("feature table JSON: {e}")))?;
+        if let Some(c) = ft.get("RTC_CENTER") {
+            let v: Vec<f64> = c.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
+            if v.len() != 3 || !v.iter().all(|x| x.is_finite()) {
+                return Err(err("RTC_CENTER is not three finite numbers (a binary-table RTC_CENTER is not read)".into()));
+            }
+            rtc = Vector3::new(v[0], v[1], v[2]);
+        }
+    }
+    Ok((&bytes[glb_at..total], rtc))
+}
+
+fn read_json(file: &Path) -> Result<Value> {
+    let bytes = std::fs::read(file).map_err(|e| Error::io(file, e))?;
+    let v: Value = serde_json::from_slice(&bytes).map_err(|e| Error::parse(file, 0, format!("tileset JSON: {e}")))?;
+    if !v.is_object() {
+        return Err(Error::parse(file, 0, "tileset JSON is not an object"));
+    }
+    Ok(v)
+}
+
+/// A tile's `transform` (column-major 4×4; identity when absent).
+fn tile_transform(file: &Path, tile: &Value) -> Result<Matrix4<f64>> {
+    let Some(t) = tile.get("transform") else { return Ok(Matrix4::identity()) };
+    let v: Vec<f64> = t.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
+    if v.len() != 16 || !v.iter().all(|x| x.is_finite()) {
+        return Err(Error::parse(file, 0, "tile transform is not 16 finite numbers"));
+    }
+    Ok(Matrix4::from_column_slice(&v))
+}
+
+/// The centre of a tile's bounding volume in the tile's frame (`box` or `sphere`; a `region` is
+/// geodetic radians and metres, returned in ECEF).
+fn bounding_centre(tile: &Value) -> Option<Vector3<f64>> {
+    let bv = tile.get("boundingVolume")?;
+    let nums = |k: &str| -> Option<Vec<f64>> { bv.get(k)?.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()) };
+    if let Some(b) = nums("box").filter(|b| b.len() == 12) {
+        return Some(Vector3::new(b[0], b[1], b[2]));
+    }
+    if let Some(s) = nums("sphere").filter(|s| s.len() == 4) {
+        return Some(Vector3::new(s[0], s[1], s[2]));
+    }
+    let r = nums("region").filter(|r| r.len() == 6)?;
+    let g = Geodetic::new(((r[1] + r[3]) / 2.0).to_degrees(), ((r[0] + r[2]) / 2.0).to_degrees(), (r[4] + r[5]) / 2.0).ok()?;
+    crate::geo::ecef::geodetic_to_ecef(&Ellipsoid::WGS84, &g).ok()
+}
+
+/// The content URIs of a tile: `content.uri` (1.0; `url` before it) and `contents[].uri` (1.1).
+fn content_uris(tile: &Value) -> Vec<String> {
+    let uri = |c: &Value| c.get("uri").or_else(|| c.get("url")).and_then(Value::as_str).map(str::to_string);
+    let mut out: Vec<String> = tile.get("content").and_then(uri).into_iter().collect();
+    if let Some(cs) = tile.get("contents").and_then(Value::as_array) {
+        out.extend(cs.iter().filter_map(uri));
+    }
+    out
+}
+
+fn count_contents(tiles: &[Value]) -> usize {
+    tiles
+        .iter()
+        .map(|t| content_uris(t).len() + count_contents(t.get("children").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[])))
+        .sum()
+}
+
+fn is_json(p: &Path) -> bool {
+    p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json"))
+}
+
+fn percent_decoded(uri: &str) -> String {
+    super::gltf::percent_decode(uri)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::gltf::tests::{glb, square};
+    use crate::mesh::{load, LoadOptions, Mesh};
+    use serde_json::json;
+
+    /// A square at glTF height `y` (map z) over x ∈ [x0, x0 + 1], map y ∈ [0, 1], as a GLB.
+    fn square_glb(x0: f32, y: f32) -> Vec<u8> {
+        let (doc, bin) = square([[x0, y, 0.0], [x0 + 1.0, y, 0.0], [x0 + 1.0, y, -1.0], [x0, y, -1.0]]);
+        glb(&doc, &bin)
+    }
+
+    /// A b3dm around `glb`: an RTC_CENTER feature table, an empty batch table.
+    fn b3dm_of(glb: &[u8], rtc: [f64; 3]) -> Vec<u8> {
+        let mut ft = serde_json::to_vec(&json!({"BATCH_LENGTH": 0, "RTC_CENTER": rtc})).unwrap();
+        while (28 + ft.len()) % 8 != 0 {
+            ft.push(b' ');
+        }
+        let total = 28 + ft.len() + glb.len();
+        let mut out = b"b3dm".to_vec();
+        for v in [1u32, total as u32, ft.len() as u32, 0, 0, 0] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&ft);
+        out.extend_from_slice(glb);
+        out
+    }
+
+    /// ENU → ECEF at (lat, lon, 0) as a column-major 3D Tiles transform.
+    fn enu_to_ecef(lat: f64, lon: f64) -> Vec<f64> {
+        let enu = LocalEnu::new(Ellipsoid::WGS84, Geodetic::new(lat, lon, 0.0).unwrap()).unwrap();
+        let r = enu.enu_from_ecef().inverse().into_inner();
+        let o = enu.enu_to_ecef(&Vector3::zeros());
+        let mut m = r.to_homogeneous();
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&o);
+        m.as_slice().to_vec()
+    }
+
+    /// A two-level tileset on the Earth: a coarse root square 0.5 m up (REPLACE) refined by
+    /// two ground squares — one a b3dm with an RTC_CENTER, one behind an external tileset.
+    fn write_tileset(dir: &Path) {
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        std::fs::write(dir.join("root.glb"), square_glb(0.0, 0.5)).unwrap();
+        // The b3dm's square is at x ∈ [−10, −9] before its RTC_CENTER of +10 m east.
+        std::fs::write(dir.join("a.b3dm"), b3dm_of(&square_glb(-10.0, 0.0), [10.0, 0.0, 0.0])).unwrap();
+        std::fs::write(dir.join("sub/b.glb"), square_glb(1.0, 0.0)).unwrap();
+        let bv = json!({"box": [0, 0, 0, 10, 0, 0, 0, 10, 0, 0, 0, 10]});
+        let sub = json!({"asset": {"version": "1.0"}, "geometricError": 0, "root": {"boundingVolume": bv, "geometricError": 0, "refine": "REPLACE", "content": {"uri": "b.glb"}}});
+        std::fs::write(dir.join("sub/tileset.json"), serde_json::to_vec(&sub).unwrap()).unwrap();
+        let ts = json!({
+            "asset": {"version": "1.1"}, "geometricError": 100,
+            "root": {
+                "transform": enu_to_ecef(47.0, 8.0), "boundingVolume": bv, "geometricError": 10, "refine": "REPLACE",
+                "content": {"uri": "root.glb"},
+                "children": [
+                    {"boundingVolume": bv, "geometricError": 0, "content": {"uri": "a.b3dm"}},
+                    {"boundingVolume": bv, "geometricError": 0, "content": {"uri": "sub/tileset.json"}}
+                ]
+            }
+        });
+        std::fs::write(dir.join("tileset.json"), serde_json::to_vec(&ts).unwrap()).unwrap();
+    }
+
+    fn heights(m: &Mesh) -> Vec<f64> {
+        let mut z: Vec<f64> = (0..m.positions.len()).map(|i| (m.world_vertex(i).z * 1e3).round() / 1e3).collect();
+        z.sort_by(f64::total_cmp);
+        z.dedup();
+        z
+    }
+
+    #[test]
+    fn an_earth_tileset_loads_its_finest_tiles_in_a_local_enu_frame() {
+        let dir = std::env::temp_dir().join(format!("renderloc-tileset-unit-{}", std::process::id()));
+        write_tileset(&dir);
+        let m = load(&dir, &LoadOptions::default()).unwrap();
+        let g = m.georef.clone().unwrap();
+        let crs = crate::geo::crs::Crs::parse(&g.srs).unwrap();
+        assert!(g.srs.starts_with("ENU:47.0") || g.srs.starts_with("ENU:46.9999"), "{}", g.srs);
+        assert_eq!((m.num_triangles(), m.stats.files, m.stats.lod_files_skipped), (4, 2, 1));
+        // The tile's ENU is the map's: the two ground squares side by side at x ∈ [0, 2].
+        assert_eq!(heights(&m), vec![0.0]);
+        let (lo, hi) = m.bounds().unwrap();
+        assert!((lo - Vector3::new(0.0, 0.0, 0.0)).amax() < 1e-6 && (hi - Vector3::new(2.0, 1.0, 0.0)).amax() < 1e-6, "{lo} {hi}");
+        // And a map point is where the geodesy says: (1, 1, 0) ENU → ECEF → the tile frame.
+        let geo = crs.to_geodetic(&Vector3::new(1.0, 1.0, 0.0)).unwrap();
+        assert!((geo.lat_deg - 47.0).abs() < 1e-4 && (geo.lon_deg - 8.0).abs() < 1e-4, "{geo:?}");
+
+        let one = load(&dir.join("tileset.json"), &LoadOptions { lod: LodSelection::UpToLevel(1), ..LoadOptions::default() }).unwrap();
+        // Skipped: the b3dm and the external tileset (its contents are not opened).
+        assert_eq!((one.num_triangles(), one.stats.lod_files_skipped, heights(&one)), (2, 2, vec![0.5]));
+        let all = load(&dir, &LoadOptions { lod: LodSelection::AllFiles, ..LoadOptions::default() }).unwrap();
+        assert_eq!((all.num_triangles(), heights(&all)), (6, vec![0.0, 0.5]));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn bad_tilesets_are_clear_errors() {
+        let dir = std::env::temp_dir().join(format!("renderloc-tileset-bad-{}", std::process::id()));
+        write_tileset(&dir);
+        let ts = dir.join("tileset.json");
+        let good = std::fs::read(&ts).unwrap();
+        let o = LoadOptions::default();
+        let mut v: Value = serde_json::from_slice(&good).unwrap();
+        v["asset"]["version"] = json!("2.0");
+        std::fs::write(&ts, serde_json::to_vec(&v).unwrap()).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("2.0")));
+        std::fs::write(&ts, b"{\"root\": ").unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Parse { msg, .. }) if msg.contains("tileset JSON")));
+        std::fs::write(&ts, &good).unwrap();
+        // A truncated b3dm, point-cloud content, a missing content file, an external-tileset cycle.
+        let b = std::fs::read(dir.join("a.b3dm")).unwrap();
+        std::fs::write(dir.join("a.b3dm"), &b[..b.len() / 2]).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Parse { msg, .. }) if msg.contains("b3dm")), "{:?}", load(&dir, &o).err());
+        std::fs::write(dir.join("a.b3dm"), b"pnts\x01\0\0\0").unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("a.b3dm")));
+        std::fs::remove_file(dir.join("a.b3dm")).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Io { path, .. }) if path.contains("a.b3dm")));
+        std::fs::write(dir.join("a.b3dm"), &b).unwrap();
+        let cyc = json!({"asset": {"version": "1.0"}, "root": {"geometricError": 0, "refine": "ADD", "content": {"uri": "tileset.json"}}});
+        std::fs::write(dir.join("sub/tileset.json"), serde_json::to_vec(&cyc).unwrap()).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Parse { msg, .. }) if msg.contains("nested")));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
