@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 15
-#define RL_VERSION_STRING "0.3.15"
+#define RL_VERSION_PATCH 16
+#define RL_VERSION_STRING "0.3.16"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -337,8 +337,9 @@ typedef struct rl_map_options {
   // zero-filled the struct instead of calling `rl_map_options_default` gets 0).
   int32_t exit_solids;
   // Level of detail of a tile folder whose files are ContextCapture LOD nodes
-  // (`Tile_*_L<level>_<key>.obj`): 0 (default) the finest (each branch's last node), L > 0 the
-  // finest nodes at or coarser than level L, -1 every file. Appended in 0.3.15.
+  // (`Tile_*_L<level>_<key>.obj`) or of a 3D Tiles tileset (level = depth in the tile tree,
+  // the root 1): 0 (default) the finest (each branch's last node), L > 0 the finest nodes at
+  // or coarser than level L, -1 every file. Appended in 0.3.15.
   int32_t lod_level;
   // Textures with a longer side above this are halved (2×2 means) at load until it fits,
   // each halving a quarter of their memory; 0 (default): full resolution. Appended in 0.3.15.
@@ -507,8 +508,10 @@ rl_status rl_map_options_default(struct rl_map_options *options, size_t size);
 // Loads a map like [`rl_map_load`] with explicit limits (`options` NULL: defaults).
 rl_status rl_map_load_ex(const char *path, const struct rl_map_options *options, struct rl_map **out);
 
-// Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`) or a tile folder, with an optional
-// ContextCapture `metadata.xml` beside it. `*out` is set only on success.
+// Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`, `.glb`, `.gltf`), a 3D Tiles
+// `tileset.json` (or a folder holding one; an Earth-centred tileset is placed in a local ENU
+// frame) or a tile folder, with an optional ContextCapture `metadata.xml` beside it. `*out` is
+// set only on success.
 rl_status rl_map_load(const char *path, struct rl_map **out);
 
 // Frees a map (NULL is a no-op). No localizer may use it afterwards.

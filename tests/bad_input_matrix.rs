@@ -106,6 +106,43 @@ fn map_inputs() {
     expect_err("map: 10^9 triangles claimed", load(&huge), |e| matches!(e, Error::ResourceLimit(_)), "1000000000");
     assert!(t.elapsed().as_secs_f64() < 5.0, "a huge claim must fail fast");
     expect_status("map: 10^9 triangles claimed", c_map_load(&huge, None), RL_ERR_RESOURCE_LIMIT, "1000000000");
+    // glTF: a GLB cut short, an accessor claiming 10⁹ vertices of a 36-byte buffer (refused
+    // from the JSON, before allocating), a required compression extension, a tileset cycle.
+    let glb = |json: &str, bin: &[u8]| {
+        let mut j = json.as_bytes().to_vec();
+        j.resize(j.len().div_ceil(4) * 4, b' ');
+        let total = 12 + 8 + j.len() + 8 + bin.len();
+        let mut out = b"glTF".to_vec();
+        for v in [2u32, total as u32, j.len() as u32, 0x4E4F_534A] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&j);
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
+        out.extend_from_slice(bin);
+        out
+    };
+    let doc = |count: u64, extra: &str| {
+        format!(r#"{{"asset":{{"version":"2.0"}},{extra}"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],"nodes":[{{"mesh":0}}],"buffers":[{{"byteLength":36}}],"bufferViews":[{{"buffer":0,"byteLength":36}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":{count},"type":"VEC3"}}]}}"#)
+    };
+    let tri: Vec<u8> = [0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+    let good = glb(&doc(3, ""), &tri);
+    let tri_glb = write(&d, "tri.glb", &good);
+    assert_eq!(Map::load(&tri_glb, &MapOptions::default()).map(|m| m.mesh().num_triangles()).ok(), Some(1), "the well-formed GLB loads");
+    let cut = write(&d, "cut.glb", &good[..good.len() - 12]);
+    expect_err("map: truncated GLB", load(&cut), |e| matches!(e, Error::Parse { .. }), "cut.glb");
+    expect_status("map: truncated GLB", c_map_load(&cut, None), RL_ERR_PARSE, "cut.glb");
+    let claim = write(&d, "claim.glb", &glb(&doc(1_000_000_000, ""), &tri));
+    expect_err("map: GLB accessor past its buffer", load(&claim), |e| matches!(e, Error::Parse { .. }), "accessors[0]");
+    expect_status("map: GLB accessor past its buffer", c_map_load(&claim, None), RL_ERR_PARSE, "accessors[0]");
+    let draco = write(&d, "draco.glb", &glb(&doc(3, r#""extensionsRequired":["KHR_draco_mesh_compression"],"#), &tri));
+    expect_err("map: Draco GLB", load(&draco), |e| matches!(e, Error::Unsupported(_)), "KHR_draco_mesh_compression");
+    expect_status("map: Draco GLB", c_map_load(&draco, None), RL_ERR_UNSUPPORTED, "KHR_draco_mesh_compression");
+    let tsdir = d.join("tileset");
+    std::fs::create_dir_all(&tsdir).unwrap();
+    write(&tsdir, "tileset.json", br#"{"asset":{"version":"1.0"},"root":{"geometricError":0,"refine":"ADD","content":{"uri":"tileset.json"}}}"#);
+    expect_err("map: tileset referring to itself", load(&tsdir), |e| matches!(e, Error::Parse { .. }), "nested");
+    expect_status("map: tileset referring to itself", c_map_load(&tsdir, None), RL_ERR_PARSE, "nested");
     // Caps: triangles and the memory budget, through both APIs.
     let quad = write(&d, "quad.obj", QUAD_OBJ.as_bytes());
     let mut mo = MapOptions::default();

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Map: an .obj, a .ply or a folder of tiles.
+    /// Map: an .obj, .ply, .glb or .gltf file, a 3D Tiles tileset.json, or a folder of tiles.
     #[arg(long)]
     map: PathBuf,
     /// World (map CRS) x and y.

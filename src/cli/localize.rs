@@ -15,7 +15,8 @@ use std::time::Instant;
 /// The inputs `localize` and `bench localize` share: map, queries, priors, profile, models.
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// Map: a mesh file (.obj, .ply) or a tile folder (with optional metadata.xml).
+    /// Map: a mesh file (.obj, .ply, .glb, .gltf), a 3D Tiles tileset.json or a tile folder
+    /// (with optional metadata.xml).
     #[arg(long)]
     pub map: PathBuf,
     /// Folder with the query images (names relative to it, as in the intrinsics list).

@@ -9,8 +9,9 @@ pub struct MapArgs {
     /// walls instead of passing out through them (`MapOptions::exit_solids` off).
     #[arg(long)]
     pub keep_solid_walls: bool,
-    /// Level of detail of a ContextCapture LOD tile folder (`Tile_*_L<level>_<key>.obj`):
-    /// `finest` (each branch's last node), `all` (every file) or a level number.
+    /// Level of detail of a ContextCapture LOD tile folder (`Tile_*_L<level>_<key>.obj`) or a 3D
+    /// Tiles tileset (level = tree depth, root 1): `finest` (each branch's last node), `all`
+    /// (every file) or a level number.
     #[arg(long, default_value = "finest")]
     pub lod: LodSelection,
     /// Halve textures whose longer side exceeds this (pixels) at load: less memory, blurrier

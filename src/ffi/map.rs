@@ -39,8 +39,9 @@ pub struct rl_map_options {
     /// zero-filled the struct instead of calling `rl_map_options_default` gets 0).
     pub exit_solids: i32,
     /// Level of detail of a tile folder whose files are ContextCapture LOD nodes
-    /// (`Tile_*_L<level>_<key>.obj`): 0 (default) the finest (each branch's last node), L > 0 the
-    /// finest nodes at or coarser than level L, -1 every file. Appended in 0.3.15.
+    /// (`Tile_*_L<level>_<key>.obj`) or of a 3D Tiles tileset (level = depth in the tile tree,
+    /// the root 1): 0 (default) the finest (each branch's last node), L > 0 the finest nodes at
+    /// or coarser than level L, -1 every file. Appended in 0.3.15.
     pub lod_level: i32,
     /// Textures with a longer side above this are halved (2×2 means) at load until it fits,
     /// each halving a quarter of their memory; 0 (default): full resolution. Appended in 0.3.15.
@@ -122,8 +123,10 @@ pub unsafe extern "C" fn rl_map_load_ex(path: *const c_char, options: *const rl_
     })
 }
 
-/// Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`) or a tile folder, with an optional
-/// ContextCapture `metadata.xml` beside it. `*out` is set only on success.
+/// Loads a map: a mesh file (`.obj` + MTL + textures, `.ply`, `.glb`, `.gltf`), a 3D Tiles
+/// `tileset.json` (or a folder holding one; an Earth-centred tileset is placed in a local ENU
+/// frame) or a tile folder, with an optional ContextCapture `metadata.xml` beside it. `*out` is
+/// set only on success.
 #[no_mangle]
 pub unsafe extern "C" fn rl_map_load(path: *const c_char, out: *mut *mut rl_map) -> rl_status {
     guard(|| {

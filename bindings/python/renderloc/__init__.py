@@ -308,7 +308,8 @@ def _rot_to_quat(R):
 
 
 class Map:
-    """A loaded map; immutable, shareable between threads.
+    """A loaded map (.obj, .ply, .glb, .gltf, a 3D Tiles tileset.json or a tile folder); immutable,
+    shareable between threads.
 
     Keyword options are `rl_map_options` fields over its defaults, e.g. `lod_level=-1` (every file of a
     level-of-detail tile folder), `lod_level=18`, `exit_solids=0`, `skip_textures=1`, `max_triangles=...`."""
