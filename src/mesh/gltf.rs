@@ -6,7 +6,7 @@
 //! fans; points and lines carry no surface and are skipped), `POSITION`, the base-colour texture's
 //! `TEXCOORD_n` (with `KHR_texture_transform`), `COLOR_0`, the base colour of
 //! `pbrMetallicRoughness` (or `KHR_materials_pbrSpecularGlossiness`'s diffuse), integer and
-//! normalised accessors (`KHR_mesh_quantization`). Images are PNG or JPEG from a buffer view, a
+//! normalised accessors (`KHR_mesh_quantization`), a `CESIUM_RTC` centre. Images are PNG or JPEG from a buffer view, a
 //! `data:` URI or a file beside the model; they decode with the map's other textures.
 //!
 //! Axes: glTF is +Y up; the map is +Z up, so a glTF point `(x, y, z)` is the map point
@@ -40,6 +40,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_materials_emissive_strength",
     "KHR_materials_ior",
     "KHR_materials_specular",
+    "CESIUM_RTC",
 ];
 
 /// Deepest node tree followed (a deeper one is taken for a cycle or a hostile file).
@@ -63,7 +64,18 @@ pub(crate) fn load_gltf_bytes(path: &Path, bytes: &[u8], after: &Matrix4<f64>, b
     doc.check()?;
     let mut ld = Loader { doc: &doc, materials: HashMap::new(), images: HashMap::new() };
     let roots = doc.scene_roots()?;
-    let base = after * y_up_to_z_up();
+    // `CESIUM_RTC`: positions relative to a centre in the (Z-up) tileset frame, as b3dm's RTC_CENTER.
+    let rtc = match doc.json.pointer("/extensions/CESIUM_RTC/center") {
+        None => Vector3::zeros(),
+        Some(c) => {
+            let v: Vec<f64> = c.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
+            if v.len() != 3 || !v.iter().all(|x| x.is_finite()) {
+                return Err(doc.err("CESIUM_RTC center is not three finite numbers".into()));
+            }
+            Vector3::new(v[0], v[1], v[2])
+        }
+    };
+    let base = after * Matrix4::new_translation(&rtc) * y_up_to_z_up();
     let mut on_path = vec![false; doc.arr("nodes").len()];
     if roots.is_empty() && doc.arr("nodes").is_empty() {
         // Meshes without a node tree: each once, untransformed.
@@ -764,6 +776,12 @@ pub(crate) mod tests {
         let m = load_doc("nested.glb", &doc, &bin).unwrap();
         let w = m.world_vertex(2);
         assert!((w - Vector3::new(500001.5, 4000001.25, 10.0)).norm() < 1e-6, "{w}");
+        // A CESIUM_RTC centre is a translation in the map's (Z-up) axes.
+        doc["extensions"] = json!({"CESIUM_RTC": {"center": [1.0, 2.0, 3.0]}});
+        doc["extensionsRequired"] = json!(["CESIUM_RTC"]);
+        let m = load_doc("rtc.glb", &doc, &bin).unwrap();
+        let w2 = m.world_vertex(2);
+        assert!((w2 - w - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-6, "{w2}");
     }
 
     #[test]
