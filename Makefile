@@ -154,7 +154,7 @@ test-c: examples
 # fuzz/regressions/README.md). The fuzz build is renderloc without tract, on the stable toolchain
 # (RUSTC_BOOTSTRAP=1 for libFuzzer's -Z flags).
 FUZZ_SECONDS ?= 30
-FUZZ_TARGETS := obj ply metadata_xml poses intrinsics cameramodel manifest_config c_api
+FUZZ_TARGETS := obj ply gltf metadata_xml poses intrinsics cameramodel manifest_config c_api
 FUZZ_ENV := RUSTC_BOOTSTRAP=1 CARGO_TARGET_DIR=$(ROOT)/fuzz/target
 test-fuzz fuzz:
 	command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --version 0.13.2

@@ -39,6 +39,13 @@ int main(int argc, char **argv) {
     mo.lod_level = -2;
     expect("map: lod_level -2", rl_map_load_ex(argv[1], &mo, &map), RL_ERR_INVALID_ARGUMENT);
     if (map != NULL) { printf("map written on failure\n"); failures++; }
+    expect("map options: defaults again", rl_map_options_default(&mo, sizeof mo), RL_OK);
+    mo.region_radius_m = NAN;
+    expect("map: NaN region radius", rl_map_load_ex(argv[1], &mo, &map), RL_ERR_INVALID_ARGUMENT);
+    mo.region_radius_m = 1.0;
+    mo.region_latlon = 2;
+    expect("map: region_latlon 2", rl_map_load_ex(argv[1], &mo, &map), RL_ERR_INVALID_ARGUMENT);
+    if (map != NULL) { printf("map written on failure\n"); failures++; }
     expect("map: real", rl_map_load(argv[1], &map), RL_OK);
     expect("camera: good", rl_camera_parse("PINHOLE 64 48 52.5 52.5 32 24", &cam), RL_OK);
     rl_pose pose = {{1, 0, 0, 0}, {0, 0, 2}}, nanpose = {{NAN, 0, 0, 0}, {0, 0, 0}}, zero = {{0, 0, 0, 0}, {0, 0, 0}};

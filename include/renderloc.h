@@ -344,6 +344,15 @@ typedef struct rl_map_options {
   // Textures with a longer side above this are halved (2×2 means) at load until it fits,
   // each halving a quarter of their memory; 0 (default): full resolution. Appended in 0.3.15.
   uint32_t max_texture_side_px;
+  // Load only the map within `region_radius_m` metres (horizontally) of (`region_x`,
+  // `region_y`): map x-y, or latitude, longitude (degrees, through the map's georeference)
+  // when `region_latlon` is 1. Tileset tiles outside are not read, other triangles are dropped,
+  // textures only they use are not decoded. `region_radius_m` 0 (default): the whole map.
+  // Appended in 0.3.16.
+  double region_x;
+  double region_y;
+  double region_radius_m;
+  int32_t region_latlon;
 } rl_map_options;
 
 // Sensor readings for a prior. Fields with a `has_` flag are optional.

@@ -69,6 +69,42 @@ pub fn ply(data: &[u8]) {
     }
 }
 
+/// A glTF file (GLB, or JSON when it is not one) of the length the first four bytes give (u32
+/// LE; a GLB is full of NULs), then a 3D Tiles `tileset.json` whose contents may name it as
+/// `c.glb` or `c.b3dm`.
+pub fn gltf(data: &[u8]) {
+    let (model, tileset) = match data.get(..4) {
+        Some(h) => {
+            let rest = &data[4..];
+            let n = (u32::from_le_bytes([h[0], h[1], h[2], h[3]]) as usize).min(rest.len());
+            rest.split_at(n)
+        }
+        None => (data, &[][..]),
+    };
+    let d = scratch();
+    let p = d.join("f.glb");
+    if std::fs::write(&p, model).is_err() {
+        return;
+    }
+    if let Ok(mesh) = crate::mesh::load(&p, &load_opts()) {
+        assert!(mesh.validate().is_ok(), "a loaded mesh must validate");
+    }
+    if tileset.is_empty() {
+        return;
+    }
+    let t = d.join("tiles");
+    if std::fs::create_dir_all(&t).is_err()
+        || std::fs::write(t.join("c.glb"), model).is_err()
+        || std::fs::write(t.join("c.b3dm"), model).is_err()
+        || std::fs::write(t.join("tileset.json"), tileset).is_err()
+    {
+        return;
+    }
+    if let Ok(mesh) = crate::mesh::load(&t, &load_opts()) {
+        assert!(mesh.validate().is_ok(), "a loaded mesh must validate");
+    }
+}
+
 /// A ContextCapture `metadata.xml`.
 pub fn metadata_xml(data: &[u8]) {
     if let Ok(text) = std::str::from_utf8(data) {
@@ -323,6 +359,8 @@ pub fn c_api(data: &[u8]) {
                 o.skip_textures = 1;
                 // Mostly valid levels (-1 ..= 21), sometimes the invalid -2.
                 o.lod_level = o.lod_level.rem_euclid(24) - 2;
+                // Regions of any numbers, by map x-y, latitude/longitude, or the invalid 2.
+                o.region_latlon = o.region_latlon.rem_euclid(3);
                 let p = scratch().join("opts.obj");
                 if std::fs::write(&p, b.0).is_err() {
                     return;
@@ -344,6 +382,7 @@ pub fn c_api(data: &[u8]) {
 pub const TARGETS: &[(&str, fn(&[u8]))] = &[
     ("obj", obj),
     ("ply", ply),
+    ("gltf", gltf),
     ("metadata_xml", metadata_xml),
     ("poses", poses),
     ("intrinsics", intrinsics),

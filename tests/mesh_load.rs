@@ -969,3 +969,65 @@ fn a_texture_side_cap_halves_large_textures_at_load() {
     // Within the cap: untouched.
     assert_eq!(load(64, usize::MAX).unwrap().textures[0].rgb, full.textures[0].rgb);
 }
+
+/// The world corners and texcoords of a triangle, rounded to 0.1 mm, as a comparable key.
+fn triangle_key(m: &Mesh, t: usize) -> Vec<i64> {
+    let mut k = Vec::new();
+    for c in 0..3 {
+        let w = m.world_vertex(m.triangles[t][c] as usize);
+        k.extend(w.iter().map(|v| (v * 1e4).round() as i64));
+        let uv = m.texcoords[m.tri_texcoords[t][c] as usize];
+        k.extend(uv.iter().map(|v| (*v as f64 * 1e6).round() as i64));
+    }
+    k
+}
+
+#[test]
+fn a_region_loads_the_triangles_around_a_point_and_only_their_textures() {
+    use renderloc::mesh::{Region, RegionCentre};
+    let root = common::scratch("region");
+    let s = [500000.0, 3400000.0, 50.0];
+    write_tiles(&root, s);
+    let full = mesh::load(&root, &LoadOptions::default()).unwrap();
+    assert_eq!(full.textures.len(), 8, "four tiles of two textures each");
+    // A disc of 2 m inside tile (0, 0)'s left half (x 0..5 m, y 0..10 m of the scene).
+    let (cx, cy, r) = (s[0] + 2.0, s[1] + 5.0, 2.0);
+    let meets = |m: &Mesh, t: usize| {
+        let ws: Vec<Vector3<f64>> = (0..3).map(|c| m.world_vertex(m.triangles[t][c] as usize)).collect();
+        let (lx, hx) = (ws.iter().map(|w| w.x).fold(f64::MAX, f64::min), ws.iter().map(|w| w.x).fold(f64::MIN, f64::max));
+        let (ly, hy) = (ws.iter().map(|w| w.y).fold(f64::MAX, f64::min), ws.iter().map(|w| w.y).fold(f64::MIN, f64::max));
+        let (dx, dy) = ((lx - cx).max(cx - hx).max(0.0), (ly - cy).max(cy - hy).max(0.0));
+        dx * dx + dy * dy <= r * r
+    };
+    let mut want: Vec<Vec<i64>> = (0..full.num_triangles()).filter(|&t| meets(&full, t)).map(|t| triangle_key(&full, t)).collect();
+    want.sort();
+    assert!(want.len() >= 8 && want.len() < full.num_triangles() / 8, "{} of {}", want.len(), full.num_triangles());
+    // The same disc by map x-y and by latitude / longitude through the EPSG:32650 georeference.
+    let crs = renderloc::geo::crs::Crs::parse("EPSG:32650").unwrap();
+    let g = crs.to_geodetic(&Vector3::new(cx, cy, 0.0)).unwrap();
+    for centre in [RegionCentre::Map { x: cx, y: cy }, RegionCentre::Geodetic { lat_deg: g.lat_deg, lon_deg: g.lon_deg }] {
+        let opts = LoadOptions { region: Some(Region { centre, radius_m: r }), ..LoadOptions::default() };
+        let m = mesh::load(&root, &opts).unwrap();
+        let mut got: Vec<Vec<i64>> = (0..m.num_triangles()).map(|t| triangle_key(&m, t)).collect();
+        got.sort();
+        assert_eq!(got, want, "{centre:?}");
+        assert_eq!(m.stats.region_triangles_dropped, full.num_triangles() - want.len());
+        // Only the texture of the left half of tile (0, 0) is decoded, and it is that tile's.
+        assert_eq!(m.textures.len(), 1, "{centre:?}");
+        let t = &m.textures[m.materials[m.tri_material.first().copied().unwrap_or(0) as usize].texture.unwrap()];
+        assert!(full.textures.iter().any(|f| f.rgb == t.rgb && f.name == t.name));
+        // Every vertex and texcoord left is used (the arrays were compacted).
+        let mut vused = vec![false; m.positions.len()];
+        m.triangles.iter().flatten().for_each(|&v| vused[v as usize] = true);
+        assert!(vused.iter().all(|&u| u), "unused vertices left");
+        assert!(m.texcoords.len() <= 3 * m.num_triangles());
+    }
+    // Outside the map, a bad radius, latitude/longitude on a map without georeference.
+    let far = LoadOptions { region: Some(Region { centre: RegionCentre::Map { x: 0.0, y: 0.0 }, radius_m: 5.0 }), ..LoadOptions::default() };
+    assert!(matches!(mesh::load(&root, &far), Err(Error::InvalidArgument(m)) if m.contains("region")));
+    let bad = LoadOptions { region: Some(Region { centre: RegionCentre::Map { x: cx, y: cy }, radius_m: -1.0 }), ..LoadOptions::default() };
+    assert!(matches!(mesh::load(&root, &bad), Err(Error::InvalidArgument(m)) if m.contains("radius")));
+    std::fs::remove_file(root.join("metadata.xml")).unwrap();
+    let geo = LoadOptions { region: Some(Region { centre: RegionCentre::Geodetic { lat_deg: g.lat_deg, lon_deg: g.lon_deg }, radius_m: r }), ..LoadOptions::default() };
+    assert!(matches!(mesh::load(&root, &geo), Err(Error::InvalidArgument(m)) if m.contains("georeferenced")));
+}

@@ -194,9 +194,15 @@ pub fn run(a: Args) -> Result<()> {
     let ds = a.run.dataset()?;
     let t = Instant::now();
     let map = Map::load(&a.run.map, &a.run.map_options())?;
-    let skipped = map.mesh().stats.lod_files_skipped;
+    let st = &map.mesh().stats;
+    let skipped = st.lod_files_skipped;
+    let outside = if st.region_files_skipped + st.region_triangles_dropped > 0 {
+        format!(", outside the region: {} tile files not read, {} triangles dropped", st.region_files_skipped, st.region_triangles_dropped)
+    } else {
+        String::new()
+    };
     eprintln!(
-        "map: {} triangles ({} on closed solids){}, loaded in {:.2} s",
+        "map: {} triangles ({} on closed solids){}{outside}, loaded in {:.2} s",
         map.mesh().num_triangles(),
         map.stats().solid_triangles,
         if skipped > 0 { format!(", {skipped} level-of-detail files not loaded (--lod)") } else { String::new() },

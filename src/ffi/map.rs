@@ -3,7 +3,7 @@
 use super::*;
 use crate::geo::crs::Crs;
 use crate::geo::prior::{prior_pose, PriorKind, SensorPrior};
-use crate::mesh::LodSelection;
+use crate::mesh::{LodSelection, Region, RegionCentre};
 use crate::render::{Map, MapOptions, RenderRequest};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
@@ -46,6 +46,15 @@ pub struct rl_map_options {
     /// Textures with a longer side above this are halved (2×2 means) at load until it fits,
     /// each halving a quarter of their memory; 0 (default): full resolution. Appended in 0.3.15.
     pub max_texture_side_px: u32,
+    /// Load only the map within `region_radius_m` metres (horizontally) of (`region_x`,
+    /// `region_y`): map x-y, or latitude, longitude (degrees, through the map's georeference)
+    /// when `region_latlon` is 1. Tileset tiles outside are not read, other triangles are dropped,
+    /// textures only they use are not decoded. `region_radius_m` 0 (default): the whole map.
+    /// Appended in 0.3.16.
+    pub region_x: f64,
+    pub region_y: f64,
+    pub region_radius_m: f64,
+    pub region_latlon: i32,
 }
 
 fn map_options_from(o: &MapOptions) -> rl_map_options {
@@ -64,6 +73,18 @@ fn map_options_from(o: &MapOptions) -> rl_map_options {
             LodSelection::AllFiles => -1,
         },
         max_texture_side_px: o.load.max_texture_side_px,
+        region_x: match o.load.region.map(|r| r.centre) {
+            Some(RegionCentre::Map { x, .. }) => x,
+            Some(RegionCentre::Geodetic { lat_deg, .. }) => lat_deg,
+            None => 0.0,
+        },
+        region_y: match o.load.region.map(|r| r.centre) {
+            Some(RegionCentre::Map { y, .. }) => y,
+            Some(RegionCentre::Geodetic { lon_deg, .. }) => lon_deg,
+            None => 0.0,
+        },
+        region_radius_m: o.load.region.map_or(0.0, |r| r.radius_m),
+        region_latlon: i32::from(matches!(o.load.region.map(|r| r.centre), Some(RegionCentre::Geodetic { .. }))),
     }
 }
 
@@ -110,6 +131,12 @@ pub unsafe extern "C" fn rl_map_load_ex(path: *const c_char, options: *const rl_
             mo.load.skip_textures = o.skip_textures != 0;
             mo.exit_solids = o.exit_solids != 0;
             mo.load.max_texture_side_px = o.max_texture_side_px;
+            mo.load.region = match (o.region_radius_m, o.region_latlon) {
+                (r, _) if r == 0.0 => None,
+                (r, 0) => Some(Region { centre: RegionCentre::Map { x: o.region_x, y: o.region_y }, radius_m: r }),
+                (r, 1) => Some(Region { centre: RegionCentre::Geodetic { lat_deg: o.region_x, lon_deg: o.region_y }, radius_m: r }),
+                (_, v) => return err(RL_ERR_INVALID_ARGUMENT, format!("rl_map_options.region_latlon {v}: 0 (map x-y) or 1 (latitude, longitude)")),
+            };
             mo.load.lod = match o.lod_level {
                 0 => LodSelection::Finest,
                 -1 => LodSelection::AllFiles,
@@ -311,7 +338,7 @@ mod tests {
         // SAFETY: `o` is a whole rl_map_options; `path` is a C string; `m` receives the map.
         unsafe {
             assert_eq!(rl_map_options_default(&mut o, std::mem::size_of::<rl_map_options>()), RL_OK);
-            assert_eq!((o.exit_solids, o.lod_level), (1, 0), "the defaults");
+            assert_eq!((o.exit_solids, o.lod_level, o.region_radius_m), (1, 0, 0.0), "the defaults");
             set(&mut o);
             let mut m: *mut rl_map = std::ptr::null_mut();
             let st = rl_map_load_ex(path.as_ptr(), &o, &mut m);
@@ -363,6 +390,29 @@ mod tests {
         ] {
             assert_eq!(load_ex(&dir, |o| o.lod_level = level), want, "lod_level {level}");
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_region_reaches_the_map_and_is_checked() {
+        // Ten unit squares along x; a disc of 1.2 m about x = 4.5 meets those at x = 3, 4 and 5.
+        let dir = std::env::temp_dir().join(format!("rl_ffi_region_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut text = String::new();
+        for i in 0..10 {
+            text += &format!("v {i} 0 0\nv {} 0 0\nv {} 1 0\nv {i} 1 0\nf {} {} {}\nf {} {} {}\n", i + 1, i + 1, 4 * i + 1, 4 * i + 2, 4 * i + 3, 4 * i + 1, 4 * i + 3, 4 * i + 4);
+        }
+        let obj = dir.join("strip.obj");
+        std::fs::write(&obj, text).unwrap();
+        let region = |x: f64, r: f64, latlon: i32| move |o: &mut rl_map_options| {
+            (o.region_x, o.region_y, o.region_radius_m, o.region_latlon) = (x, 0.5, r, latlon);
+        };
+        assert_eq!(load_ex(&obj, region(4.5, 0.0, 0)), (RL_OK, Some((20, 0))), "radius 0: the whole map");
+        assert_eq!(load_ex(&obj, region(4.5, 1.2, 0)), (RL_OK, Some((6, 0))));
+        assert_eq!(load_ex(&obj, region(40.0, 1.0, 0)).0, RL_ERR_INVALID_ARGUMENT, "nothing within");
+        assert_eq!(load_ex(&obj, region(4.5, f64::NAN, 0)).0, RL_ERR_INVALID_ARGUMENT);
+        assert_eq!(load_ex(&obj, region(4.5, 1.0, 2)).0, RL_ERR_INVALID_ARGUMENT, "region_latlon 2");
+        assert_eq!(load_ex(&obj, region(47.0, 1.0, 1)).0, RL_ERR_INVALID_ARGUMENT, "latitude/longitude without a georeference");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

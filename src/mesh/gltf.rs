@@ -53,7 +53,7 @@ fn y_up_to_z_up() -> Matrix4<f64> {
 
 /// Loads a `.glb` or `.gltf` file into `b`.
 pub(crate) fn load_gltf(path: &Path, b: &mut Builder) -> Result<()> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = read_regular_file(path)?;
     load_gltf_bytes(path, &bytes, &Matrix4::identity(), b)
 }
 
@@ -578,13 +578,23 @@ fn glb_chunks(bytes: &[u8]) -> std::result::Result<(&[u8], Option<&[u8]>), Strin
     Ok((json.ok_or("GLB without a JSON chunk")?, bin))
 }
 
-/// The bytes a buffer or image `uri` names: a `data:` URI or a file relative to `dir`.
+/// The bytes a buffer `uri` names: a `data:` URI or a file relative to `dir`.
 fn read_uri(dir: &Path, uri: &str) -> std::result::Result<Vec<u8>, String> {
     if uri.starts_with("data:") {
         return decode_data_uri(uri);
     }
     let p: PathBuf = dir.join(percent_decode(uri));
-    std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))
+    read_regular_file(&p).map_err(|e| e.to_string())
+}
+
+/// A whole file, which must be a regular one: a file's URI naming `/dev/zero` or a FIFO would
+/// otherwise read forever.
+pub(crate) fn read_regular_file(p: &Path) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(p).map_err(|e| Error::io(p, e))?;
+    if !meta.is_file() {
+        return Err(Error::parse(p, 0, "not a regular file"));
+    }
+    std::fs::read(p).map_err(|e| Error::io(p, e))
 }
 
 /// The payload of a base64 `data:` URI.
@@ -822,6 +832,8 @@ pub(crate) mod tests {
         parse(load_doc("nan.glb", &doc, &b3), "not finite");
         // An external buffer that is not there.
         parse(load_doc("extbuf.glb", &with(&|d| d["buffers"][0]["uri"] = json!("missing.bin")), &bin), "missing.bin");
+        // A buffer naming a device would read forever.
+        parse(load_doc("devzero.glb", &with(&|d| d["buffers"][0]["uri"] = json!("/dev/zero")), &bin), "not a regular file");
         // An image that does not decode: the material colour, or an error when strict.
         let tex = with(&|d| {
             d["materials"] = json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);

@@ -83,6 +83,9 @@ pub struct LoadOptions {
     /// Which levels of a level-of-detail tile folder load (see `crate::mesh::tiles`); default
     /// the finest. A single mesh file always loads whole.
     pub lod: super::tiles::LodSelection,
+    /// Load only the part of the map around a point (see `crate::mesh::region`); `None`
+    /// (default): the whole map.
+    pub region: Option<super::Region>,
 }
 
 impl Default for LoadOptions {
@@ -97,6 +100,7 @@ impl Default for LoadOptions {
             metadata_xml: None,
             lod: super::tiles::LodSelection::Finest,
             max_texture_side_px: 0,
+            region: None,
         }
     }
 }
@@ -113,6 +117,9 @@ impl LoadOptions {
             return Err(Error::invalid(
                 "max_triangles / max_vertices must fit in u32",
             ));
+        }
+        if let Some(r) = &self.region {
+            r.validate()?;
         }
         if self.lod == super::tiles::LodSelection::UpToLevel(0) {
             return Err(Error::invalid("lod UpToLevel(0): levels start at 1"));
@@ -136,8 +143,10 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
             (None, Some(p)) => Some(super::metadata::read_metadata_xml(p)?),
             (None, None) => find_metadata(path).map(|p| super::metadata::read_metadata_xml(&p)).transpose()?,
         };
+        let disc = opts.region.map(|r| r.resolve(georef.as_ref())).transpose()?;
         let mut b = Builder::new(opts, georef);
-        super::tileset::load_tileset(&ts, &frame.to_map, opts.lod, &mut b)?;
+        b.region = disc;
+        super::tileset::load_tileset(&ts, &frame.to_map, opts.lod, disc.as_ref(), &mut b)?;
         return b.finish(path);
     }
     let tiles = if meta.is_dir() {
@@ -153,7 +162,9 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
             None => None,
         },
     };
+    let disc = opts.region.map(|r| r.resolve(georef.as_ref())).transpose()?;
     let mut b = Builder::new(opts, georef);
+    b.region = disc;
     for f in &files {
         let ext = f
             .extension()
@@ -226,6 +237,8 @@ pub(crate) struct Builder<'a> {
     default_material: Option<u16>,
     /// Memory budget in bytes (see [`LoadOptions::max_memory_bytes`]).
     budget: usize,
+    /// The part of the map to keep (`LoadOptions::region`, resolved).
+    pub region: Option<super::region::Disc>,
 }
 
 impl<'a> Builder<'a> {
@@ -248,6 +261,7 @@ impl<'a> Builder<'a> {
             dummy_uv: None,
             default_material: None,
             budget: memory_budget(opts),
+            region: None,
         }
     }
 
@@ -462,6 +476,17 @@ impl<'a> Builder<'a> {
 
     /// Decodes the textures, re-centres the origin, drops degenerate triangles, checks emptiness.
     pub fn finish(mut self, path: &Path) -> Result<Mesh> {
+        if let Some(d) = self.region {
+            let o = self.origin.unwrap_or_else(Vector3::zeros);
+            let dropped = super::region::crop(&mut self.mesh, &o, &d);
+            self.mesh.stats.region_triangles_dropped += dropped;
+            if self.mesh.triangles.is_empty() {
+                return Err(Error::invalid(format!(
+                    "{}: no triangle of the map lies within the region ({dropped} outside it)",
+                    path.display()
+                )));
+            }
+        }
         self.decode_textures()?;
         self.recentre();
         drop_degenerate(&mut self.mesh);
@@ -520,13 +545,31 @@ impl<'a> Builder<'a> {
     }
 
     fn decode_textures(&mut self) -> Result<()> {
-        let paths = std::mem::take(&mut self.tex_sources);
+        let mut paths = std::mem::take(&mut self.tex_sources);
         if paths.is_empty() {
             return Ok(());
         }
+        // With a region, the textures only cropped-away triangles use are not decoded.
+        let mut used = vec![self.region.is_none(); paths.len()];
+        if self.region.is_some() {
+            let mut mat_used = vec![false; self.mesh.materials.len()];
+            for &m in &self.mesh.tri_material {
+                mat_used[m as usize] = true;
+            }
+            for (m, _) in self.mesh.materials.iter().zip(&mat_used).filter(|(_, &u)| u) {
+                if let Some(t) = m.texture {
+                    used[t] = true;
+                }
+            }
+            for (p, &u) in paths.iter_mut().zip(&used) {
+                if !u {
+                    *p = TexSource::Bytes { name: String::new(), bytes: Vec::new() };
+                }
+            }
+        }
         // Header pass: the byte cap is checked before any pixel is decoded.
         let mut total: usize = 0;
-        for p in &paths {
+        for (p, _) in paths.iter().zip(&used).filter(|(_, &u)| u) {
             if let Some((w0, h0)) = p.dimensions() {
                 let (w, h) = halved_to(w0, h0, self.opts.max_texture_side_px);
                 total = total.saturating_add(w as usize * h as usize * 3);
@@ -540,11 +583,12 @@ impl<'a> Builder<'a> {
             }
         }
         self.check_memory(self.mesh.triangles.len(), total)?;
-        let decoded = decode_parallel(&paths, self.opts.max_texture_side_px);
+        let decoded = decode_parallel(&paths, &used, self.opts.max_texture_side_px);
         // Undecodable textures fall back like missing ones; indices are remapped.
         let mut remap = vec![None; paths.len()];
         for (i, (p, r)) in paths.iter().zip(decoded).enumerate() {
             match r {
+                _ if !used[i] => {}
                 Ok(t) => {
                     remap[i] = Some(self.mesh.textures.len());
                     self.mesh.textures.push(t);
@@ -561,7 +605,7 @@ impl<'a> Builder<'a> {
 
 /// Decodes images to RGB8 on up to the available cores (texture decoding dominates the load time
 /// of large textured maps).
-fn decode_parallel(paths: &[TexSource], max_side: u32) -> Vec<std::result::Result<TextureImage, String>> {
+fn decode_parallel(paths: &[TexSource], used: &[bool], max_side: u32) -> Vec<std::result::Result<TextureImage, String>> {
     let n = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
@@ -578,7 +622,7 @@ fn decode_parallel(paths: &[TexSource], max_side: u32) -> Vec<std::result::Resul
                 if i >= paths.len() {
                     break;
                 }
-                let r = decode_one(&paths[i], max_side);
+                let r = if used[i] { decode_one(&paths[i], max_side) } else { Err(String::new()) };
                 if let Ok(mut g) = results.lock() {
                     g[i] = Some(r);
                 }

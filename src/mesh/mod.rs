@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 mod gltf;
 pub mod load;
 pub mod metadata;
+pub mod region;
 mod mtl;
 mod obj;
 mod ply;
@@ -19,6 +20,7 @@ mod tileset;
 pub mod write;
 
 pub use load::{load, LoadOptions};
+pub use region::{Region, RegionCentre};
 pub use tiles::LodSelection;
 pub use metadata::{read_metadata_xml, write_metadata_xml};
 pub use write::{write_obj, write_ply, ObjWriteOptions, TextureFormat};
@@ -67,6 +69,10 @@ pub struct LoadStats {
     pub files: usize,
     /// Files of a level-of-detail folder left out (see `tiles::LodSelection`).
     pub lod_files_skipped: usize,
+    /// 3D Tiles contents outside `LoadOptions::region`, not read.
+    pub region_files_skipped: usize,
+    /// Triangles outside `LoadOptions::region`, dropped after parsing.
+    pub region_triangles_dropped: usize,
     pub degenerate_triangles_skipped: usize,
     pub missing_textures: Vec<String>,
 }

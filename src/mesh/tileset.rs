@@ -25,6 +25,7 @@ use nalgebra::{Matrix4, Vector3};
 use serde_json::Value;
 
 use super::load::Builder;
+use super::region::Disc;
 use super::tiles::LodSelection;
 use super::Georef;
 use crate::geo::ecef::{ecef_to_geodetic, Geodetic, LocalEnu};
@@ -78,18 +79,28 @@ pub(crate) fn frame(file: &Path) -> Result<Frame> {
 }
 
 /// Loads every selected tile content of `file` into `b`, placed by `to_map`.
-pub(crate) fn load_tileset(file: &Path, to_map: &Matrix4<f64>, lod: LodSelection, b: &mut Builder) -> Result<()> {
-    let mut w = Walker { lod, skipped: 0, loaded: 0, nesting: 0 };
+/// Tiles whose bounding volume misses `region` are skipped with their subtrees.
+pub(crate) fn load_tileset(file: &Path, to_map: &Matrix4<f64>, lod: LodSelection, region: Option<&Disc>, b: &mut Builder) -> Result<()> {
+    let mut w = Walker { lod, region: region.copied(), to_map: *to_map, skipped: 0, outside: 0, loaded: 0, nesting: 0 };
     w.tileset(file, to_map, 1, None, b)?;
     b.mesh.stats.lod_files_skipped += w.skipped;
+    b.mesh.stats.region_files_skipped += w.outside;
     if w.loaded == 0 {
-        return Err(Error::parse(file, 0, "the tileset selects no tile content"));
+        return Err(match region {
+            Some(_) if w.outside > 0 => Error::invalid(format!("{}: no tile of the tileset lies within the region ({} outside it)", file.display(), w.outside)),
+            _ => Error::parse(file, 0, "the tileset selects no tile content"),
+        });
     }
     Ok(())
 }
 
 struct Walker {
     lod: LodSelection,
+    region: Option<Disc>,
+    /// Tileset frame → map (for `region` bounding volumes, which are geodetic).
+    to_map: Matrix4<f64>,
+    /// Contents left out as outside `region`.
+    outside: usize,
     /// Contents left out by the level-of-detail selection.
     skipped: usize,
     /// Content files loaded (b3dm / glb / gltf).
@@ -117,13 +128,20 @@ impl Walker {
             return Err(Error::parse(file, 0, format!("tile tree deeper than {MAX_TILE_DEPTH}")));
         }
         let m = parent * tile_transform(file, tile)?;
+        let children = tile.get("children").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
+        if let Some(d) = &self.region {
+            // A tile's volume holds its content and its children's (the format's rule).
+            if bounding_sphere(tile, &m, &self.to_map).is_some_and(|(c, r)| !d.reaches_sphere(&c, r)) {
+                self.outside += content_uris(tile).len() + count_contents(children);
+                return Ok(());
+            }
+        }
         let add = match tile.get("refine").and_then(Value::as_str) {
             Some(r) if r.eq_ignore_ascii_case("ADD") => true,
             Some(r) if r.eq_ignore_ascii_case("REPLACE") => false,
             Some(r) => return Err(Error::parse(file, 0, format!("tile refine {r:?}"))),
             None => add,
         };
-        let children = tile.get("children").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
         let cut = matches!(self.lod, LodSelection::UpToLevel(l) if level >= l);
         let leaf = children.is_empty() || cut;
         let take = match self.lod {
@@ -159,7 +177,7 @@ impl Walker {
     }
 
     fn content(&mut self, p: &Path, m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
-        let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
+        let bytes = super::gltf::read_regular_file(p)?;
         let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
         match (ext.as_str(), bytes.get(..4)) {
             (_, Some(b"b3dm")) => {
@@ -211,7 +229,7 @@ fn b3dm<'a>(p: &Path, bytes: &'a [u8]) -> Result<(&'a [u8], Vector3<f64>)> {
 }
 
 fn read_json(file: &Path) -> Result<Value> {
-    let bytes = std::fs::read(file).map_err(|e| Error::io(file, e))?;
+    let bytes = super::gltf::read_regular_file(file)?;
     let v: Value = serde_json::from_slice(&bytes).map_err(|e| Error::parse(file, 0, format!("tileset JSON: {e}")))?;
     if !v.is_object() {
         return Err(Error::parse(file, 0, "tileset JSON is not an object"));
@@ -243,6 +261,41 @@ fn bounding_centre(tile: &Value) -> Option<Vector3<f64>> {
     let r = nums("region").filter(|r| r.len() == 6)?;
     let g = Geodetic::new(((r[1] + r[3]) / 2.0).to_degrees(), ((r[0] + r[2]) / 2.0).to_degrees(), (r[4] + r[5]) / 2.0).ok()?;
     crate::geo::ecef::geodetic_to_ecef(&Ellipsoid::WGS84, &g).ok()
+}
+
+/// A sphere holding a tile's bounding volume in the map frame: `m` places the tile's `box` /
+/// `sphere`, `to_map` the geodetic `region`'s ECEF corners. `None` without a volume.
+fn bounding_sphere(tile: &Value, m: &Matrix4<f64>, to_map: &Matrix4<f64>) -> Option<(Vector3<f64>, f64)> {
+    let bv = tile.get("boundingVolume")?;
+    let nums = |k: &str| -> Option<Vec<f64>> { bv.get(k)?.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()) };
+    let finite = |v: &Vec<f64>| v.iter().all(|x| x.is_finite());
+    if let Some(b) = nums("box").filter(|b| b.len() == 12 && finite(b)) {
+        let c = m.transform_point(&nalgebra::Point3::new(b[0], b[1], b[2])).coords;
+        let r: f64 = (0..3).map(|k| m.transform_vector(&Vector3::new(b[3 + 3 * k], b[4 + 3 * k], b[5 + 3 * k])).norm()).sum();
+        return Some((c, r));
+    }
+    if let Some(s) = nums("sphere").filter(|s| s.len() == 4 && finite(s)) {
+        let c = m.transform_point(&nalgebra::Point3::new(s[0], s[1], s[2])).coords;
+        let scale = (0..3).map(|k| m.fixed_view::<3, 1>(0, k).norm()).fold(0.0, f64::max);
+        return Some((c, s[3].abs() * scale));
+    }
+    let r = nums("region").filter(|r| r.len() == 6 && finite(r))?;
+    let mut corners = Vec::with_capacity(8);
+    for lon in [r[0], r[2]] {
+        for lat in [r[1], r[3]] {
+            for h in [r[4], r[5]] {
+                let g = Geodetic::new(lat.to_degrees(), lon.to_degrees(), h).ok()?;
+                let x = crate::geo::ecef::geodetic_to_ecef(&Ellipsoid::WGS84, &g).ok()?;
+                corners.push(to_map.transform_point(&x.into()).coords);
+            }
+        }
+    }
+    let c = corners.iter().sum::<Vector3<f64>>() / 8.0;
+    // The region's edges bow out between the corners: a margin above the sagitta (span²/8R) of
+    // its widest arc.
+    let span = (r[2] - r[0]).abs().max((r[3] - r[1]).abs()) * 6_378_137.0;
+    let rad = corners.iter().map(|p| (p - c).norm()).fold(0.0, f64::max) + 0.5 * span * span / 6_378_137.0;
+    Some((c, rad))
 }
 
 /// The content URIs of a tile: `content.uri` (1.0; `url` before it) and `contents[].uri` (1.1).
@@ -316,8 +369,11 @@ mod tests {
         std::fs::write(dir.join("root.glb"), square_glb(0.0, 0.5)).unwrap();
         // The b3dm's square is at x ∈ [−10, −9] before its RTC_CENTER of +10 m east.
         std::fs::write(dir.join("a.b3dm"), b3dm_of(&square_glb(-10.0, 0.0), [10.0, 0.0, 0.0])).unwrap();
-        std::fs::write(dir.join("sub/b.glb"), square_glb(1.0, 0.0)).unwrap();
+        std::fs::write(dir.join("sub/b.glb"), square_glb(5.0, 0.0)).unwrap();
         let bv = json!({"box": [0, 0, 0, 10, 0, 0, 0, 10, 0, 0, 0, 10]});
+        // The children's own boxes (tile frame, +Z up): a over x ∈ [0, 1], b over x ∈ [5, 6].
+        let bva = json!({"box": [0.5, 0.5, 0, 0.5, 0, 0, 0, 0.5, 0, 0, 0, 0.01]});
+        let bvb = json!({"sphere": [5.5, 0.5, 0, 0.75]});
         let sub = json!({"asset": {"version": "1.0"}, "geometricError": 0, "root": {"boundingVolume": bv, "geometricError": 0, "refine": "REPLACE", "content": {"uri": "b.glb"}}});
         std::fs::write(dir.join("sub/tileset.json"), serde_json::to_vec(&sub).unwrap()).unwrap();
         let ts = json!({
@@ -326,8 +382,8 @@ mod tests {
                 "transform": enu_to_ecef(47.0, 8.0), "boundingVolume": bv, "geometricError": 10, "refine": "REPLACE",
                 "content": {"uri": "root.glb"},
                 "children": [
-                    {"boundingVolume": bv, "geometricError": 0, "content": {"uri": "a.b3dm"}},
-                    {"boundingVolume": bv, "geometricError": 0, "content": {"uri": "sub/tileset.json"}}
+                    {"boundingVolume": bva, "geometricError": 0, "content": {"uri": "a.b3dm"}},
+                    {"boundingVolume": bvb, "geometricError": 0, "content": {"uri": "sub/tileset.json"}}
                 ]
             }
         });
@@ -350,10 +406,10 @@ mod tests {
         let crs = crate::geo::crs::Crs::parse(&g.srs).unwrap();
         assert!(g.srs.starts_with("ENU:47.0") || g.srs.starts_with("ENU:46.9999"), "{}", g.srs);
         assert_eq!((m.num_triangles(), m.stats.files, m.stats.lod_files_skipped), (4, 2, 1));
-        // The tile's ENU is the map's: the two ground squares side by side at x ∈ [0, 2].
+        // The tile's ENU is the map's: the two ground squares at x ∈ [0, 1] and [5, 6].
         assert_eq!(heights(&m), vec![0.0]);
         let (lo, hi) = m.bounds().unwrap();
-        assert!((lo - Vector3::new(0.0, 0.0, 0.0)).amax() < 1e-6 && (hi - Vector3::new(2.0, 1.0, 0.0)).amax() < 1e-6, "{lo} {hi}");
+        assert!((lo - Vector3::new(0.0, 0.0, 0.0)).amax() < 1e-6 && (hi - Vector3::new(6.0, 1.0, 0.0)).amax() < 1e-6, "{lo} {hi}");
         // And a map point is where the geodesy says: (1, 1, 0) ENU → ECEF → the tile frame.
         let geo = crs.to_geodetic(&Vector3::new(1.0, 1.0, 0.0)).unwrap();
         assert!((geo.lat_deg - 47.0).abs() < 1e-4 && (geo.lon_deg - 8.0).abs() < 1e-4, "{geo:?}");
@@ -363,6 +419,22 @@ mod tests {
         assert_eq!((one.num_triangles(), one.stats.lod_files_skipped, heights(&one)), (2, 2, vec![0.5]));
         let all = load(&dir, &LoadOptions { lod: LodSelection::AllFiles, ..LoadOptions::default() }).unwrap();
         assert_eq!((all.num_triangles(), heights(&all)), (6, vec![0.0, 0.5]));
+
+        // A region about square a: tile b's sphere misses it, so its tileset is never opened
+        // (made unreadable to prove it); by map x-y and by latitude / longitude alike.
+        std::fs::write(dir.join("sub/tileset.json"), b"not json").unwrap();
+        use crate::mesh::{Region, RegionCentre};
+        let g = crs.to_geodetic(&Vector3::new(0.5, 0.5, 0.0)).unwrap();
+        for centre in [RegionCentre::Map { x: 0.5, y: 0.5 }, RegionCentre::Geodetic { lat_deg: g.lat_deg, lon_deg: g.lon_deg }] {
+            let o = LoadOptions { region: Some(Region { centre, radius_m: 2.0 }), ..LoadOptions::default() };
+            let r = load(&dir, &o).unwrap();
+            assert_eq!((r.num_triangles(), r.stats.region_files_skipped, r.stats.lod_files_skipped), (2, 1, 1), "{centre:?}");
+            let (lo, hi) = r.bounds().unwrap();
+            assert!(lo.amin() > -1e-6 && hi.x < 1.0 + 1e-6, "{lo} {hi}");
+        }
+        // Nothing of the tileset within the region.
+        let far = LoadOptions { region: Some(Region { centre: RegionCentre::Map { x: 50.0, y: 50.0 }, radius_m: 2.0 }), ..LoadOptions::default() };
+        assert!(matches!(load(&dir, &far), Err(Error::InvalidArgument(m)) if m.contains("region")));
         std::fs::remove_dir_all(&dir).ok();
     }
 

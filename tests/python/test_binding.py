@@ -168,6 +168,25 @@ def test_map_options_pick_the_level_of_detail(tmp_path):
         rl.Map(tmp_path, lod=1)
 
 
+def test_map_region_loads_the_part_around_a_point(tmp_path):
+    # Two unit squares 10 m apart, 0 m and 0.3 m up: a 2 m disc about the second keeps it alone.
+    quad = "v {x} 0 {z}\nv {x1} 0 {z}\nv {x1} 1 {z}\nv {x} 1 {z}\nf 1 2 3\nf 1 3 4\n"
+    (tmp_path / "a.obj").write_text(quad.format(x=0, x1=1, z=0.0))
+    (tmp_path / "b.obj").write_text(quad.format(x=10, x1=11, z=0.3))
+    whole = rl.Map(tmp_path)
+    assert whole.surface_height(0.5, 0.5) == pytest.approx(0.0, abs=1e-6)
+    part = rl.Map(tmp_path, region_x=10.5, region_y=0.5, region_radius_m=2.0)
+    assert part.surface_height(10.5, 0.5) == pytest.approx(0.3, abs=1e-6)
+    with pytest.raises(rl.Error) as e:
+        part.surface_height(0.5, 0.5)
+    assert e.value.status_name == "RL_ERR_OUTSIDE_MAP"
+    for bad in (dict(region_radius_m=float("nan")), dict(region_x=100.0, region_radius_m=1.0),
+                dict(region_latlon=1, region_x=47.0, region_radius_m=1.0), dict(region_latlon=3, region_radius_m=1.0)):
+        with pytest.raises(rl.Error) as e:
+            rl.Map(tmp_path, **bad)
+        assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT", bad
+
+
 def test_map_render_and_height_on_fountain():
     m = rl.Map(SHARED / "data" / "fountain" / "mesh.ply")
     cam = rl.Camera.from_colmap("PINHOLE 320 240 262.5 262.5 160 120")

@@ -101,7 +101,10 @@ class _MapOptions(C.Structure):
     _fields_ = [("struct_size", C.c_uint32), ("strict_textures", C.c_int32), ("max_triangles", C.c_uint64),
                 ("max_vertices", C.c_uint64), ("max_texture_bytes", C.c_uint64), ("max_memory_bytes", C.c_uint64),
                 ("skip_textures", C.c_int32), ("exit_solids", C.c_int32), ("lod_level", C.c_int32),
-                ("max_texture_side_px", C.c_uint32)]
+                ("max_texture_side_px", C.c_uint32),
+                # added in 0.3.16
+                ("region_x", C.c_double), ("region_y", C.c_double), ("region_radius_m", C.c_double),
+                ("region_latlon", C.c_int32)]
 
 
 class _PriorAccuracy(C.Structure):
@@ -312,7 +315,9 @@ class Map:
     shareable between threads.
 
     Keyword options are `rl_map_options` fields over its defaults, e.g. `lod_level=-1` (every file of a
-    level-of-detail tile folder), `lod_level=18`, `exit_solids=0`, `skip_textures=1`, `max_triangles=...`."""
+    level-of-detail tile folder), `lod_level=18`, `exit_solids=0`, `skip_textures=1`, `max_triangles=...`,
+    `region_x=..., region_y=..., region_radius_m=...` (only the map within that radius; `region_latlon=1` for
+    latitude, longitude)."""
 
     def __init__(self, path, **options):
         o = _MapOptions()
