@@ -69,6 +69,25 @@ pub fn ply(data: &[u8]) {
     }
 }
 
+/// A GLB container of a JSON chunk and a BIN chunk, each padded to 4 bytes as the format asks
+/// (for the tests and seed inputs of the glTF reader).
+pub fn glb_container(json: &[u8], bin: &[u8]) -> Vec<u8> {
+    let mut j = json.to_vec();
+    j.resize(j.len().div_ceil(4) * 4, b' ');
+    let mut bin = bin.to_vec();
+    bin.resize(bin.len().div_ceil(4) * 4, 0);
+    let total = 12 + 8 + j.len() + 8 + bin.len();
+    let mut out = b"glTF".to_vec();
+    for v in [2u32, total as u32, j.len() as u32, 0x4E4F_534A] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&j);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
+    out.extend_from_slice(&bin);
+    out
+}
+
 /// A glTF file (GLB, or JSON when it is not one) of the length the first four bytes give (u32
 /// LE; a GLB is full of NULs), then a 3D Tiles `tileset.json` whose contents may name it as
 /// `c.glb` or `c.b3dm`.

@@ -108,20 +108,7 @@ fn map_inputs() {
     expect_status("map: 10^9 triangles claimed", c_map_load(&huge, None), RL_ERR_RESOURCE_LIMIT, "1000000000");
     // glTF: a GLB cut short, an accessor claiming 10⁹ vertices of a 36-byte buffer (refused
     // from the JSON, before allocating), a required compression extension, a tileset cycle.
-    let glb = |json: &str, bin: &[u8]| {
-        let mut j = json.as_bytes().to_vec();
-        j.resize(j.len().div_ceil(4) * 4, b' ');
-        let total = 12 + 8 + j.len() + 8 + bin.len();
-        let mut out = b"glTF".to_vec();
-        for v in [2u32, total as u32, j.len() as u32, 0x4E4F_534A] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.extend_from_slice(&j);
-        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
-        out.extend_from_slice(bin);
-        out
-    };
+    let glb = |json: &str, bin: &[u8]| renderloc::fuzzing::glb_container(json.as_bytes(), bin);
     let doc = |count: u64, extra: &str| {
         format!(r#"{{"asset":{{"version":"2.0"}},{extra}"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],"nodes":[{{"mesh":0}}],"buffers":[{{"byteLength":36}}],"bufferViews":[{{"buffer":0,"byteLength":36}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":{count},"type":"VEC3"}}]}}"#)
     };

@@ -235,7 +235,7 @@ impl<'a> Doc<'a> {
         let elem = ncomp * size;
         let stride = if stride == 0 { elem } else { stride };
         if count > 0 {
-            let need = (count - 1).checked_mul(stride).and_then(|n| n.checked_add(off + elem));
+            let need = (count - 1).checked_mul(stride).and_then(|n| n.checked_add(off.checked_add(elem)?));
             if need.is_none_or(|n| n > data.len()) {
                 return Err(e(format!("{count} elements run past bufferViews[{view}] ({} bytes)", data.len())));
             }
@@ -657,26 +657,9 @@ pub(crate) mod tests {
     use crate::mesh::{load, LoadOptions, Mesh};
     use serde_json::json;
 
-    /// A GLB container of `json` and `bin` (chunks padded to 4 bytes as the format asks).
+    /// A GLB of `json` and `bin`.
     pub(crate) fn glb(json: &Value, bin: &[u8]) -> Vec<u8> {
-        let mut j = serde_json::to_vec(json).unwrap();
-        while j.len() % 4 != 0 {
-            j.push(b' ');
-        }
-        let mut bin = bin.to_vec();
-        while bin.len() % 4 != 0 {
-            bin.push(0);
-        }
-        let total = 12 + 8 + j.len() + 8 + bin.len();
-        let mut out = b"glTF".to_vec();
-        for v in [2u32, total as u32, j.len() as u32, 0x4E4F_534A] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.extend_from_slice(&j);
-        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
-        out.extend_from_slice(&bin);
-        out
+        crate::fuzzing::glb_container(&serde_json::to_vec(json).unwrap(), bin)
     }
 
     /// Two triangles of a unit square in glTF's x-z ground plane (y up), u16 indices, texcoords.
@@ -814,6 +797,7 @@ pub(crate) mod tests {
             d
         };
         parse(load_doc("count.glb", &with(&|d| d["accessors"][0]["count"] = json!(5)), &bin), "accessors[0]");
+        parse(load_doc("offset.glb", &with(&|d| d["accessors"][0]["byteOffset"] = json!(u64::MAX - 3)), &bin), "accessors[0]");
         parse(load_doc("view.glb", &with(&|d| d["bufferViews"][1]["byteLength"] = json!(4000)), &bin), "bufferViews[1]");
         parse(load_doc("cycle.glb", &with(&|d| d["nodes"][0]["children"] = json!([0])), &bin), "cycle");
         parse(load_doc("nopos.glb", &with(&|d| d["meshes"][0]["primitives"][0]["attributes"] = json!({})), &bin), "POSITION");

@@ -138,14 +138,12 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
     if let Some(ts) = super::tileset::tileset_file(path) {
         // An Earth-centred tileset carries its own georeference (a local ENU frame).
         let frame = super::tileset::frame(&ts)?;
-        let georef = match (frame.georef, &opts.metadata_xml) {
-            (Some(g), _) => Some(g),
-            (None, Some(p)) => Some(super::metadata::read_metadata_xml(p)?),
-            (None, None) => find_metadata(path).map(|p| super::metadata::read_metadata_xml(&p)).transpose()?,
+        let georef = match frame.georef {
+            Some(g) => Some(g),
+            None => metadata_georef(path, opts)?,
         };
-        let disc = opts.region.map(|r| r.resolve(georef.as_ref())).transpose()?;
-        let mut b = Builder::new(opts, georef);
-        b.region = disc;
+        let mut b = Builder::with_region(opts, georef)?;
+        let disc = b.region;
         super::tileset::load_tileset(&ts, &frame.to_map, opts.lod, disc.as_ref(), &mut b)?;
         return b.finish(path);
     }
@@ -155,16 +153,7 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
         super::tiles::TileList { files: vec![path.to_path_buf()], lod_files_skipped: 0 }
     };
     let files = tiles.files;
-    let georef = match &opts.metadata_xml {
-        Some(p) => Some(super::metadata::read_metadata_xml(p)?),
-        None => match find_metadata(path) {
-            Some(p) => Some(super::metadata::read_metadata_xml(&p)?),
-            None => None,
-        },
-    };
-    let disc = opts.region.map(|r| r.resolve(georef.as_ref())).transpose()?;
-    let mut b = Builder::new(opts, georef);
-    b.region = disc;
+    let mut b = Builder::with_region(opts, metadata_georef(path, opts)?)?;
     for f in &files {
         let ext = f
             .extension()
@@ -186,6 +175,14 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
     }
     b.mesh.stats.lod_files_skipped = tiles.lod_files_skipped;
     b.finish(path)
+}
+
+/// The georeference of `opts.metadata_xml`, else of the `metadata.xml` found beside `path`.
+fn metadata_georef(path: &Path, opts: &LoadOptions) -> Result<Option<Georef>> {
+    match opts.metadata_xml.clone().or_else(|| find_metadata(path)) {
+        Some(p) => super::metadata::read_metadata_xml(&p).map(Some),
+        None => Ok(None),
+    }
 }
 
 fn fs_meta(path: &Path) -> Result<std::fs::Metadata> {
@@ -263,6 +260,12 @@ impl<'a> Builder<'a> {
             budget: memory_budget(opts),
             region: None,
         }
+    }
+
+    /// A builder keeping `opts.region`, resolved through `georef`.
+    pub fn with_region(opts: &'a LoadOptions, georef: Option<Georef>) -> Result<Self> {
+        let region = opts.region.map(|r| r.resolve(georef.as_ref())).transpose()?;
+        Ok(Builder { region, ..Builder::new(opts, georef) })
     }
 
     /// Fails when `tris` triangles and `texture_bytes` of textures would exceed the budget.

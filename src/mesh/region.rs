@@ -114,25 +114,9 @@ pub(crate) fn crop(m: &mut Mesh, origin: &Vector3<f64>, disc: &Disc) -> usize {
         if !keep[i] {
             continue;
         }
-        let mut t = m.triangles[i];
-        for v in &mut t {
-            if vmap[*v as usize] == u32::MAX {
-                vmap[*v as usize] = nv;
-                nv += 1;
-            }
-            *v = vmap[*v as usize];
-        }
-        m.triangles[k] = t;
+        m.triangles[k] = renumber(m.triangles[i], &mut vmap, &mut nv);
         if has_uv {
-            let mut u = m.tri_texcoords[i];
-            for v in &mut u {
-                if tmap[*v as usize] == u32::MAX {
-                    tmap[*v as usize] = nt;
-                    nt += 1;
-                }
-                *v = tmap[*v as usize];
-            }
-            m.tri_texcoords[k] = u;
+            m.tri_texcoords[k] = renumber(m.tri_texcoords[i], &mut tmap, &mut nt);
         }
         if has_mat {
             m.tri_material[k] = m.tri_material[i];
@@ -154,6 +138,18 @@ pub(crate) fn crop(m: &mut Mesh, origin: &Vector3<f64>, disc: &Disc) -> usize {
         m.colors = compact(&m.colors, &vmap, nv as usize);
     }
     n - kept
+}
+
+/// `t`'s indices in the new numbering `map` (old → new), numbering unseen ones from `*next` on.
+fn renumber(mut t: [u32; 3], map: &mut [u32], next: &mut u32) -> [u32; 3] {
+    for v in &mut t {
+        if map[*v as usize] == u32::MAX {
+            map[*v as usize] = *next;
+            *next += 1;
+        }
+        *v = map[*v as usize];
+    }
+    t
 }
 
 /// `v` reordered by `map` (old index → new, `u32::MAX` dropped) into `len` entries.

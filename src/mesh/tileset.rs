@@ -60,7 +60,9 @@ pub(crate) fn frame(file: &Path) -> Result<Frame> {
     let ts = read_json(file)?;
     let root = ts.get("root").ok_or_else(|| Error::parse(file, 0, "tileset has no root tile"))?;
     let m = tile_transform(file, root)?;
-    let centre = m.transform_point(&bounding_centre(root).unwrap_or_default().into()).coords;
+    // The bounding volume's centre in the tileset frame (a geodetic `region` is in ECEF as is),
+    // else the root transform's origin.
+    let centre = bounding_sphere(root, &m, &Matrix4::identity()).map_or_else(|| m.fixed_view::<3, 1>(0, 3).into_owned(), |(c, _)| c);
     let r = centre.norm();
     // The WGS84 surface is 6 356 752 – 6 378 137 m from the centre.
     if !(6_256_000.0..=6_478_137.0).contains(&r) {
@@ -245,22 +247,6 @@ fn tile_transform(file: &Path, tile: &Value) -> Result<Matrix4<f64>> {
         return Err(Error::parse(file, 0, "tile transform is not 16 finite numbers"));
     }
     Ok(Matrix4::from_column_slice(&v))
-}
-
-/// The centre of a tile's bounding volume in the tile's frame (`box` or `sphere`; a `region` is
-/// geodetic radians and metres, returned in ECEF).
-fn bounding_centre(tile: &Value) -> Option<Vector3<f64>> {
-    let bv = tile.get("boundingVolume")?;
-    let nums = |k: &str| -> Option<Vec<f64>> { bv.get(k)?.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()) };
-    if let Some(b) = nums("box").filter(|b| b.len() == 12) {
-        return Some(Vector3::new(b[0], b[1], b[2]));
-    }
-    if let Some(s) = nums("sphere").filter(|s| s.len() == 4) {
-        return Some(Vector3::new(s[0], s[1], s[2]));
-    }
-    let r = nums("region").filter(|r| r.len() == 6)?;
-    let g = Geodetic::new(((r[1] + r[3]) / 2.0).to_degrees(), ((r[0] + r[2]) / 2.0).to_degrees(), (r[4] + r[5]) / 2.0).ok()?;
-    crate::geo::ecef::geodetic_to_ecef(&Ellipsoid::WGS84, &g).ok()
 }
 
 /// A sphere holding a tile's bounding volume in the map frame: `m` places the tile's `box` /
