@@ -107,7 +107,8 @@ fn map_inputs() {
     assert!(t.elapsed().as_secs_f64() < 5.0, "a huge claim must fail fast");
     expect_status("map: 10^9 triangles claimed", c_map_load(&huge, None), RL_ERR_RESOURCE_LIMIT, "1000000000");
     // glTF: a GLB cut short, an accessor claiming 10⁹ vertices of a 36-byte buffer (refused
-    // from the JSON, before allocating), a required compression extension, a tileset cycle.
+    // from the JSON, before allocating), a required compression extension not read, a
+    // malformed Draco stream, a tileset cycle.
     let glb = |json: &str, bin: &[u8]| renderloc::fuzzing::glb_container(json.as_bytes(), bin);
     let doc = |count: u64, extra: &str| {
         format!(r#"{{"asset":{{"version":"2.0"}},{extra}"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],"nodes":[{{"mesh":0}}],"buffers":[{{"byteLength":36}}],"bufferViews":[{{"buffer":0,"byteLength":36}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":{count},"type":"VEC3"}}]}}"#)
@@ -122,9 +123,18 @@ fn map_inputs() {
     let claim = write(&d, "claim.glb", &glb(&doc(1_000_000_000, ""), &tri));
     expect_err("map: GLB accessor past its buffer", load(&claim), |e| matches!(e, Error::Parse { .. }), "accessors[0]");
     expect_status("map: GLB accessor past its buffer", c_map_load(&claim, None), RL_ERR_PARSE, "accessors[0]");
-    let draco = write(&d, "draco.glb", &glb(&doc(3, r#""extensionsRequired":["KHR_draco_mesh_compression"],"#), &tri));
-    expect_err("map: Draco GLB", load(&draco), |e| matches!(e, Error::Unsupported(_)), "KHR_draco_mesh_compression");
-    expect_status("map: Draco GLB", c_map_load(&draco, None), RL_ERR_UNSUPPORTED, "KHR_draco_mesh_compression");
+    let meshopt = write(&d, "meshopt.glb", &glb(&doc(3, r#""extensionsRequired":["EXT_meshopt_compression"],"#), &tri));
+    expect_err("map: meshopt GLB", load(&meshopt), |e| matches!(e, Error::Unsupported(_)), "EXT_meshopt_compression");
+    expect_status("map: meshopt GLB", c_map_load(&meshopt, None), RL_ERR_UNSUPPORTED, "EXT_meshopt_compression");
+    // A Draco primitive whose stream is not Draco (the buffer view holds plain floats).
+    let draco_json = doc(3, "").replace(
+        r#""attributes":{"POSITION":0}}"#,
+        r#""attributes":{"POSITION":0},"extensions":{"KHR_draco_mesh_compression":{"bufferView":0,"attributes":{"POSITION":0}}}}"#,
+    );
+    assert!(draco_json.contains("KHR_draco"));
+    let draco = write(&d, "draco.glb", &glb(&draco_json, &tri));
+    expect_err("map: malformed Draco stream", load(&draco), |e| matches!(e, Error::Parse { .. }), "KHR_draco_mesh_compression");
+    expect_status("map: malformed Draco stream", c_map_load(&draco, None), RL_ERR_PARSE, "KHR_draco_mesh_compression");
     let tsdir = d.join("tileset");
     std::fs::create_dir_all(&tsdir).unwrap();
     write(&tsdir, "tileset.json", br#"{"asset":{"version":"1.0"},"root":{"geometricError":0,"refine":"ADD","content":{"uri":"tileset.json"}}}"#);

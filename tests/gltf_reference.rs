@@ -1,12 +1,14 @@
 //! glTF maps against an independent writer: the synthetic town written as OBJ by us is converted
 //! to `.glb` and to a `.gltf` with `data:` URIs by trimesh (PyPI), with the +Z-up → +Y-up turn a
 //! glTF exporter makes and a georeferenced offset in the node transform; loaded by renderloc, it
-//! must render as the OBJ does at the town's query poses.
+//! must render as the OBJ does at the town's query poses. The same GLB re-encoded by Google's
+//! Draco (DracoPy, PyPI; `tools/draco_glb.py`) as `KHR_draco_mesh_compression` must too, within
+//! its quantisation, and malformed Draco streams must be refused by name.
 
 mod common;
 
 use nalgebra::Vector3;
-use renderloc::mesh::{load, LoadOptions, ObjWriteOptions, TextureFormat};
+use renderloc::mesh::{load, LoadOptions, Mesh, ObjWriteOptions, TextureFormat};
 use renderloc::pose::Pose;
 use renderloc::render::{Map, MapOptions, RenderRequest};
 use renderloc::synth::queries;
@@ -27,17 +29,14 @@ open(gltf, 'wb').write(files[name])
 print(sum(len(g.faces) for g in scene.geometry.values()))
 "#;
 
-#[test]
-fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
-    let dir = common::scratch("gltf_ref");
+/// The tiny town as a PNG-textured OBJ and as trimesh's GLB / glTF of it, offset by `offset`.
+fn town_files(dir: &std::path::Path, offset: Vector3<f64>) -> (renderloc::synth::Town, usize) {
     let town = generate_town(3, TownSize::Tiny).unwrap();
     // PNG textures: the converter keeps them lossless, so colours are comparable pixel for pixel.
     let opts = ObjWriteOptions { texture_format: TextureFormat::Png, ..ObjWriteOptions::default() };
     renderloc::mesh::write_obj(&town.detail, &dir, "town", &opts).unwrap();
     let obj = dir.join("town.obj");
     let (glb, gltf) = (dir.join("town.glb"), dir.join("town.gltf"));
-    // A UTM-sized offset: the node transform carries it in f64, the vertices stay small.
-    let offset = Vector3::new(500_000.0, 4_000_000.0, 30.0);
     let off: Vec<String> = offset.iter().map(|v| v.to_string()).collect();
     let faces: usize = common::run_python(
         CONVERT,
@@ -46,45 +45,142 @@ fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
     .trim()
     .parse()
     .unwrap();
+    (town, faces)
+}
 
+/// Differences between renders of the OBJ and of a converted map at the town's query poses.
+struct Diff {
+    /// Largest and 99th-percentile |depth difference| where both hit, m.
+    depth_max: f64,
+    depth_p99: f64,
+    /// Pixels hit in one render only, as a share of all pixels.
+    hit_mismatch: f64,
+    /// Mean absolute colour difference (grey levels).
+    colour: f64,
+}
+
+fn compare(map_obj: &Map, m: Mesh, specs: &[queries::QuerySpec], offset: Vector3<f64>) -> Diff {
+    let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
+    let req = RenderRequest { color: true, depth: true, ..RenderRequest::default() };
+    let (mut colour_diff, mut px, mut depths, mut hit_mismatch) = (0u64, 0u64, Vec::new(), 0usize);
+    for q in specs {
+        let ra = map_obj.render(&q.camera, &q.pose, &req).unwrap();
+        // The same camera, its centre moved by the offset.
+        let pose = Pose::new(q.pose.q, q.pose.t - q.pose.rotation() * offset);
+        let rb = map.render(&q.camera, &pose, &req).unwrap();
+        for (da, db) in ra.depth.iter().zip(&rb.depth) {
+            match (da.is_finite(), db.is_finite()) {
+                (true, true) => depths.push((da - db).abs() as f64),
+                (false, false) => {}
+                _ => hit_mismatch += 1,
+            }
+        }
+        colour_diff += ra.color.iter().zip(&rb.color).map(|(a, b)| a.abs_diff(*b) as u64).sum::<u64>();
+        px += ra.color.len() as u64;
+    }
+    depths.sort_by(f64::total_cmp);
+    let depth_max = depths.last().copied().unwrap_or(0.0);
+    let depth_p99 = depths.get(depths.len() * 99 / 100).copied().unwrap_or(0.0);
+    Diff { depth_max, depth_p99, hit_mismatch: hit_mismatch as f64 / (px / 3) as f64, colour: colour_diff as f64 / px as f64 }
+}
+
+#[test]
+fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
+    let dir = common::scratch("gltf_ref");
+    // A UTM-sized offset: the node transform carries it in f64, the vertices stay small.
+    let offset = Vector3::new(500_000.0, 4_000_000.0, 30.0);
+    let (town, faces) = town_files(&dir, offset);
     let lo = LoadOptions { strict_textures: true, ..LoadOptions::default() };
-    let m_obj = load(&obj, &lo).unwrap();
+    let m_obj = load(&dir.join("town.obj"), &lo).unwrap();
     let map_obj = Map::from_mesh(m_obj.clone(), &MapOptions::default()).unwrap();
     let specs = queries::plan(&town, &map_obj, 6, 3).unwrap();
     assert!(specs.len() >= 4, "{} query poses", specs.len());
-    for path in [&glb, &gltf] {
-        let m = load(path, &lo).unwrap();
+    for path in [dir.join("town.glb"), dir.join("town.gltf")] {
+        let m = load(&path, &lo).unwrap();
         assert_eq!(m.num_triangles(), m_obj.num_triangles(), "{}", path.display());
         assert_eq!(faces, m_obj.num_triangles());
         assert_eq!(m.textures.len(), m_obj.textures.len(), "{}", path.display());
         assert!(m.origin.amax() > 1e5, "a far map keeps an f64 origin: {}", m.origin);
         let (a, b) = (m_obj.bounds().unwrap(), m.bounds().unwrap());
         assert!((a.0 + offset - b.0).amax() < 1e-3 && (a.1 + offset - b.1).amax() < 1e-3, "bounds {a:?} + offset vs {b:?}");
-        let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
-        let req = RenderRequest { color: true, depth: true, ..RenderRequest::default() };
-        let (mut colour_diff, mut px, mut depth_max, mut hit_mismatch) = (0u64, 0u64, 0f64, 0usize);
-        for q in &specs {
-            let ra = map_obj.render(&q.camera, &q.pose, &req).unwrap();
-            // The same camera, its centre moved by the offset.
-            let pose = Pose::new(q.pose.q, q.pose.t - q.pose.rotation() * offset);
-            let rb = map.render(&q.camera, &pose, &req).unwrap();
-            for (da, db) in ra.depth.iter().zip(&rb.depth) {
-                match (da.is_finite(), db.is_finite()) {
-                    (true, true) => depth_max = depth_max.max((da - db).abs() as f64),
-                    (false, false) => {}
-                    _ => hit_mismatch += 1,
-                }
-            }
-            colour_diff += ra.color.iter().zip(&rb.color).map(|(a, b)| a.abs_diff(*b) as u64).sum::<u64>();
-            px += ra.color.len() as u64;
-        }
-        let mean = colour_diff as f64 / px as f64;
-        let pixels = px / 3;
-        println!("{}: depth max diff {depth_max:.2e} m, hit mismatches {hit_mismatch} of {pixels}, mean colour diff {mean:.3}", path.display());
+        let d = compare(&map_obj, m, &specs, offset);
+        println!("{}: depth max diff {:.2e} m, hit mismatches {:.5}, mean colour diff {:.3}", path.display(), d.depth_max, d.hit_mismatch, d.colour);
         // f32 vertices about two different origins: sub-millimetre, a few edge pixels flip.
-        assert!(depth_max < 2e-3, "{}: depth differs by {depth_max} m", path.display());
-        assert!((hit_mismatch as u64) * 1000 < pixels, "{}: {hit_mismatch} pixels hit in one only", path.display());
+        assert!(d.depth_max < 2e-3, "{}: depth differs by {} m", path.display(), d.depth_max);
+        assert!(d.hit_mismatch < 1e-3, "{}: {} of the pixels hit in one only", path.display(), d.hit_mismatch);
         // A flipped v or a texture mixed up would be tens of grey levels off.
-        assert!(mean < 1.0, "{}: mean colour difference {mean}", path.display());
+        assert!(d.colour < 1.0, "{}: mean colour difference {}", path.display(), d.colour);
+    }
+}
+
+#[test]
+fn a_draco_compressed_glb_from_google_draco_renders_as_the_obj_it_came_from() {
+    let dir = common::scratch("gltf_draco");
+    let offset = Vector3::new(500_000.0, 4_000_000.0, 30.0);
+    let (town, faces) = town_files(&dir, offset);
+    let lo = LoadOptions { strict_textures: true, ..LoadOptions::default() };
+    let m_obj = load(&dir.join("town.obj"), &lo).unwrap();
+    let map_obj = Map::from_mesh(m_obj.clone(), &MapOptions::default()).unwrap();
+    let specs = queries::plan(&town, &map_obj, 6, 3).unwrap();
+    let tool = common::root().join("tools/draco_glb.py");
+    let extent = {
+        let (lo, hi) = m_obj.bounds().unwrap();
+        (hi - lo).amax()
+    };
+    // 16-bit positions with float texture coordinates (the geometry's error alone), then a
+    // Cesium-like 14 / 12 bits.
+    for (bits, uv_bits) in [(16, 0), (14, 12)] {
+        let out = dir.join(format!("town_draco{bits}.glb"));
+        let variants = dir.join(format!("bad{bits}"));
+        std::fs::create_dir_all(&variants).unwrap();
+        let py = std::process::Command::new(common::python())
+            .arg(&tool)
+            .args([dir.join("town.glb").as_os_str(), out.as_os_str()])
+            .args(["--position-bits", &bits.to_string(), "--uv-bits", &uv_bits.to_string(), "--bad-variants"])
+            .arg(&variants)
+            .output()
+            .unwrap();
+        assert!(py.status.success(), "draco_glb.py: {}", String::from_utf8_lossy(&py.stderr));
+        let printed = String::from_utf8_lossy(&py.stdout).trim().to_string();
+        let draco_faces: usize = printed.split_whitespace().next().unwrap().parse().unwrap();
+        assert_eq!(draco_faces, faces, "{printed}");
+
+        let m = load(&out, &lo).unwrap();
+        assert_eq!(m.num_triangles(), m_obj.num_triangles());
+        assert_eq!(m.textures.len(), m_obj.textures.len());
+        // Quantisation: half a step of the largest primitive's range per coordinate.
+        let step = extent / ((1u64 << bits) - 1) as f64;
+        let (a, b) = (m_obj.bounds().unwrap(), m.bounds().unwrap());
+        assert!((a.0 + offset - b.0).amax() < step && (a.1 + offset - b.1).amax() < step, "bounds {a:?} + offset vs {b:?}, step {step}");
+        let d = compare(&map_obj, m, &specs, offset);
+        println!(
+            "{bits}/{uv_bits} bits ({printed}): step {step:.2e} m, depth max diff {:.2e} m, p99 {:.2e} m, hit mismatches {:.5}, mean colour diff {:.3}",
+            d.depth_max,
+            d.depth_p99,
+            d.hit_mismatch,
+            d.colour
+        );
+        assert!(d.depth_p99 < 2.0 * step, "depth p99 {} m against step {step} m", d.depth_p99);
+        assert!(d.hit_mismatch < 2e-3, "{} of the pixels hit in one only", d.hit_mismatch);
+        assert!(d.colour < if uv_bits == 0 { 1.0 } else { 3.0 }, "mean colour difference {}", d.colour);
+
+        // Malformed streams: refused by name, not a panic, not a half-loaded map.
+        for (name, what) in [("cut.glb", "KHR_draco_mesh_compression"), ("badid.glb", "unique id 99")] {
+            match load(&variants.join(name), &lo) {
+                Err(renderloc::Error::Parse { msg, .. }) => assert!(msg.contains(what), "{name}: {msg}"),
+                other => panic!("{name}: expected a parse error naming {what:?}, got {:?}", other.map(|m| m.num_triangles())),
+            }
+        }
+        // Noise over the stream's second half: Draco has no checksum, so the entropy-coded
+        // values may decode to other (finite, in-range) values; what must hold is no panic and
+        // either a named error or a whole mesh.
+        match load(&variants.join("noise.glb"), &lo) {
+            Err(renderloc::Error::Parse { msg, .. }) => assert!(msg.contains("KHR_draco_mesh_compression"), "noise.glb: {msg}"),
+            Ok(m) => assert!(m.num_triangles() > 0 && m.positions.iter().all(|p| p.iter().all(|v| v.is_finite()))),
+            Err(e) => panic!("noise.glb: {e}"),
+        }
+        // The map's triangle cap holds inside the decoder.
+        let small = LoadOptions { max_triangles: 100, ..lo.clone() };
+        assert!(matches!(load(&out, &small), Err(renderloc::Error::ResourceLimit(_))));
     }
 }

@@ -6,7 +6,8 @@
 //! fans; points and lines carry no surface and are skipped), `POSITION`, the base-colour texture's
 //! `TEXCOORD_n` (with `KHR_texture_transform`), `COLOR_0`, the base colour of
 //! `pbrMetallicRoughness` (or `KHR_materials_pbrSpecularGlossiness`'s diffuse), integer and
-//! normalised accessors (`KHR_mesh_quantization`), a `CESIUM_RTC` centre. Images are PNG or JPEG from a buffer view, a
+//! normalised accessors (`KHR_mesh_quantization`), Draco-compressed primitives
+//! (`KHR_draco_mesh_compression`, see [`super::draco`]), a `CESIUM_RTC` centre. Images are PNG or JPEG from a buffer view, a
 //! `data:` URI or a file beside the model; they decode with the map's other textures.
 //!
 //! Axes: glTF is +Y up; the map is +Z up, so a glTF point `(x, y, z)` is the map point
@@ -17,7 +18,7 @@
 //!
 //! Bad input: anything malformed (truncated chunks, an accessor past its buffer, an index past
 //! the vertices, a node cycle, NaN) is `Error::Parse` naming the file and the object; a required
-//! extension that is not read here (Draco, meshopt, Basis textures, …) is `Error::Unsupported`
+//! extension that is not read here (meshopt, Basis textures, …) is `Error::Unsupported`
 //! naming it. An image that does not decode falls back to the material colour as a missing
 //! texture does (see [`super::load`]).
 
@@ -41,6 +42,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_materials_ior",
     "KHR_materials_specular",
     "CESIUM_RTC",
+    "KHR_draco_mesh_compression",
 ];
 
 /// Deepest node tree followed (a deeper one is taken for a cycle or a hostile file).
@@ -200,6 +202,48 @@ impl<'a> Doc<'a> {
         Ok((&data[off..end], stride))
     }
 
+    /// Decodes primitive `p`'s `KHR_draco_mesh_compression` stream, if it has one, reading the
+    /// attributes its map names (each with the component count of the accessor of that name).
+    fn draco(&self, p: &Value, b: &Builder) -> Result<Option<DracoPrimitive>> {
+        let Some(ext) = p.get("extensions").and_then(|e| e.get("KHR_draco_mesh_compression")) else {
+            return Ok(None);
+        };
+        let e = |m: String| self.err(format!("KHR_draco_mesh_compression: {m}"));
+        let view = ext.get("bufferView").and_then(Value::as_u64).ok_or_else(|| e("no bufferView".into()))?;
+        let (stream, _) = self.view(view as usize)?;
+        let map = ext.get("attributes").and_then(Value::as_object).ok_or_else(|| e("no attributes".into()))?;
+        let (mut names, mut requests) = (Vec::new(), Vec::new());
+        for (name, id) in map {
+            // Only what is read below: other attributes (normals, joints, …) are not decoded.
+            let kinds: &[&str] = match name.as_str() {
+                "POSITION" => &["VEC3"],
+                "COLOR_0" => &["VEC3", "VEC4"],
+                n if n.starts_with("TEXCOORD_") => &["VEC2"],
+                _ => continue,
+            };
+            let id = id.as_u64().filter(|&v| v <= u32::MAX as u64).ok_or_else(|| e(format!("attribute {name}: id {id}")))?;
+            let acc_i = p.get("attributes").and_then(|a| a.get(name.as_str())).and_then(Value::as_u64);
+            let acc_i = acc_i.ok_or_else(|| e(format!("attribute {name} is not among the primitive's attributes")))?;
+            let acc = self.item("accessors", acc_i as usize)?;
+            let components = accessor_components(acc, kinds).map_err(|m| self.err(format!("accessors[{acc_i}]: {m}")))?;
+            let normalized = acc.get("normalized").and_then(Value::as_bool).unwrap_or(false);
+            names.push(name.clone());
+            requests.push(super::draco::Request { unique_id: id as u32, components, normalized });
+        }
+        let left = |used: usize, cap: usize| cap.saturating_sub(used);
+        let decoded = super::draco::decode(
+            stream,
+            &requests,
+            left(b.mesh.positions.len(), b.opts.max_vertices),
+            left(b.mesh.triangles.len(), b.opts.max_triangles),
+        )
+        .map_err(|f| match f {
+            super::draco::Failure::Malformed(m) => e(format!("bufferViews[{view}]: {m}")),
+            super::draco::Failure::Limit(m) => Error::ResourceLimit(format!("{}: {m}", self.path.display())),
+        })?;
+        Ok(Some(DracoPrimitive { decoded, names }))
+    }
+
     /// A bounds-checked view of accessor `i`; `kinds` lists the accepted `type`s.
     fn accessor(&self, i: usize, kinds: &[&str]) -> Result<Accessor<'_>> {
         let a = self.item("accessors", i)?;
@@ -207,17 +251,7 @@ impl<'a> Doc<'a> {
         if a.get("sparse").is_some() {
             return Err(Error::Unsupported(format!("{}: accessors[{i}] is sparse, which renderloc does not read", self.path.display())));
         }
-        let kind = a.get("type").and_then(Value::as_str).unwrap_or("");
-        if !kinds.contains(&kind) {
-            return Err(e(format!("type {kind:?}, expected one of {kinds:?}")));
-        }
-        let ncomp = match kind {
-            "SCALAR" => 1,
-            "VEC2" => 2,
-            "VEC3" => 3,
-            "VEC4" => 4,
-            _ => return Err(e(format!("type {kind:?}"))),
-        };
+        let ncomp = accessor_components(a, kinds).map_err(e)?;
         let comp = a.get("componentType").and_then(Value::as_u64).unwrap_or(0);
         let size = match comp {
             5120 | 5121 => 1,
@@ -241,6 +275,37 @@ impl<'a> Doc<'a> {
             }
         }
         Ok(Accessor { data: &data[off.min(data.len())..], stride, count, comp, normalized })
+    }
+}
+
+/// The accessor `type`'s component count, `kinds` listing the accepted types.
+fn accessor_components(a: &Value, kinds: &[&str]) -> std::result::Result<usize, String> {
+    let kind = a.get("type").and_then(Value::as_str).unwrap_or("");
+    if !kinds.contains(&kind) {
+        return Err(format!("type {kind:?}, expected one of {kinds:?}"));
+    }
+    Ok(match kind {
+        "SCALAR" => 1,
+        "VEC2" => 2,
+        "VEC3" => 3,
+        "VEC4" => 4,
+        _ => return Err(format!("type {kind:?}")),
+    })
+}
+
+/// A Draco-compressed primitive, decoded: its triangles and, by glTF attribute name, the f32
+/// data of the attributes the extension maps.
+struct DracoPrimitive {
+    decoded: super::draco::Decoded,
+    names: Vec<String>,
+}
+
+impl DracoPrimitive {
+    /// The decoded attribute `name` as an accessor (f32, tightly packed), if the stream holds it.
+    fn accessor(&self, name: &str, components: usize) -> Option<Accessor<'_>> {
+        let k = self.names.iter().position(|n| n == name)?;
+        let data = &self.decoded.attributes[k];
+        Some(Accessor { data, stride: 4 * components, count: self.decoded.num_points, comp: 5126, normalized: false })
     }
 }
 
@@ -334,25 +399,42 @@ impl Loader<'_, '_> {
         }
         let attr = |name: &str| p.get("attributes").and_then(|a| a.get(name)).and_then(Value::as_u64).map(|v| v as usize);
         let pos_i = attr("POSITION").ok_or_else(|| doc.err("a primitive has no POSITION".into()))?;
-        let pos = doc.accessor(pos_i, &["VEC3"])?;
+        let draco = doc.draco(p, b)?;
+        // An attribute from the Draco stream when the extension maps it, else from its accessor.
+        let read = |name: &str, i: usize, kinds: &[&str]| -> Result<Accessor<'_>> {
+            if let Some(d) = &draco {
+                let components = accessor_components(doc.item("accessors", i)?, kinds).map_err(|m| doc.err(format!("accessors[{i}]: {m}")))?;
+                if let Some(a) = d.accessor(name, components) {
+                    return Ok(a);
+                }
+            }
+            doc.accessor(i, kinds)
+        };
+        let pos = read("POSITION", pos_i, &["VEC3"])?;
         let mat = self.material(p.get("material").and_then(Value::as_u64).map(|v| v as usize), b)?;
         let uvs = match mat.uv {
-            Some((set, tf)) => match attr(&format!("TEXCOORD_{set}")) {
-                Some(a) => Some((doc.accessor(a, &["VEC2"])?, tf)),
-                None => None,
-            },
+            Some((set, tf)) => {
+                let name = format!("TEXCOORD_{set}");
+                match attr(&name) {
+                    Some(a) => Some((read(&name, a, &["VEC2"])?, tf)),
+                    None => None,
+                }
+            }
             None => None,
         };
         let colors = match attr("COLOR_0") {
-            Some(a) => Some(doc.accessor(a, &["VEC3", "VEC4"])?),
+            Some(a) => Some(read("COLOR_0", a, &["VEC3", "VEC4"])?),
             None => None,
         };
         if uvs.as_ref().is_some_and(|(a, _)| a.count < pos.count) || colors.as_ref().is_some_and(|a| a.count < pos.count) {
             return Err(doc.err(format!("accessors of one primitive have fewer elements than its {} positions", pos.count)));
         }
         let nv = pos.count;
-        let indices: Vec<u32> = match p.get("indices").and_then(Value::as_u64) {
-            Some(a) => {
+        let indices: Vec<u32> = match (&draco, p.get("indices").and_then(Value::as_u64)) {
+            // Draco's faces are triangles whatever the mode says (they are checked against its points).
+            (Some(d), _) if d.names.iter().any(|n| n == "POSITION") => d.decoded.indices.clone(),
+            (Some(_), _) => return Err(doc.err("KHR_draco_mesh_compression: the stream does not hold the POSITION".into())),
+            (None, Some(a)) => {
                 let acc = doc.accessor(a as usize, &["SCALAR"])?;
                 if !matches!(acc.comp, 5121 | 5123 | 5125) || acc.normalized {
                     return Err(doc.err(format!("accessors[{a}]: indices must be unsigned integers")));
@@ -367,9 +449,9 @@ impl Loader<'_, '_> {
                 }
                 v
             }
-            None => (0..nv as u32).collect(),
+            (None, None) => (0..nv as u32).collect(),
         };
-        let tris = triangles(mode, &indices);
+        let tris = if draco.is_some() { triangles(4, &indices) } else { triangles(mode, &indices) };
         b.check_triangles(tris.len())?;
 
         // Vertices: node transform and axis change in f64, then the builder's origin shift.
@@ -804,7 +886,11 @@ pub(crate) mod tests {
         parse(load_doc("kind.glb", &with(&|d| d["accessors"][0]["type"] = json!("VEC2")), &bin), "accessors[0]");
         parse(load_doc("node.glb", &with(&|d| d["scenes"][0]["nodes"] = json!([7])), &bin), "nodes[7]");
         parse(load_doc("quat.glb", &with(&|d| d["nodes"][0]["rotation"] = json!([0, 0, 0, 0])), &bin), "zero quaternion");
-        unsupported(load_doc("draco.glb", &with(&|d| d["extensionsRequired"] = json!(["KHR_draco_mesh_compression"])), &bin), "KHR_draco_mesh_compression");
+        unsupported(load_doc("meshopt.glb", &with(&|d| d["extensionsRequired"] = json!(["EXT_meshopt_compression"])), &bin), "EXT_meshopt_compression");
+        // Draco: a stream that is not one, an extension without its buffer view.
+        let draco = |ext: Value| with(&|d| d["meshes"][0]["primitives"][0]["extensions"] = json!({"KHR_draco_mesh_compression": ext.clone()}));
+        parse(load_doc("draco.glb", &draco(json!({"bufferView": 0, "attributes": {"POSITION": 0}})), &bin), "KHR_draco_mesh_compression: bufferViews[0]");
+        parse(load_doc("draco2.glb", &draco(json!({"attributes": {"POSITION": 0}})), &bin), "no bufferView");
         unsupported(load_doc("v1.glb", &with(&|d| d["asset"]["version"] = json!("1.0")), &bin), "1.0");
         unsupported(load_doc("sparse.glb", &with(&|d| d["accessors"][0]["sparse"] = json!({"count": 1})), &bin), "sparse");
         // An index past the vertices, and a NaN vertex.

@@ -6,6 +6,7 @@
 
 use nalgebra::Vector3;
 
+mod draco;
 mod gltf;
 pub mod load;
 pub mod metadata;
