@@ -3,7 +3,9 @@
 //! glTF exporter makes and a georeferenced offset in the node transform; loaded by renderloc, it
 //! must render as the OBJ does at the town's query poses. The same GLB re-encoded by Google's
 //! Draco (DracoPy, PyPI; `tools/draco_glb.py`) as `KHR_draco_mesh_compression` must too, within
-//! its quantisation, and malformed Draco streams must be refused by name.
+//! its quantisation, and malformed Draco streams must be refused by name; with its images
+//! re-encoded as WebP by libwebp (Pillow; `tools/webp_glb.py`, `EXT_texture_webp`), within the
+//! lossy codec's error, exactly when lossless.
 
 mod common;
 
@@ -84,9 +86,21 @@ fn compare(map_obj: &Map, m: Mesh, specs: &[queries::QuerySpec], offset: Vector3
     Diff { depth_max, depth_p99, hit_mismatch: hit_mismatch as f64 / (px / 3) as f64, colour: colour_diff as f64 / px as f64 }
 }
 
-#[test]
-fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
-    let dir = common::scratch("gltf_ref");
+/// What every test starts from: the tiny town's files in a scratch folder, the OBJ loaded and
+/// its map, the query poses to render at.
+struct Fixture {
+    dir: std::path::PathBuf,
+    offset: Vector3<f64>,
+    /// Triangles trimesh wrote.
+    faces: usize,
+    lo: LoadOptions,
+    m_obj: Mesh,
+    map_obj: Map,
+    specs: Vec<queries::QuerySpec>,
+}
+
+fn fixture(name: &str) -> Fixture {
+    let dir = common::scratch(name);
     // A UTM-sized offset: the node transform carries it in f64, the vertices stay small.
     let offset = Vector3::new(500_000.0, 4_000_000.0, 30.0);
     let (town, faces) = town_files(&dir, offset);
@@ -94,6 +108,24 @@ fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
     let m_obj = load(&dir.join("town.obj"), &lo).unwrap();
     let map_obj = Map::from_mesh(m_obj.clone(), &MapOptions::default()).unwrap();
     let specs = queries::plan(&town, &map_obj, 6, 3).unwrap();
+    Fixture { dir, offset, faces, lo, m_obj, map_obj, specs }
+}
+
+/// Runs `tools/<tool> SRC DST ARGS…` with the reference Python; what it prints.
+fn run_tool(tool: &str, src: &std::path::Path, dst: &std::path::Path, args: &[&str]) -> String {
+    let py = std::process::Command::new(common::python())
+        .arg(common::root().join("tools").join(tool))
+        .args([src.as_os_str(), dst.as_os_str()])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(py.status.success(), "{tool}: {}", String::from_utf8_lossy(&py.stderr));
+    String::from_utf8_lossy(&py.stdout).trim().to_string()
+}
+
+#[test]
+fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
+    let Fixture { dir, offset, faces, lo, m_obj, map_obj, specs } = fixture("gltf_ref");
     assert!(specs.len() >= 4, "{} query poses", specs.len());
     for path in [dir.join("town.glb"), dir.join("town.gltf")] {
         let m = load(&path, &lo).unwrap();
@@ -115,14 +147,7 @@ fn a_gltf_written_by_trimesh_renders_as_the_obj_it_came_from() {
 
 #[test]
 fn a_draco_compressed_glb_from_google_draco_renders_as_the_obj_it_came_from() {
-    let dir = common::scratch("gltf_draco");
-    let offset = Vector3::new(500_000.0, 4_000_000.0, 30.0);
-    let (town, faces) = town_files(&dir, offset);
-    let lo = LoadOptions { strict_textures: true, ..LoadOptions::default() };
-    let m_obj = load(&dir.join("town.obj"), &lo).unwrap();
-    let map_obj = Map::from_mesh(m_obj.clone(), &MapOptions::default()).unwrap();
-    let specs = queries::plan(&town, &map_obj, 6, 3).unwrap();
-    let tool = common::root().join("tools/draco_glb.py");
+    let Fixture { dir, offset, faces, lo, m_obj, map_obj, specs } = fixture("gltf_draco");
     let extent = {
         let (lo, hi) = m_obj.bounds().unwrap();
         (hi - lo).amax()
@@ -133,15 +158,9 @@ fn a_draco_compressed_glb_from_google_draco_renders_as_the_obj_it_came_from() {
         let out = dir.join(format!("town_draco{bits}.glb"));
         let variants = dir.join(format!("bad{bits}"));
         std::fs::create_dir_all(&variants).unwrap();
-        let py = std::process::Command::new(common::python())
-            .arg(&tool)
-            .args([dir.join("town.glb").as_os_str(), out.as_os_str()])
-            .args(["--position-bits", &bits.to_string(), "--uv-bits", &uv_bits.to_string(), "--bad-variants"])
-            .arg(&variants)
-            .output()
-            .unwrap();
-        assert!(py.status.success(), "draco_glb.py: {}", String::from_utf8_lossy(&py.stderr));
-        let printed = String::from_utf8_lossy(&py.stdout).trim().to_string();
+        let (b, ub) = (bits.to_string(), uv_bits.to_string());
+        let args = ["--position-bits", &b, "--uv-bits", &ub, "--bad-variants", variants.to_str().unwrap()];
+        let printed = run_tool("draco_glb.py", &dir.join("town.glb"), &out, &args);
         let draco_faces: usize = printed.split_whitespace().next().unwrap().parse().unwrap();
         assert_eq!(draco_faces, faces, "{printed}");
 
@@ -182,5 +201,32 @@ fn a_draco_compressed_glb_from_google_draco_renders_as_the_obj_it_came_from() {
         // The map's triangle cap holds inside the decoder.
         let small = LoadOptions { max_triangles: 100, ..lo.clone() };
         assert!(matches!(load(&out, &small), Err(renderloc::Error::ResourceLimit(_))));
+    }
+}
+
+#[test]
+fn a_glb_with_webp_textures_from_libwebp_renders_as_the_obj_it_came_from() {
+    let Fixture { dir, offset, lo, m_obj, map_obj, specs, .. } = fixture("gltf_webp");
+    // Lossless: the texels must come back exactly. Lossy at quality 90: within a few grey levels.
+    // With the PNG fallback kept, the WebP is still the source used.
+    for (name, args, max_colour) in [
+        ("lossless", &["--lossless"][..], 0.05),
+        ("q90", &["--quality", "90"][..], 4.0),
+        ("q90_fallback", &["--quality", "90", "--keep-fallback"][..], 4.0),
+    ] {
+        let out = dir.join(format!("town_webp_{name}.glb"));
+        let printed = run_tool("webp_glb.py", &dir.join("town.glb"), &out, args);
+        let m = load(&out, &lo).unwrap();
+        assert_eq!(m.num_triangles(), m_obj.num_triangles());
+        assert_eq!(m.textures.len(), m_obj.textures.len(), "{name}");
+        assert_eq!(m.stats.missing_textures.len(), 0, "{name}: {:?}", m.stats.missing_textures);
+        let d = compare(&map_obj, m, &specs, offset);
+        println!("webp {name} (images, bytes before, after: {printed}): depth max diff {:.2e} m, hit mismatches {:.5}, mean colour diff {:.3}", d.depth_max, d.hit_mismatch, d.colour);
+        assert!(d.depth_max < 2e-3 && d.hit_mismatch < 1e-3, "{name}: the geometry is the GLB's");
+        assert!(d.colour < max_colour, "{name}: mean colour difference {}", d.colour);
+        if name == "q90_fallback" {
+            // The fallback PNG would give 0.000: a lossy difference shows the WebP was read.
+            assert!(d.colour > 0.01, "{name}: the WebP source, not the fallback, is used ({})", d.colour);
+        }
     }
 }

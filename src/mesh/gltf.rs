@@ -7,8 +7,9 @@
 //! `TEXCOORD_n` (with `KHR_texture_transform`), `COLOR_0`, the base colour of
 //! `pbrMetallicRoughness` (or `KHR_materials_pbrSpecularGlossiness`'s diffuse), integer and
 //! normalised accessors (`KHR_mesh_quantization`), Draco-compressed primitives
-//! (`KHR_draco_mesh_compression`, see [`super::draco`]), a `CESIUM_RTC` centre. Images are PNG or JPEG from a buffer view, a
-//! `data:` URI or a file beside the model; they decode with the map's other textures.
+//! (`KHR_draco_mesh_compression`, see [`super::draco`]), a `CESIUM_RTC` centre. Images are PNG, JPEG or
+//! WebP (`EXT_texture_webp`, whose source is taken over the fallback) from a buffer view, a `data:`
+//! URI or a file beside the model; they decode with the map's other textures.
 //!
 //! Axes: glTF is +Y up; the map is +Z up, so a glTF point `(x, y, z)` is the map point
 //! `(x, −z, y)` (a quarter turn about +X), after the node transforms. A mirroring transform
@@ -43,6 +44,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_materials_specular",
     "CESIUM_RTC",
     "KHR_draco_mesh_compression",
+    "EXT_texture_webp",
 ];
 
 /// Deepest node tree followed (a deeper one is taken for a cycle or a hostile file).
@@ -534,9 +536,12 @@ impl Loader<'_, '_> {
     fn texture(&mut self, t: usize, b: &mut Builder) -> Result<Option<usize>> {
         let doc = self.doc;
         let tex = doc.item("textures", t)?;
-        let Some(src) = tex.get("source").and_then(Value::as_u64).map(|s| s as usize) else {
-            // Only an extension's source (Basis, WebP): not readable here.
-            b.missing(Path::new(&format!("{}#textures[{t}]", doc.path.display())), "no PNG/JPEG source")?;
+        // A WebP source is what a reader of the extension uses (the plain `source`, if any, is
+        // the fallback for readers without it, often a lower-quality copy).
+        let webp = tex.get("extensions").and_then(|e| e.get("EXT_texture_webp")).and_then(|e| e.get("source"));
+        let Some(src) = webp.or_else(|| tex.get("source")).and_then(Value::as_u64).map(|s| s as usize) else {
+            // Only another extension's source (Basis / KTX2): not readable here.
+            b.missing(Path::new(&format!("{}#textures[{t}]", doc.path.display())), "no PNG/JPEG/WebP source")?;
             return Ok(None);
         };
         if let Some(&r) = self.images.get(&src) {
@@ -795,11 +800,16 @@ pub(crate) mod tests {
     }
 
     fn png_data_uri(rgb: [u8; 3]) -> String {
+        image_data_uri(rgb, image::ImageFormat::Png)
+    }
+
+    /// A 2×2 image of one colour (WebP: lossless) as a base64 `data:` URI.
+    fn image_data_uri(rgb: [u8; 3], format: image::ImageFormat) -> String {
         let mut png = Vec::new();
         let img = image::RgbImage::from_pixel(2, 2, image::Rgb(rgb));
-        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+        img.write_to(&mut std::io::Cursor::new(&mut png), format).unwrap();
         const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-        let mut s = String::from("data:image/png;base64,");
+        let mut s = format!("data:{};base64,", format.to_mime_type());
         for c in png.chunks(3) {
             let n = (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
             for k in 0..4 {
@@ -807,6 +817,26 @@ pub(crate) mod tests {
             }
         }
         s
+    }
+
+    #[test]
+    fn a_webp_texture_is_taken_over_its_fallback() {
+        let (mut doc, bin) = square(GROUND);
+        doc["materials"] = json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);
+        doc["meshes"][0]["primitives"][0]["material"] = json!(0);
+        doc["images"] = json!([{"uri": png_data_uri([1, 2, 3])}, {"uri": image_data_uri([40, 90, 250], image::ImageFormat::WebP)}]);
+        doc["extensionsUsed"] = json!(["EXT_texture_webp"]);
+        // The WebP source with a PNG fallback, then the WebP alone (the extension required).
+        for tex in [json!({"source": 0, "extensions": {"EXT_texture_webp": {"source": 1}}}), json!({"extensions": {"EXT_texture_webp": {"source": 1}}})] {
+            doc["extensionsRequired"] = if tex.get("source").is_some() { json!([]) } else { json!(["EXT_texture_webp"]) };
+            doc["textures"] = json!([tex.clone()]);
+            let m = load_bytes("webp.glb", &glb(&doc, &bin), &LoadOptions { strict_textures: true, ..LoadOptions::default() }).unwrap();
+            assert_eq!(m.textures.len(), 1);
+            assert_eq!(&m.textures[0].rgb[..3], &[40, 90, 250], "{tex}");
+        }
+        // A source index past the images is a parse error, as for `source`.
+        doc["textures"] = json!([{"extensions": {"EXT_texture_webp": {"source": 5}}}]);
+        assert!(matches!(load_doc("webp5.glb", &doc, &bin), Err(Error::Parse { .. })));
     }
 
     #[test]
