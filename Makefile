@@ -14,7 +14,7 @@ STAMPS  := $(BUILD)/stamps
 TARGET  := $(abspath $(or $(CARGO_TARGET_DIR),target))
 BIN     := $(TARGET)/release/renderloc
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-APT_PKGS := libembree-dev python3-mrcal python3-venv pkg-config libopencv-dev valgrind g++ make
+APT_PKGS := libembree-dev python3-mrcal python3-venv pkg-config libopencv-dev valgrind g++ make python3-dev
 DEMO    := $(BUILD)/demo_town
 export RENDERLOC_PYTHON := $(PY)
 export RENDERLOC_MODELS := $(MODELS)

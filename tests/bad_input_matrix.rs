@@ -123,9 +123,18 @@ fn map_inputs() {
     let claim = write(&d, "claim.glb", &glb(&doc(1_000_000_000, ""), &tri));
     expect_err("map: GLB accessor past its buffer", load(&claim), |e| matches!(e, Error::Parse { .. }), "accessors[0]");
     expect_status("map: GLB accessor past its buffer", c_map_load(&claim, None), RL_ERR_PARSE, "accessors[0]");
-    let meshopt = write(&d, "meshopt.glb", &glb(&doc(3, r#""extensionsRequired":["EXT_meshopt_compression"],"#), &tri));
-    expect_err("map: meshopt GLB", load(&meshopt), |e| matches!(e, Error::Unsupported(_)), "EXT_meshopt_compression");
-    expect_status("map: meshopt GLB", c_map_load(&meshopt, None), RL_ERR_UNSUPPORTED, "EXT_meshopt_compression");
+    let basisu = write(&d, "basisu.glb", &glb(&doc(3, r#""extensionsRequired":["KHR_texture_basisu"],"#), &tri));
+    expect_err("map: KTX2 GLB", load(&basisu), |e| matches!(e, Error::Unsupported(_)), "KHR_texture_basisu");
+    expect_status("map: KTX2 GLB", c_map_load(&basisu, None), RL_ERR_UNSUPPORTED, "KHR_texture_basisu");
+    // A meshopt view claiming 10⁹ vertices of 12 bytes from 36 compressed bytes: refused before allocating.
+    let meshopt_json = doc(3, r#""extensionsRequired":["EXT_meshopt_compression"],"#).replace(
+        r#""bufferViews":[{"buffer":0,"byteLength":36}]"#,
+        r#""bufferViews":[{"buffer":0,"byteLength":36,"extensions":{"EXT_meshopt_compression":{"buffer":0,"byteLength":36,"byteStride":12,"count":1000000000,"mode":"ATTRIBUTES"}}}]"#,
+    );
+    assert!(meshopt_json.contains("EXT_meshopt_compression\":{"));
+    let meshopt = write(&d, "meshopt.glb", &glb(&meshopt_json, &tri));
+    expect_err("map: meshopt claim", load(&meshopt), |e| matches!(e, Error::Parse { .. }), "cannot come from");
+    expect_status("map: meshopt claim", c_map_load(&meshopt, None), RL_ERR_PARSE, "cannot come from");
     // A Draco primitive whose stream is not Draco (the buffer view holds plain floats).
     let draco_json = doc(3, "").replace(
         r#""attributes":{"POSITION":0}}"#,

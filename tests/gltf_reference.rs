@@ -5,7 +5,8 @@
 //! Draco (DracoPy, PyPI; `tools/draco_glb.py`) as `KHR_draco_mesh_compression` must too, within
 //! its quantisation, and malformed Draco streams must be refused by name; with its images
 //! re-encoded as WebP by libwebp (Pillow; `tools/webp_glb.py`, `EXT_texture_webp`), within the
-//! lossy codec's error, exactly when lossless.
+//! lossy codec's error, exactly when lossless; with its geometry compressed by meshoptimizer
+//! (PyPI; `tools/meshopt_glb.py`, `EXT_meshopt_compression`), to the very same mesh.
 
 mod common;
 
@@ -227,6 +228,61 @@ fn a_glb_with_webp_textures_from_libwebp_renders_as_the_obj_it_came_from() {
         if name == "q90_fallback" {
             // The fallback PNG would give 0.000: a lossy difference shows the WebP was read.
             assert!(d.colour > 0.01, "{name}: the WebP source, not the fallback, is used ({})", d.colour);
+        }
+    }
+}
+
+#[test]
+fn a_glb_compressed_by_meshoptimizer_decodes_to_the_same_mesh() {
+    // (First differences only: the arrays are thousands long.)
+    fn same<T: PartialEq + std::fmt::Debug>(what: &str, a: &[T], b: &[T]) {
+        let first = a.iter().zip(b).position(|(x, y)| x != y);
+        assert!(a.len() == b.len() && first.is_none(), "{what}: {} vs {} long, first difference at {first:?}: {:?} vs {:?}", a.len(), b.len(), first.map(|i| &a[i]), first.map(|i| &b[i]));
+    }
+    // The index codec may rotate a triangle's corners (the winding stays): each triangle's
+    // (vertex, texture coordinate) corners from its smallest vertex index.
+    fn canon(m: &Mesh) -> Vec<[(u32, u32); 3]> {
+        (0..m.triangles.len())
+            .map(|i| {
+                let (t, u) = (m.triangles[i], m.tri_texcoords.get(i).copied().unwrap_or([0; 3]));
+                let k = (0..3).min_by_key(|&k| t[k]).unwrap_or(0);
+                [0, 1, 2].map(|j| (t[(k + j) % 3], u[(k + j) % 3]))
+            })
+            .collect()
+    }
+    let Fixture { dir, offset, lo, m_obj, map_obj, specs, .. } = fixture("gltf_meshopt");
+    let m_glb = load(&dir.join("town.glb"), &lo).unwrap();
+    let variants = dir.join("bad_meshopt");
+    std::fs::create_dir_all(&variants).unwrap();
+    // Index codec version 1 (the encoder's default) and 0 (older files).
+    for version in ["1", "0"] {
+        let out = dir.join(format!("town_meshopt{version}.glb"));
+        let args = ["--index-version", version, "--bad-variants", variants.to_str().unwrap()];
+        let printed = run_tool("meshopt_glb.py", &dir.join("town.glb"), &out, &args);
+        println!("meshopt, index codec {version} (primitives, geometry bytes before, after: {printed})");
+        // The codecs are lossless: the same vertices, triangles and texture coordinates as the GLB.
+        let m = load(&out, &lo).unwrap();
+        same("positions", &m.positions, &m_glb.positions);
+        same("triangles", &canon(&m), &canon(&m_glb));
+        same("texcoords", &m.texcoords, &m_glb.texcoords);
+        same("tri_material", &m.tri_material, &m_glb.tri_material);
+        assert_eq!(m.tri_texcoords.len(), m_glb.tri_texcoords.len());
+        assert_eq!(m.origin, m_glb.origin);
+        assert_eq!(m.textures.len(), m_obj.textures.len());
+        let d = compare(&map_obj, m, &specs, offset);
+        assert!(d.depth_max < 2e-3 && d.hit_mismatch < 1e-3 && d.colour < 1.0, "depth {} hits {} colour {}", d.depth_max, d.hit_mismatch, d.colour);
+    }
+    // Malformed: refused by name, the claim before allocating; what is not read here, by name.
+    for (name, what) in [("cut.glb", "EXT_meshopt_compression"), ("claim.glb", "cannot come from")] {
+        match load(&variants.join(name), &lo) {
+            Err(renderloc::Error::Parse { msg, .. }) => assert!(msg.contains(what), "{name}: {msg}"),
+            other => panic!("{name}: expected a parse error naming {what:?}, got {:?}", other.map(|m| m.num_triangles())),
+        }
+    }
+    for (name, what) in [("filter.glb", "OCTAHEDRAL"), ("indices.glb", "INDICES")] {
+        match load(&variants.join(name), &lo) {
+            Err(renderloc::Error::Unsupported(msg)) => assert!(msg.contains(what), "{name}: {msg}"),
+            other => panic!("{name}: expected unsupported naming {what:?}, got {:?}", other.map(|m| m.num_triangles())),
         }
     }
 }

@@ -37,6 +37,17 @@ def read_glb(path):
     return json.loads(chunks[0x4E4F534A]), chunks.get(0x004E4942, b"")
 
 
+def read_accessor(doc, binary, i):
+    """Accessor i of a GLB as a (count, components) array (tightly packed views only)."""
+    acc = doc["accessors"][i]
+    view = doc["bufferViews"][acc["bufferView"]]
+    dt, n = np.dtype(DTYPE[acc["componentType"]]), NCOMP[acc["type"]]
+    stride = view.get("byteStride", 0) or dt.itemsize * n
+    assert stride == dt.itemsize * n, "interleaved accessors are not handled here"
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    return np.frombuffer(binary, dt, acc["count"] * n, start).reshape(acc["count"], n)
+
+
 def write_glb(path, doc, binary):
     js = json.dumps(doc, separators=(",", ":")).encode()
     js += b" " * (-len(js) % 4)
@@ -60,13 +71,7 @@ def main():
     doc, src_bin = read_glb(a.src)
 
     def read(i):
-        acc = doc["accessors"][i]
-        view = doc["bufferViews"][acc["bufferView"]]
-        dt, n = np.dtype(DTYPE[acc["componentType"]]), NCOMP[acc["type"]]
-        stride = view.get("byteStride", 0) or dt.itemsize * n
-        assert stride == dt.itemsize * n, "interleaved accessors are not handled here"
-        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-        return np.frombuffer(src_bin, dt, acc["count"] * n, start).reshape(acc["count"], n)
+        return read_accessor(doc, src_bin, i)
 
     out, views, accessors = bytearray(), [], []
 

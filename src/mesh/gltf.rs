@@ -7,7 +7,8 @@
 //! `TEXCOORD_n` (with `KHR_texture_transform`), `COLOR_0`, the base colour of
 //! `pbrMetallicRoughness` (or `KHR_materials_pbrSpecularGlossiness`'s diffuse), integer and
 //! normalised accessors (`KHR_mesh_quantization`), Draco-compressed primitives
-//! (`KHR_draco_mesh_compression`, see [`super::draco`]), a `CESIUM_RTC` centre. Images are PNG, JPEG or
+//! (`KHR_draco_mesh_compression`, see [`super::draco`]), meshoptimizer-compressed buffer views
+//! (`EXT_meshopt_compression`, see [`super::meshopt`]), a `CESIUM_RTC` centre. Images are PNG, JPEG or
 //! WebP (`EXT_texture_webp`, whose source is taken over the fallback) from a buffer view, a `data:`
 //! URI or a file beside the model; they decode with the map's other textures.
 //!
@@ -19,7 +20,7 @@
 //!
 //! Bad input: anything malformed (truncated chunks, an accessor past its buffer, an index past
 //! the vertices, a node cycle, NaN) is `Error::Parse` naming the file and the object; a required
-//! extension that is not read here (meshopt, Basis textures, …) is `Error::Unsupported`
+//! extension that is not read here (Basis / KTX2 textures, …) is `Error::Unsupported`
 //! naming it. An image that does not decode falls back to the material colour as a missing
 //! texture does (see [`super::load`]).
 
@@ -45,6 +46,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "CESIUM_RTC",
     "KHR_draco_mesh_compression",
     "EXT_texture_webp",
+    "EXT_meshopt_compression",
 ];
 
 /// Deepest node tree followed (a deeper one is taken for a cycle or a hostile file).
@@ -98,6 +100,10 @@ struct Doc<'a> {
     path: &'a Path,
     json: Value,
     buffers: Vec<Cow<'a, [u8]>>,
+    /// Per buffer: an `EXT_meshopt_compression` fallback (no data; only compressed views use it).
+    fallback: Vec<bool>,
+    /// Per buffer view: its `EXT_meshopt_compression` data, decoded when first read.
+    decoded: Vec<std::cell::OnceCell<Vec<u8>>>,
 }
 
 impl<'a> Doc<'a> {
@@ -121,9 +127,15 @@ impl<'a> Doc<'a> {
             )));
         }
         let dir = path.parent().unwrap_or(Path::new(""));
-        let mut buffers = Vec::new();
+        let (mut buffers, mut fallback) = (Vec::new(), Vec::new());
         for (i, buf) in json.get("buffers").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]).iter().enumerate() {
             let len = buf.get("byteLength").and_then(Value::as_u64).ok_or_else(|| err(format!("buffer {i}: no byteLength")))? as usize;
+            let is_fallback = buf.pointer("/extensions/EXT_meshopt_compression/fallback").and_then(Value::as_bool) == Some(true);
+            fallback.push(is_fallback);
+            if is_fallback && buf.get("uri").is_none() {
+                buffers.push(Cow::Owned(Vec::new()));
+                continue;
+            }
             let data: Cow<[u8]> = match buf.get("uri").and_then(Value::as_str) {
                 None => match bin {
                     Some(bin) if i == 0 => Cow::Borrowed(bin),
@@ -136,7 +148,9 @@ impl<'a> Doc<'a> {
             }
             buffers.push(data);
         }
-        Ok(Doc { path, json, buffers })
+        let views = json.get("bufferViews").and_then(Value::as_array).map_or(0, Vec::len);
+        let decoded = (0..views).map(|_| std::cell::OnceCell::new()).collect();
+        Ok(Doc { path, json, buffers, fallback, decoded })
     }
 
     fn err(&self, m: String) -> Error {
@@ -156,7 +170,11 @@ impl<'a> Doc<'a> {
     /// primitive reads: the file is malformed).
     fn check(&self) -> Result<()> {
         for i in 0..self.arr("bufferViews").len() {
-            self.view(i)?;
+            // A compressed view is decoded only when read; its source is checked here.
+            match self.meshopt(i)? {
+                Some(m) => drop(m),
+                None => drop(self.view(i)?),
+            }
         }
         for e in self.arr("extensionsRequired") {
             let name = e.as_str().unwrap_or("?");
@@ -191,8 +209,45 @@ impl<'a> Doc<'a> {
         Ok((0..n).filter(|&i| !child[i]).collect())
     }
 
-    /// The bytes of buffer view `i` and its stride (0 when tightly packed).
+    /// The bytes of buffer view `i` and its stride (0 when tightly packed); an
+    /// `EXT_meshopt_compression` view's decoded bytes.
     fn view(&self, i: usize) -> Result<(&[u8], usize)> {
+        if let Some(m) = self.meshopt(i)? {
+            let e = |m: String| self.err(format!("bufferViews[{i}]: EXT_meshopt_compression: {m}"));
+            let cell = self.decoded.get(i).ok_or_else(|| e("no such view".into()))?;
+            if cell.get().is_none() {
+                let mut out = match m.mode {
+                    "ATTRIBUTES" => super::meshopt::decode_vertex_buffer(m.source, m.count, m.stride).map_err(e)?,
+                    "TRIANGLES" => {
+                        let idx = super::meshopt::decode_index_buffer(m.source, m.count).map_err(e)?;
+                        match m.stride {
+                            2 => idx.iter().flat_map(|&v| (v as u16).to_le_bytes()).collect(),
+                            4 => idx.iter().flat_map(|&v| v.to_le_bytes()).collect(),
+                            s => return Err(e(format!("index byteStride {s} (2 or 4)"))),
+                        }
+                    }
+                    other => {
+                        return Err(Error::Unsupported(format!(
+                            "{}: bufferViews[{i}]: EXT_meshopt_compression mode {other}, which renderloc does not read",
+                            self.path.display()
+                        )))
+                    }
+                };
+                match m.filter {
+                    "NONE" => {}
+                    "EXPONENTIAL" if m.stride % 4 == 0 => super::meshopt::exponential_filter(&mut out),
+                    other => {
+                        return Err(Error::Unsupported(format!(
+                            "{}: bufferViews[{i}]: EXT_meshopt_compression filter {other} on an attribute renderloc reads",
+                            self.path.display()
+                        )))
+                    }
+                }
+                let _ = cell.set(out);
+            }
+            let data = cell.get().ok_or_else(|| e("not decoded".into()))?;
+            return Ok((data, if m.mode == "ATTRIBUTES" { m.stride } else { 0 }));
+        }
         let v = self.item("bufferViews", i)?;
         let e = |m: &str| self.err(format!("bufferViews[{i}]: {m}"));
         let buf = v.get("buffer").and_then(Value::as_u64).ok_or_else(|| e("no buffer"))? as usize;
@@ -200,8 +255,36 @@ impl<'a> Doc<'a> {
         let len = v.get("byteLength").and_then(Value::as_u64).ok_or_else(|| e("no byteLength"))? as usize;
         let stride = v.get("byteStride").and_then(Value::as_u64).unwrap_or(0) as usize;
         let data = self.buffers.get(buf).ok_or_else(|| e("its buffer does not exist"))?;
+        if self.fallback.get(buf) == Some(&true) && data.is_empty() {
+            return Err(e("reads a meshopt fallback buffer, which holds no data"));
+        }
         let end = off.checked_add(len).filter(|&end| end <= data.len()).ok_or_else(|| e("runs past its buffer"))?;
         Ok((&data[off..end], stride))
+    }
+
+    /// Buffer view `i`'s `EXT_meshopt_compression` source and parameters, if it has them
+    /// (bounds and sizes checked; nothing decoded).
+    fn meshopt(&self, i: usize) -> Result<Option<Meshopt<'_>>> {
+        let v = self.item("bufferViews", i)?;
+        let Some(x) = v.pointer("/extensions/EXT_meshopt_compression") else {
+            return Ok(None);
+        };
+        let e = |m: &str| self.err(format!("bufferViews[{i}]: EXT_meshopt_compression: {m}"));
+        let num = |k: &str| x.get(k).and_then(Value::as_u64).map(|n| n as usize);
+        let buf = num("buffer").ok_or_else(|| e("no buffer"))?;
+        let off = num("byteOffset").unwrap_or(0);
+        let len = num("byteLength").ok_or_else(|| e("no byteLength"))?;
+        let stride = num("byteStride").ok_or_else(|| e("no byteStride"))?;
+        let count = num("count").ok_or_else(|| e("no count"))?;
+        let data = self.buffers.get(buf).ok_or_else(|| e("its buffer does not exist"))?;
+        let end = off.checked_add(len).filter(|&end| end <= data.len()).ok_or_else(|| e("runs past its buffer"))?;
+        // Neither codec expands more than 64× (a group of 16 zero bytes costs 2 header bits), so
+        // a larger claim is refused before anything is allocated.
+        let size = count.checked_mul(stride).filter(|&n| n <= len.saturating_mul(64).saturating_add(4096));
+        size.ok_or_else(|| e(&format!("{count} × {stride} bytes cannot come from {len} compressed bytes")))?;
+        let mode = x.get("mode").and_then(Value::as_str).unwrap_or("");
+        let filter = x.get("filter").and_then(Value::as_str).unwrap_or("NONE");
+        Ok(Some(Meshopt { source: &data[off..end], stride, count, mode, filter }))
     }
 
     /// Decodes primitive `p`'s `KHR_draco_mesh_compression` stream, if it has one, reading the
@@ -278,6 +361,15 @@ impl<'a> Doc<'a> {
         }
         Ok(Accessor { data: &data[off.min(data.len())..], stride, count, comp, normalized })
     }
+}
+
+/// An `EXT_meshopt_compression` buffer view: compressed bytes and how they decode.
+struct Meshopt<'a> {
+    source: &'a [u8],
+    stride: usize,
+    count: usize,
+    mode: &'a str,
+    filter: &'a str,
 }
 
 /// The accessor `type`'s component count, `kinds` listing the accepted types.
@@ -916,7 +1008,17 @@ pub(crate) mod tests {
         parse(load_doc("kind.glb", &with(&|d| d["accessors"][0]["type"] = json!("VEC2")), &bin), "accessors[0]");
         parse(load_doc("node.glb", &with(&|d| d["scenes"][0]["nodes"] = json!([7])), &bin), "nodes[7]");
         parse(load_doc("quat.glb", &with(&|d| d["nodes"][0]["rotation"] = json!([0, 0, 0, 0])), &bin), "zero quaternion");
-        unsupported(load_doc("meshopt.glb", &with(&|d| d["extensionsRequired"] = json!(["EXT_meshopt_compression"])), &bin), "EXT_meshopt_compression");
+        unsupported(load_doc("basisu.glb", &with(&|d| d["extensionsRequired"] = json!(["KHR_texture_basisu"])), &bin), "KHR_texture_basisu");
+        // meshopt: a view whose stream is not meshoptimizer's, one reading the fallback buffer.
+        let mo = |d: &mut Value| {
+            d["bufferViews"][0]["extensions"] = json!({"EXT_meshopt_compression": {"buffer": 0, "byteLength": 48, "byteStride": 12, "count": 4, "mode": "ATTRIBUTES"}});
+        };
+        parse(load_doc("meshopt.glb", &with(&mo), &bin), "not meshoptimizer's");
+        let fb = |d: &mut Value| {
+            d["buffers"] = json!([d["buffers"][0].clone(), {"byteLength": 48, "extensions": {"EXT_meshopt_compression": {"fallback": true}}}]);
+            d["bufferViews"][0]["buffer"] = json!(1);
+        };
+        parse(load_doc("fallback.glb", &with(&fb), &bin), "fallback");
         // Draco: a stream that is not one, an extension without its buffer view.
         let draco = |ext: Value| with(&|d| d["meshes"][0]["primitives"][0]["extensions"] = json!({"KHR_draco_mesh_compression": ext.clone()}));
         parse(load_doc("draco.glb", &draco(json!({"bufferView": 0, "attributes": {"POSITION": 0}})), &bin), "KHR_draco_mesh_compression: bufferViews[0]");

@@ -8,6 +8,7 @@ use nalgebra::Vector3;
 
 mod draco;
 mod gltf;
+mod meshopt;
 pub mod load;
 pub mod metadata;
 pub mod region;
