@@ -312,7 +312,7 @@ impl<'a> Doc<'a> {
             let acc = self.item("accessors", acc_i as usize)?;
             let components = accessor_components(acc, kinds).map_err(|m| self.err(format!("accessors[{acc_i}]: {m}")))?;
             let normalized = acc.get("normalized").and_then(Value::as_bool).unwrap_or(false);
-            names.push(name.clone());
+            names.push((name.clone(), components));
             requests.push(super::draco::Request { unique_id: id as u32, components, normalized });
         }
         let left = |used: usize, cap: usize| cap.saturating_sub(used);
@@ -387,18 +387,18 @@ fn accessor_components(a: &Value, kinds: &[&str]) -> std::result::Result<usize, 
     })
 }
 
-/// A Draco-compressed primitive, decoded: its triangles and, by glTF attribute name, the f32
-/// data of the attributes the extension maps.
+/// A Draco-compressed primitive, decoded: its triangles and, by glTF attribute name (with the
+/// component count of that name's accessor), the f32 data of the attributes the extension maps.
 struct DracoPrimitive {
     decoded: super::draco::Decoded,
-    names: Vec<String>,
+    names: Vec<(String, usize)>,
 }
 
 impl DracoPrimitive {
     /// The decoded attribute `name` as an accessor (f32, tightly packed), if the stream holds it.
-    fn accessor(&self, name: &str, components: usize) -> Option<Accessor<'_>> {
-        let k = self.names.iter().position(|n| n == name)?;
-        let data = &self.decoded.attributes[k];
+    fn accessor(&self, name: &str) -> Option<Accessor<'_>> {
+        let k = self.names.iter().position(|(n, _)| n == name)?;
+        let (data, components) = (&self.decoded.attributes[k], self.names[k].1);
         Some(Accessor { data, stride: 4 * components, count: self.decoded.num_points, comp: 5126, normalized: false })
     }
 }
@@ -496,13 +496,10 @@ impl Loader<'_, '_> {
         let draco = doc.draco(p, b)?;
         // An attribute from the Draco stream when the extension maps it, else from its accessor.
         let read = |name: &str, i: usize, kinds: &[&str]| -> Result<Accessor<'_>> {
-            if let Some(d) = &draco {
-                let components = accessor_components(doc.item("accessors", i)?, kinds).map_err(|m| doc.err(format!("accessors[{i}]: {m}")))?;
-                if let Some(a) = d.accessor(name, components) {
-                    return Ok(a);
-                }
+            match draco.as_ref().and_then(|d| d.accessor(name)) {
+                Some(a) => Ok(a),
+                None => doc.accessor(i, kinds),
             }
-            doc.accessor(i, kinds)
         };
         let pos = read("POSITION", pos_i, &["VEC3"])?;
         let mat = self.material(p.get("material").and_then(Value::as_u64).map(|v| v as usize), b)?;
@@ -526,7 +523,7 @@ impl Loader<'_, '_> {
         let nv = pos.count;
         let indices: Vec<u32> = match (&draco, p.get("indices").and_then(Value::as_u64)) {
             // Draco's faces are triangles whatever the mode says (they are checked against its points).
-            (Some(d), _) if d.names.iter().any(|n| n == "POSITION") => d.decoded.indices.clone(),
+            (Some(d), _) if d.names.iter().any(|(n, _)| n == "POSITION") => d.decoded.indices.clone(),
             (Some(_), _) => return Err(doc.err("KHR_draco_mesh_compression: the stream does not hold the POSITION".into())),
             (None, Some(a)) => {
                 let acc = doc.accessor(a as usize, &["SCALAR"])?;
@@ -545,7 +542,7 @@ impl Loader<'_, '_> {
             }
             (None, None) => (0..nv as u32).collect(),
         };
-        let tris = if draco.is_some() { triangles(4, &indices) } else { triangles(mode, &indices) };
+        let tris = triangles(if draco.is_some() { 4 } else { mode }, &indices);
         b.check_triangles(tris.len())?;
 
         // Vertices: node transform and axis change in f64, then the builder's origin shift.
