@@ -22,8 +22,8 @@
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
 #define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 17
-#define RL_VERSION_STRING "0.3.17"
+#define RL_VERSION_PATCH 18
+#define RL_VERSION_STRING "0.3.18"
 
 
 // Profiles of `rl_localizer_config.profile`.

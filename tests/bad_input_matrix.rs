@@ -149,6 +149,39 @@ fn map_inputs() {
     write(&tsdir, "tileset.json", br#"{"asset":{"version":"1.0"},"root":{"geometricError":0,"refine":"ADD","content":{"uri":"tileset.json"}}}"#);
     expect_err("map: tileset referring to itself", load(&tsdir), |e| matches!(e, Error::Parse { .. }), "nested");
     expect_status("map: tileset referring to itself", c_map_load(&tsdir, None), RL_ERR_PARSE, "nested");
+    // An i3dm claiming 4·10⁹ instances from a 12-byte table (refused before allocating), and a
+    // tileset whose only content is a point cloud.
+    let i3dm = |ft: &str, bin: &[u8], body: &[u8]| {
+        let mut j = ft.as_bytes().to_vec();
+        while (32 + j.len()) % 8 != 0 {
+            j.push(b' ');
+        }
+        let total = 32 + j.len() + bin.len() + body.len();
+        let mut out = b"i3dm".to_vec();
+        for v in [1u32, total as u32, j.len() as u32, bin.len() as u32, 0, 0, 1] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend(j);
+        out.extend_from_slice(bin);
+        out.extend_from_slice(body);
+        out
+    };
+    let idir = d.join("i3dm");
+    std::fs::create_dir_all(&idir).unwrap();
+    let tile = |uri: &str| format!(r#"{{"asset":{{"version":"1.0"}},"root":{{"geometricError":0,"content":{{"uri":"{uri}"}}}}}}"#);
+    write(&idir, "tileset.json", tile("t.i3dm").as_bytes());
+    let pos = [0u8; 16];
+    write(&idir, "t.i3dm", &i3dm(r#"{"INSTANCES_LENGTH":1,"POSITION":{"byteOffset":0}}"#, &pos, &good));
+    assert_eq!(Map::load(&idir, &MapOptions::default()).map(|m| m.mesh().num_triangles()).ok(), Some(1), "the well-formed i3dm loads");
+    write(&idir, "t.i3dm", &i3dm(r#"{"INSTANCES_LENGTH":4000000000,"POSITION":{"byteOffset":0}}"#, &pos, &good));
+    let t = std::time::Instant::now();
+    expect_err("map: i3dm instance claim", load(&idir), |e| matches!(e, Error::Parse { .. }), "run past");
+    assert!(t.elapsed().as_secs_f64() < 5.0, "a huge claim must fail fast");
+    expect_status("map: i3dm instance claim", c_map_load(&idir, None), RL_ERR_PARSE, "run past");
+    write(&idir, "tileset.json", tile("p.pnts").as_bytes());
+    write(&idir, "p.pnts", b"pnts\x01\0\0\0\x1c\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0");
+    expect_err("map: point-cloud tileset", load(&idir), |e| matches!(e, Error::Unsupported(_)), "point clouds");
+    expect_status("map: point-cloud tileset", c_map_load(&idir, None), RL_ERR_UNSUPPORTED, "point clouds");
     // Caps: triangles and the memory budget, through both APIs.
     let quad = write(&d, "quad.obj", QUAD_OBJ.as_bytes());
     let mut mo = MapOptions::default();

@@ -10,7 +10,7 @@
 
 mod common;
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix4, UnitQuaternion, Vector3};
 use renderloc::mesh::{load, LoadOptions, Mesh, ObjWriteOptions, TextureFormat};
 use renderloc::pose::Pose;
 use renderloc::render::{Map, MapOptions, RenderRequest};
@@ -64,16 +64,34 @@ struct Diff {
 
 fn compare(map_obj: &Map, m: Mesh, specs: &[queries::QuerySpec], offset: Vector3<f64>) -> Diff {
     let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
+    compare_placed(map_obj, &map, specs, &Matrix4::new_translation(&offset))
+}
+
+/// The pose that sees `placement` · X as `pose` sees X, and the placement's scale (a similarity
+/// `s·R·X + t`: the depth it sees is `s` times).
+fn moved(pose: &Pose, placement: &Matrix4<f64>) -> (Pose, f64) {
+    let a = placement.fixed_view::<3, 3>(0, 0).into_owned();
+    let s = a.determinant().cbrt();
+    let r = a / s;
+    let t = placement.fixed_view::<3, 1>(0, 3).into_owned();
+    // x_cam = Rq·X + tq with X = Rᵀ(X′ − t)/s, so s·x_cam = Rq·Rᵀ·X′ − Rq·Rᵀ·t + s·tq.
+    let rn = pose.rotation() * r.transpose();
+    let q = UnitQuaternion::from_matrix(&rn);
+    (Pose::new(q, s * pose.t - q.to_rotation_matrix() * t), s)
+}
+
+/// [`compare`] of `map`, which holds the OBJ's town placed by `placement` (see [`moved`]).
+fn compare_placed(map_obj: &Map, map: &Map, specs: &[queries::QuerySpec], placement: &Matrix4<f64>) -> Diff {
     let req = RenderRequest { color: true, depth: true, ..RenderRequest::default() };
     let (mut colour_diff, mut px, mut depths, mut hit_mismatch) = (0u64, 0u64, Vec::new(), 0usize);
     for q in specs {
         let ra = map_obj.render(&q.camera, &q.pose, &req).unwrap();
-        // The same camera, its centre moved by the offset.
-        let pose = Pose::new(q.pose.q, q.pose.t - q.pose.rotation() * offset);
+        // The same camera, moved with the town.
+        let (pose, s) = moved(&q.pose, placement);
         let rb = map.render(&q.camera, &pose, &req).unwrap();
         for (da, db) in ra.depth.iter().zip(&rb.depth) {
             match (da.is_finite(), db.is_finite()) {
-                (true, true) => depths.push((da - db).abs() as f64),
+                (true, true) => depths.push((*da as f64 - *db as f64 / s).abs()),
                 (false, false) => {}
                 _ => hit_mismatch += 1,
             }
@@ -101,9 +119,12 @@ struct Fixture {
 }
 
 fn fixture(name: &str) -> Fixture {
-    let dir = common::scratch(name);
     // A UTM-sized offset: the node transform carries it in f64, the vertices stay small.
-    let offset = Vector3::new(500_000.0, 4_000_000.0, 30.0);
+    fixture_at(name, Vector3::new(500_000.0, 4_000_000.0, 30.0))
+}
+
+fn fixture_at(name: &str, offset: Vector3<f64>) -> Fixture {
+    let dir = common::scratch(name);
     let (town, faces) = town_files(&dir, offset);
     let lo = LoadOptions { strict_textures: true, ..LoadOptions::default() };
     let m_obj = load(&dir.join("town.obj"), &lo).unwrap();
@@ -283,6 +304,52 @@ fn a_glb_compressed_by_meshoptimizer_decodes_to_the_same_mesh() {
         match load(&variants.join(name), &lo) {
             Err(renderloc::Error::Unsupported(msg)) => assert!(msg.contains(what), "{name}: {msg}"),
             other => panic!("{name}: expected unsupported naming {what:?}, got {:?}", other.map(|m| m.num_triangles())),
+        }
+    }
+}
+
+#[test]
+fn instanced_tiles_and_gpu_instances_render_as_the_town_they_copy() {
+    // No offset: the copies turn about the town, whose coordinates f32 instance data must hold.
+    let Fixture { dir, faces, lo, map_obj, specs, .. } = fixture_at("gltf_instances", Vector3::zeros());
+    let out = dir.join("inst");
+    let printed = run_tool("instanced_glb.py", &dir.join("town.glb"), &out, &[]);
+    let placements: serde_json::Value = serde_json::from_str(&printed).unwrap();
+    let req = RenderRequest { color: true, depth: true, ..RenderRequest::default() };
+    let cases = [("tiles", out.join("tiles"), out.join("flat_tiles.glb")), ("gpu", out.join("gpu.glb"), out.join("flat_gpu.glb"))];
+    for (case, path, flat_path) in cases {
+        let ps: Vec<Matrix4<f64>> = placements[case]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| {
+                let rows: Vec<f64> = m.as_array().unwrap().iter().flat_map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap())).collect();
+                Matrix4::from_row_slice(&rows)
+            })
+            .collect();
+        let m = load(&path, &lo).unwrap();
+        let flat = load(&flat_path, &lo).unwrap();
+        assert_eq!(m.num_triangles(), faces * ps.len(), "{case}");
+        assert_eq!(flat.num_triangles(), m.num_triangles(), "{case}");
+        let map = Map::from_mesh(m, &MapOptions::default()).unwrap();
+        let flat = Map::from_mesh(flat, &MapOptions::default()).unwrap();
+        for (k, p) in ps.iter().enumerate() {
+            // Against the OBJ, with the camera moved with the copy.
+            let d = compare_placed(&map_obj, &map, &specs, p);
+            println!("{case} instance {k}: depth p99 {:.2e} max {:.2e} m, hit mismatches {:.5}, mean colour diff {:.3}", d.depth_p99, d.depth_max, d.hit_mismatch, d.colour);
+            // f32 positions kilometres from the map's origin and an oct-encoded frame: millimetres.
+            assert!(d.depth_p99 < 3e-3, "{case} {k}: depth p99 {}", d.depth_p99);
+            assert!(d.hit_mismatch < 1e-3, "{case} {k}: hit mismatches {}", d.hit_mismatch);
+            assert!(d.colour < 0.5, "{case} {k}: mean colour difference {}", d.colour);
+            // Against the flattened reference, at the same camera: the same triangles.
+            for q in &specs {
+                let (pose, _) = moved(&q.pose, p);
+                let (a, b) = (map.render(&q.camera, &pose, &req).unwrap(), flat.render(&q.camera, &pose, &req).unwrap());
+                let both: Vec<f64> = a.depth.iter().zip(&b.depth).filter(|(x, y)| x.is_finite() && y.is_finite()).map(|(x, y)| (x - y).abs() as f64).collect();
+                let one = a.depth.iter().zip(&b.depth).filter(|(x, y)| x.is_finite() != y.is_finite()).count();
+                assert!(both.iter().all(|&e| e < 1e-3), "{case} {k}: depth differs from the flattened copy by {:?}", both.iter().copied().fold(0.0, f64::max));
+                assert!(one * 1000 < a.depth.len(), "{case} {k}: {one} pixels hit in one only");
+            }
         }
     }
 }

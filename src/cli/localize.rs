@@ -201,8 +201,12 @@ pub fn run(a: Args) -> Result<()> {
     } else {
         String::new()
     };
+    let points = match st.point_cloud_contents_skipped {
+        0 => String::new(),
+        n => format!(", {n} point-cloud tiles (pnts) skipped"),
+    };
     eprintln!(
-        "map: {} triangles ({} on closed solids){}{outside}, loaded in {:.2} s",
+        "map: {} triangles ({} on closed solids){}{outside}{points}, loaded in {:.2} s",
         map.mesh().num_triangles(),
         map.stats().solid_triangles,
         if skipped > 0 { format!(", {skipped} level-of-detail files not loaded (--lod)") } else { String::new() },

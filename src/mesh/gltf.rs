@@ -8,7 +8,9 @@
 //! `pbrMetallicRoughness` (or `KHR_materials_pbrSpecularGlossiness`'s diffuse), integer and
 //! normalised accessors (`KHR_mesh_quantization`), Draco-compressed primitives
 //! (`KHR_draco_mesh_compression`, see [`super::draco`]), meshoptimizer-compressed buffer views
-//! (`EXT_meshopt_compression`, see [`super::meshopt`]), a `CESIUM_RTC` centre. Images are PNG, JPEG or
+//! (`EXT_meshopt_compression`, see [`super::meshopt`]), instanced meshes (`EXT_mesh_gpu_instancing`:
+//! each instance's translation · rotation · scale after the node's transform, the mesh copied per
+//! instance), a `CESIUM_RTC` centre. Images are PNG, JPEG or
 //! WebP (`EXT_texture_webp`, whose source is taken over the fallback) from a buffer view, a `data:`
 //! URI or a file beside the model; they decode with the map's other textures.
 //!
@@ -47,7 +49,12 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_draco_mesh_compression",
     "EXT_texture_webp",
     "EXT_meshopt_compression",
+    "EXT_mesh_gpu_instancing",
 ];
+
+/// Most placements of one mesh drawn (node instances × the content's placements): a bound on
+/// the matrices held before the triangle cap is consulted.
+const MAX_PLACEMENTS: usize = 1 << 20;
 
 /// Deepest node tree followed (a deeper one is taken for a cycle or a hostile file).
 const MAX_NODE_DEPTH: usize = 256;
@@ -60,12 +67,13 @@ fn y_up_to_z_up() -> Matrix4<f64> {
 /// Loads a `.glb` or `.gltf` file into `b`.
 pub(crate) fn load_gltf(path: &Path, b: &mut Builder) -> Result<()> {
     let bytes = read_regular_file(path)?;
-    load_gltf_bytes(path, &bytes, &Matrix4::identity(), b)
+    load_gltf_bytes(path, &bytes, &[Matrix4::identity()], b)
 }
 
-/// Loads glTF content (GLB or JSON bytes) whose map coordinates are `after` · (Y-up → Z-up) ·
-/// node transforms · the file's positions: `after` places 3D Tiles content in the tileset.
-pub(crate) fn load_gltf_bytes(path: &Path, bytes: &[u8], after: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
+/// Loads glTF content (GLB or JSON bytes) once per placement in `afters`, whose map coordinates
+/// are `after` · (Y-up → Z-up) · node transforms · the file's positions: `after` places 3D Tiles
+/// content in the tileset (one per instance of an i3dm). Each attribute is read once.
+pub(crate) fn load_gltf_bytes(path: &Path, bytes: &[u8], afters: &[Matrix4<f64>], b: &mut Builder) -> Result<()> {
     let doc = Doc::parse(path, bytes)?;
     doc.check()?;
     let mut ld = Loader { doc: &doc, materials: HashMap::new(), images: HashMap::new() };
@@ -81,7 +89,8 @@ pub(crate) fn load_gltf_bytes(path: &Path, bytes: &[u8], after: &Matrix4<f64>, b
             Vector3::new(v[0], v[1], v[2])
         }
     };
-    let base = after * Matrix4::new_translation(&rtc) * y_up_to_z_up();
+    let inner = Matrix4::new_translation(&rtc) * y_up_to_z_up();
+    let base: Vec<Matrix4<f64>> = afters.iter().map(|a| a * inner).collect();
     let mut on_path = vec![false; doc.arr("nodes").len()];
     if roots.is_empty() && doc.arr("nodes").is_empty() {
         // Meshes without a node tree: each once, untransformed.
@@ -363,6 +372,57 @@ impl<'a> Doc<'a> {
     }
 }
 
+impl Doc<'_> {
+    /// The instance transforms of node `i`'s `EXT_mesh_gpu_instancing` (`ext`): translation ·
+    /// rotation · scale per instance, in the node's frame.
+    fn gpu_instances(&self, i: usize, ext: &Value) -> Result<Vec<Matrix4<f64>>> {
+        let e = |m: String| self.err(format!("nodes[{i}]: EXT_mesh_gpu_instancing: {m}"));
+        let attrs = ext.get("attributes").and_then(Value::as_object).ok_or_else(|| e("no attributes".into()))?;
+        let get = |name: &str, kinds: &[&str]| -> Result<Option<Accessor<'_>>> {
+            match attrs.get(name) {
+                None => Ok(None),
+                Some(v) => {
+                    let a = v.as_u64().ok_or_else(|| e(format!("{name} is not an accessor index")))?;
+                    self.accessor(a as usize, kinds).map(Some)
+                }
+            }
+        };
+        let t = get("TRANSLATION", &["VEC3"])?;
+        let r = get("ROTATION", &["VEC4"])?;
+        let s = get("SCALE", &["VEC3"])?;
+        let counts: Vec<usize> = [&t, &r, &s].iter().filter_map(|a| a.as_ref().map(|a| a.count)).collect();
+        let Some(&n) = counts.first() else {
+            return Err(e("none of TRANSLATION, ROTATION, SCALE".into()));
+        };
+        if counts.iter().any(|&c| c != n) {
+            return Err(e(format!("attribute counts differ: {counts:?}")));
+        }
+        let mut out = Vec::with_capacity(n);
+        for k in 0..n {
+            let mut m = Matrix4::identity();
+            if let Some(a) = &t {
+                m = m.append_translation(&Vector3::new(a.get(k, 0), a.get(k, 1), a.get(k, 2)));
+            }
+            if let Some(a) = &r {
+                // glTF quaternions are (x, y, z, w).
+                let q = Quaternion::new(a.get(k, 3), a.get(k, 0), a.get(k, 1), a.get(k, 2));
+                if !(q.norm() > 1e-6) {
+                    return Err(e(format!("instance {k}: ROTATION is not a rotation")));
+                }
+                m *= UnitQuaternion::from_quaternion(q).to_homogeneous();
+            }
+            if let Some(a) = &s {
+                m *= Matrix4::new_nonuniform_scaling(&Vector3::new(a.get(k, 0), a.get(k, 1), a.get(k, 2)));
+            }
+            if !m.iter().all(|x| x.is_finite()) {
+                return Err(e(format!("instance {k}: the transform is not finite")));
+            }
+            out.push(m);
+        }
+        Ok(out)
+    }
+}
+
 /// An `EXT_meshopt_compression` buffer view: compressed bytes and how they decode.
 struct Meshopt<'a> {
     source: &'a [u8],
@@ -454,15 +514,33 @@ struct MaterialUse {
 }
 
 impl Loader<'_, '_> {
-    fn node(&mut self, i: usize, parent: &Matrix4<f64>, depth: usize, on_path: &mut [bool], b: &mut Builder) -> Result<()> {
+    /// `parents`: the node's parent transform once per placement of the content.
+    fn node(&mut self, i: usize, parents: &[Matrix4<f64>], depth: usize, on_path: &mut [bool], b: &mut Builder) -> Result<()> {
         let doc = self.doc;
         if depth > MAX_NODE_DEPTH || on_path.get(i).copied().unwrap_or(false) {
             return Err(doc.err(format!("nodes[{i}]: the node tree has a cycle or is deeper than {MAX_NODE_DEPTH}")));
         }
         let node = doc.item("nodes", i)?;
-        let m = parent * node_matrix(node).map_err(|m| doc.err(format!("nodes[{i}]: {m}")))?;
+        let local = node_matrix(node).map_err(|m| doc.err(format!("nodes[{i}]: {m}")))?;
+        let m: Vec<Matrix4<f64>> = parents.iter().map(|p| p * local).collect();
         if let Some(mesh) = node.get("mesh").and_then(Value::as_u64) {
-            self.mesh(mesh as usize, &m, b)?;
+            // Instances apply to this node's mesh only, not to its children (the extension's rule).
+            match node.pointer("/extensions/EXT_mesh_gpu_instancing") {
+                Some(ext) => {
+                    let inst = self.doc.gpu_instances(i, ext)?;
+                    if inst.len().saturating_mul(m.len()) > MAX_PLACEMENTS {
+                        return Err(Error::ResourceLimit(format!(
+                            "{}: nodes[{i}]: {} instances × {} placements of the content exceed {MAX_PLACEMENTS}",
+                            doc.path.display(),
+                            inst.len(),
+                            m.len()
+                        )));
+                    }
+                    let placed: Vec<Matrix4<f64>> = m.iter().flat_map(|p| inst.iter().map(move |k| p * k)).collect();
+                    self.mesh(mesh as usize, &placed, b)?;
+                }
+                None => self.mesh(mesh as usize, &m, b)?,
+            }
         }
         on_path[i] = true;
         for c in index_list(node.get("children")).map_err(|m| doc.err(format!("nodes[{i}].children: {m}")))? {
@@ -472,7 +550,7 @@ impl Loader<'_, '_> {
         Ok(())
     }
 
-    fn mesh(&mut self, i: usize, m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
+    fn mesh(&mut self, i: usize, m: &[Matrix4<f64>], b: &mut Builder) -> Result<()> {
         let doc = self.doc;
         let mesh = doc.item("meshes", i)?;
         let prims = mesh.get("primitives").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
@@ -482,7 +560,8 @@ impl Loader<'_, '_> {
         Ok(())
     }
 
-    fn primitive(&mut self, p: &Value, m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
+    /// Adds primitive `p` once per transform in `ms`, its accessors read once.
+    fn primitive(&mut self, p: &Value, ms: &[Matrix4<f64>], b: &mut Builder) -> Result<()> {
         let doc = self.doc;
         let mode = p.get("mode").and_then(Value::as_u64).unwrap_or(4);
         if mode < 4 {
@@ -543,8 +622,28 @@ impl Loader<'_, '_> {
             (None, None) => (0..nv as u32).collect(),
         };
         let tris = triangles(if draco.is_some() { 4 } else { mode }, &indices);
-        b.check_triangles(tris.len())?;
+        b.check_triangles(tris.len().saturating_mul(ms.len()))?;
+        for m in ms {
+            self.emit(m, &pos, pos_i, colors.as_ref(), uvs.as_ref(), &mat, &tris, b)?;
+        }
+        Ok(())
+    }
 
+    /// One copy of a read primitive, placed by `m`.
+    #[allow(clippy::too_many_arguments)]
+    fn emit(
+        &self,
+        m: &Matrix4<f64>,
+        pos: &Accessor<'_>,
+        pos_i: usize,
+        colors: Option<&Accessor<'_>>,
+        uvs: Option<&(Accessor<'_>, [[f64; 3]; 2])>,
+        mat: &MaterialUse,
+        tris: &[[u32; 3]],
+        b: &mut Builder,
+    ) -> Result<()> {
+        let doc = self.doc;
+        let nv = pos.count;
         // Vertices: node transform and axis change in f64, then the builder's origin shift.
         let v_base = b.mesh.positions.len() as u32;
         let uv_base = b.mesh.texcoords.len() as u32;
@@ -555,12 +654,12 @@ impl Loader<'_, '_> {
             b.push_vertex(q.x / w, q.y / w, q.z / w, || {
                 Error::parse(path, 0, format!("accessors[{pos_i}]: vertex {j} is not finite"))
             })?;
-            if let Some(c) = &colors {
+            if let Some(c) = colors {
                 let lin = |k: usize| c.get(j, k) * mat.factor[k];
                 b.set_last_color([srgb8(lin(0)), srgb8(lin(1)), srgb8(lin(2))]);
             }
         }
-        if let Some((a, tf)) = &uvs {
+        if let Some((a, tf)) = uvs {
             for j in 0..nv {
                 let (u, v) = (a.get(j, 0), a.get(j, 1));
                 let tu = tf[0][0] * u + tf[0][1] * v + tf[0][2];
@@ -573,10 +672,10 @@ impl Loader<'_, '_> {
             }
         }
         let mirrored = Matrix3::from_fn(|r, c| m[(r, c)]).determinant() < 0.0;
-        for t in tris {
+        for &t in tris {
             let t = if mirrored { [t[0], t[2], t[1]] } else { t };
             let v = t.map(|x| x + v_base);
-            let uv = uvs.as_ref().map(|_| t.map(|x| x + uv_base));
+            let uv = uvs.map(|_| t.map(|x| x + uv_base));
             b.push_triangle(v, uv, mat.id)?;
         }
         Ok(())
@@ -886,6 +985,72 @@ pub(crate) mod tests {
 
     fn load_doc(name: &str, doc: &Value, bin: &[u8]) -> Result<Mesh> {
         load_bytes(name, &glb(doc, bin), &LoadOptions::default())
+    }
+
+    #[test]
+    fn gpu_instances_place_the_nodes_mesh_and_not_its_childrens() {
+        let (mut doc, mut bin) = square(GROUND);
+        bin.resize(96, 0);
+        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        bin.extend(f32s(&[10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]));
+        // Rotations as normalised i16 (x, y, z, w): identity, 90° about glTF +Y, identity.
+        let h = (std::f64::consts::FRAC_1_SQRT_2 * 32767.0).round() as i16;
+        bin.extend([0i16, 0, 0, 32767, 0, h, 0, h, 0, 0, 0, 32767].iter().flat_map(|x| x.to_le_bytes()));
+        bin.extend(f32s(&[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 1.0, 3.0]));
+        doc["buffers"][0]["byteLength"] = json!(bin.len());
+        for (off, len) in [(96, 36), (132, 24), (156, 36)] {
+            doc["bufferViews"].as_array_mut().unwrap().push(json!({"buffer": 0, "byteOffset": off, "byteLength": len}));
+        }
+        for (view, comp, norm) in [(3, 5126, false), (4, 5122, true), (5, 5126, false)] {
+            let kind = if view == 4 { "VEC4" } else { "VEC3" };
+            doc["accessors"].as_array_mut().unwrap().push(json!({"bufferView": view, "componentType": comp, "normalized": norm, "count": 3, "type": kind}));
+        }
+        let inst = json!({"attributes": {"TRANSLATION": 3, "ROTATION": 4, "SCALE": 5}});
+        doc["nodes"] = json!([
+            {"mesh": 0, "translation": [0, 5, 0], "children": [1], "extensions": {"EXT_mesh_gpu_instancing": inst}},
+            {"mesh": 0, "translation": [0, 1, 0]}
+        ]);
+        doc["extensionsUsed"] = json!(["EXT_mesh_gpu_instancing"]);
+        doc["extensionsRequired"] = json!(["EXT_mesh_gpu_instancing"]);
+        let m = load_doc("inst.glb", &doc, &bin).unwrap();
+        let mut got: Vec<[i64; 3]> = (0..m.positions.len()).map(|i| m.world_vertex(i)).map(|p| [p.x, p.y, p.z].map(|c| (c * 1e4).round() as i64)).collect();
+        got.sort();
+        // Map corners (glTF (x, y, z) is map (x, −z, y)), worked by hand: moved 10 m east; turned
+        // +90° about up; scaled 2 along x and 3 along the glTF z (map y); all 5 m up. The child
+        // (1 m above its parent) is drawn once.
+        let mut want: Vec<[i64; 3]> = [
+            [[10, 0, 5], [11, 0, 5], [11, 1, 5], [10, 1, 5]],
+            [[0, 0, 5], [0, 1, 5], [-1, 1, 5], [-1, 0, 5]],
+            [[0, 0, 5], [2, 0, 5], [2, 3, 5], [0, 3, 5]],
+            [[0, 0, 6], [1, 0, 6], [1, 1, 6], [0, 1, 6]],
+        ]
+        .iter()
+        .flatten()
+        .map(|p| p.map(|c| c * 10_000))
+        .collect();
+        want.sort();
+        // The normalised-i16 quaternion is a rotation to ~2e-5: compare at 1e-3 m.
+        let coarse = |v: &[[i64; 3]]| v.iter().map(|p| p.map(|c| (c as f64 / 10.0).round() as i64)).collect::<Vec<_>>();
+        assert_eq!(coarse(&got), coarse(&want));
+        assert_eq!(m.num_triangles(), 8);
+
+        // Bad input: counts that differ, a zero rotation, no attributes, one that is not an index.
+        let mut bad = doc.clone();
+        bad["accessors"][5]["count"] = json!(2);
+        assert!(matches!(load_doc("inst.glb", &bad, &bin), Err(Error::Parse { msg, .. }) if msg.contains("counts differ")));
+        let mut zero = bin.clone();
+        zero[132 + 8..132 + 16].fill(0);
+        assert!(matches!(load_doc("inst.glb", &doc, &zero), Err(Error::Parse { msg, .. }) if msg.contains("instance 1") && msg.contains("ROTATION")));
+        for attrs in [json!({}), json!({"TRANSLATION": "x"})] {
+            let mut bad = doc.clone();
+            bad["nodes"][0]["extensions"]["EXT_mesh_gpu_instancing"]["attributes"] = attrs;
+            assert!(matches!(load_doc("inst.glb", &bad, &bin), Err(Error::Parse { msg, .. }) if msg.contains("EXT_mesh_gpu_instancing")));
+        }
+        let mut past = doc.clone();
+        past["accessors"][3]["count"] = json!(1_000_000);
+        past["accessors"][4]["count"] = json!(1_000_000);
+        past["accessors"][5]["count"] = json!(1_000_000);
+        assert!(matches!(load_doc("inst.glb", &past, &bin), Err(Error::Parse { msg, .. }) if msg.contains("run past")));
     }
 
     fn png_data_uri(rgb: [u8; 3]) -> String {

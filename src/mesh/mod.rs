@@ -18,6 +18,7 @@ mod ply;
 pub mod solids;
 mod subdivide;
 pub mod tiles;
+mod tile_content;
 mod tileset;
 pub mod write;
 
@@ -73,6 +74,8 @@ pub struct LoadStats {
     pub lod_files_skipped: usize,
     /// 3D Tiles contents outside `LoadOptions::region`, not read.
     pub region_files_skipped: usize,
+    /// 3D Tiles point clouds (`pnts`) left out: they have no surface to render.
+    pub point_cloud_contents_skipped: usize,
     /// Triangles outside `LoadOptions::region`, dropped after parsing.
     pub region_triangles_dropped: usize,
     pub degenerate_triangles_skipped: usize,

@@ -2,8 +2,8 @@
 //! RealityCapture streaming export of a city model, read as one map.
 //!
 //! The tile tree is walked from the root with each tile's `transform` composed in f64; a
-//! tile's content is a `.b3dm` (batched model: a GLB after its feature and batch tables, whose
-//! `RTC_CENTER` is applied), a `.glb` / `.gltf`, or an external `tileset.json` (followed). Which
+//! tile's content is a binary tile (`b3dm`, `i3dm`, `cmpt`; `pnts` point clouds are skipped: see
+//! [`super::tile_content`]), a `.glb` / `.gltf`, or an external `tileset.json` (followed). Which
 //! tiles load is the map's [`LodSelection`]: `Finest` (default) loads the leaves of every
 //! `REPLACE` branch and every `ADD` tile's content (an `ADD` child refines by adding to its
 //! parent); `UpToLevel(L)` cuts the tree at depth `L` (the root is level 1) and loads the tiles
@@ -15,9 +15,9 @@
 //! "ENU:lat,lon,h"`, which GPS priors convert through), so the map is +Z up and metric as every
 //! other map. A tileset in a local frame keeps its coordinates.
 //!
-//! Bad input: malformed JSON or headers, unknown tile content (`.pnts`, `.i3dm`, `.cmpt`:
-//! points and instances are not read) and recursion deeper than 32 external tilesets are
-//! errors naming the file; a content file that is missing is `Error::Io`.
+//! Bad input: malformed JSON or headers, unknown tile content, a tileset of nothing but point
+//! clouds, implicit tiling (1.1's subtree files: not read) and recursion deeper than 32 external
+//! tilesets are errors naming the file; a content file that is missing is `Error::Io`.
 
 use std::path::{Path, PathBuf};
 
@@ -83,13 +83,18 @@ pub(crate) fn frame(file: &Path) -> Result<Frame> {
 /// Loads every selected tile content of `file` into `b`, placed by `to_map`.
 /// Tiles whose bounding volume misses `region` are skipped with their subtrees.
 pub(crate) fn load_tileset(file: &Path, to_map: &Matrix4<f64>, lod: LodSelection, region: Option<&Disc>, b: &mut Builder) -> Result<()> {
-    let mut w = Walker { lod, region: region.copied(), to_map: *to_map, skipped: 0, outside: 0, loaded: 0, nesting: 0 };
+    let mut w = Walker { lod, region: region.copied(), to_map: *to_map, skipped: 0, outside: 0, loaded: 0, points: 0, nesting: 0 };
     w.tileset(file, to_map, 1, None, b)?;
     b.mesh.stats.lod_files_skipped += w.skipped;
     b.mesh.stats.region_files_skipped += w.outside;
     if w.loaded == 0 {
         return Err(match region {
             Some(_) if w.outside > 0 => Error::invalid(format!("{}: no tile of the tileset lies within the region ({} outside it)", file.display(), w.outside)),
+            _ if w.points > 0 => Error::Unsupported(format!(
+                "{}: the tileset's selected contents are point clouds (pnts, {}), which have no surface to render",
+                file.display(),
+                w.points
+            )),
             _ => Error::parse(file, 0, "the tileset selects no tile content"),
         });
     }
@@ -105,8 +110,10 @@ struct Walker {
     outside: usize,
     /// Contents left out by the level-of-detail selection.
     skipped: usize,
-    /// Content files loaded (b3dm / glb / gltf).
+    /// Content files loaded (b3dm / i3dm / glb / gltf, or a composite of them).
     loaded: usize,
+    /// Point clouds skipped.
+    points: usize,
     /// External tilesets entered on the way to the current tile.
     nesting: usize,
 }
@@ -137,6 +144,13 @@ impl Walker {
                 self.outside += content_uris(tile).len() + count_contents(children);
                 return Ok(());
             }
+        }
+        if tile.get("implicitTiling").is_some() {
+            // Its contents are URI templates over subtree availability files, not files.
+            return Err(Error::Unsupported(format!(
+                "{}: a tile with 3D Tiles 1.1 implicit tiling (subtree files, content templates), which renderloc does not read (export an explicit tileset)",
+                file.display()
+            )));
         }
         let add = match tile.get("refine").and_then(Value::as_str) {
             Some(r) if r.eq_ignore_ascii_case("ADD") => true,
@@ -180,54 +194,14 @@ impl Walker {
 
     fn content(&mut self, p: &Path, m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
         let bytes = super::gltf::read_regular_file(p)?;
-        let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
-        match (ext.as_str(), bytes.get(..4)) {
-            (_, Some(b"b3dm")) => {
-                let (glb, rtc) = b3dm(p, &bytes)?;
-                let place = m * Matrix4::new_translation(&rtc);
-                super::gltf::load_gltf_bytes(p, glb, &place, b)?;
-            }
-            (_, Some(b"glTF")) | ("gltf", _) => super::gltf::load_gltf_bytes(p, &bytes, m, b)?,
-            _ => {
-                return Err(Error::Unsupported(format!(
-                    "{}: tile content that is not b3dm or glTF (point clouds, instances and composites are not read)",
-                    p.display()
-                )))
-            }
+        let got = super::tile_content::load_content(p, &bytes, m, b)?;
+        self.points += got.point_clouds;
+        if got.meshes > 0 {
+            self.loaded += 1;
+            b.mesh.stats.files += 1;
         }
-        self.loaded += 1;
-        b.mesh.stats.files += 1;
         Ok(())
     }
-}
-
-/// The GLB inside a Batched 3D Model and its `RTC_CENTER` (zero when absent).
-fn b3dm<'a>(p: &Path, bytes: &'a [u8]) -> Result<(&'a [u8], Vector3<f64>)> {
-    let err = |m: String| Error::parse(p, 0, format!("b3dm: {m}"));
-    let u32_at = |o: usize| bytes.get(o..o + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
-    let h: Vec<usize> = (0..7).map(|k| u32_at(4 * k)).collect::<Option<_>>().ok_or_else(|| err("header truncated".into()))?;
-    if h[1] != 1 {
-        return Err(err(format!("version {}", h[1])));
-    }
-    let total = h[2];
-    if total > bytes.len() {
-        return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
-    }
-    let (ft_json, ft_bin, bt_json, bt_bin) = (h[3], h[4], h[5], h[6]);
-    let glb_at = 28usize.checked_add(ft_json).and_then(|v| v.checked_add(ft_bin)).and_then(|v| v.checked_add(bt_json)).and_then(|v| v.checked_add(bt_bin));
-    let glb_at = glb_at.filter(|&o| o <= total).ok_or_else(|| err("tables run past the file".into()))?;
-    let mut rtc = Vector3::zeros();
-    if ft_json > 0 {
-        let ft: Value = serde_json::from_slice(&bytes[28..28 + ft_json]).map_err(|e| err(format!("feature table JSON: {e}")))?;
-        if let Some(c) = ft.get("RTC_CENTER") {
-            let v: Vec<f64> = c.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
-            if v.len() != 3 || !v.iter().all(|x| x.is_finite()) {
-                return Err(err("RTC_CENTER is not three finite numbers (a binary-table RTC_CENTER is not read)".into()));
-            }
-            rtc = Vector3::new(v[0], v[1], v[2]);
-        }
-    }
-    Ok((&bytes[glb_at..total], rtc))
 }
 
 fn read_json(file: &Path) -> Result<Value> {
@@ -437,13 +411,21 @@ mod tests {
         assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("2.0")));
         std::fs::write(&ts, b"{\"root\": ").unwrap();
         assert!(matches!(load(&dir, &o), Err(Error::Parse { msg, .. }) if msg.contains("tileset JSON")));
+        let mut v: Value = serde_json::from_slice(&good).unwrap();
+        v["root"]["children"][0]["implicitTiling"] = json!({"subdivisionScheme": "QUADTREE", "subtreeLevels": 2, "availableLevels": 4, "subtrees": {"uri": "{level}/{x}/{y}.subtree"}});
+        std::fs::write(&ts, serde_json::to_vec(&v).unwrap()).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("implicit tiling")));
         std::fs::write(&ts, &good).unwrap();
         // A truncated b3dm, point-cloud content, a missing content file, an external-tileset cycle.
         let b = std::fs::read(dir.join("a.b3dm")).unwrap();
         std::fs::write(dir.join("a.b3dm"), &b[..b.len() / 2]).unwrap();
         assert!(matches!(load(&dir, &o), Err(Error::Parse { msg, .. }) if msg.contains("b3dm")), "{:?}", load(&dir, &o).err());
+        // A point cloud is skipped (the other square loads); an unknown magic is refused by name.
         std::fs::write(dir.join("a.b3dm"), b"pnts\x01\0\0\0").unwrap();
-        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("a.b3dm")));
+        let m = load(&dir, &o).unwrap();
+        assert_eq!((m.num_triangles(), m.stats.point_cloud_contents_skipped, m.stats.files), (2, 1, 1));
+        std::fs::write(dir.join("a.b3dm"), b"vctr\x01\0\0\0").unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("a.b3dm") && m.contains("vctr")));
         std::fs::remove_file(dir.join("a.b3dm")).unwrap();
         assert!(matches!(load(&dir, &o), Err(Error::Io { path, .. }) if path.contains("a.b3dm")));
         std::fs::write(dir.join("a.b3dm"), &b).unwrap();
