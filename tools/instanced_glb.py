@@ -74,6 +74,15 @@ def oct_decode(e):
     return v / np.linalg.norm(v)
 
 
+def frame(right, up):
+    """The rotation an i3dm frame gives (the format asks for orthonormal vectors; a reader makes
+    them so): up normalised, right made square to it, forward = right x up."""
+    u = up / np.linalg.norm(up)
+    r = right - u * (right @ u)
+    r /= np.linalg.norm(r)
+    return np.column_stack([r, u, np.cross(r, u)])
+
+
 def padded(b, at, fill=b" "):
     return b + fill * (-(at + len(b)) % 8)
 
@@ -214,9 +223,8 @@ def main():
           "NORMAL_UP": {"byteOffset": 12 * n}, "NORMAL_RIGHT": {"byteOffset": 24 * n}, "SCALE": {"byteOffset": 36 * n}}
     tile_a = i3dm(ft, ft_bin, 1, src_bytes)
     for k in range(n):
-        # What the reader gets: the f32 values, taken as given (right, up, right × up).
-        rr, uu = right[k].astype(float), up[k].astype(float)
-        rot = np.column_stack([rr, uu, np.cross(rr, uu)])
+        # What the reader gets: the f32 values, made a rotation.
+        rot = frame(right[k].astype(float), up[k].astype(float))
         inst = hom(rot, pos[k].astype(float), float(scale[k]))
         flat_tiles.append(tile @ hom(np.eye(3), rtc) @ inst)
 
@@ -242,8 +250,7 @@ def main():
     tile_b = i3dm(ft, ft_bin, 0, b"town%20model.glb")
     for k in range(nb):
         p = qpos[k].astype(float) * q_scale32.astype(float) / 65535.0 + q_off32.astype(float)
-        rr, uu = oct_decode(right_e[k]), oct_decode(up_e[k])
-        rot = np.column_stack([rr, uu, np.cross(rr, uu)])
+        rot = frame(oct_decode(right_e[k]), oct_decode(up_e[k]))
         flat_tiles.append(tile @ hom(np.eye(3), rtc) @ hom(rot, p, float(bscale[k])))
 
     open(os.path.join(outdir, "tiles", "town.cmpt"), "wb").write(cmpt([tile_a, tile_b]))

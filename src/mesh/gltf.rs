@@ -54,7 +54,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
 
 /// Most placements of one mesh drawn (node instances × the content's placements): a bound on
 /// the matrices held before the triangle cap is consulted.
-const MAX_PLACEMENTS: usize = 1 << 20;
+pub(crate) const MAX_PLACEMENTS: usize = 1 << 20;
 
 /// Deepest node tree followed (a deeper one is taken for a cycle or a hostile file).
 const MAX_NODE_DEPTH: usize = 256;
@@ -89,9 +89,12 @@ pub(crate) fn load_gltf_bytes(path: &Path, bytes: &[u8], afters: &[Matrix4<f64>]
             Vector3::new(v[0], v[1], v[2])
         }
     };
+    if afters.len() > MAX_PLACEMENTS {
+        return Err(Error::ResourceLimit(format!("{}: {} placements of one glTF exceed {MAX_PLACEMENTS}", path.display(), afters.len())));
+    }
     let inner = Matrix4::new_translation(&rtc) * y_up_to_z_up();
     let base: Vec<Matrix4<f64>> = afters.iter().map(|a| a * inner).collect();
-    let mut on_path = vec![false; doc.arr("nodes").len()];
+    let mut seen = vec![false; doc.arr("nodes").len()];
     if roots.is_empty() && doc.arr("nodes").is_empty() {
         // Meshes without a node tree: each once, untransformed.
         for m in 0..doc.arr("meshes").len() {
@@ -99,7 +102,7 @@ pub(crate) fn load_gltf_bytes(path: &Path, bytes: &[u8], afters: &[Matrix4<f64>]
         }
     }
     for r in roots {
-        ld.node(r, &base, 0, &mut on_path, b)?;
+        ld.node(r, &base, &Matrix4::identity(), 0, &mut seen, b)?;
     }
     Ok(())
 }
@@ -514,16 +517,23 @@ struct MaterialUse {
 }
 
 impl Loader<'_, '_> {
-    /// `parents`: the node's parent transform once per placement of the content.
-    fn node(&mut self, i: usize, parents: &[Matrix4<f64>], depth: usize, on_path: &mut [bool], b: &mut Builder) -> Result<()> {
+    /// Node `i` under `parent` (the document's transforms above it), drawn once per placement
+    /// of the content in `base`. A node is visited once: glTF gives each node one parent, and a
+    /// node listed twice (or a cycle) would multiply the walk.
+    #[allow(clippy::too_many_arguments)]
+    fn node(&mut self, i: usize, base: &[Matrix4<f64>], parent: &Matrix4<f64>, depth: usize, seen: &mut [bool], b: &mut Builder) -> Result<()> {
         let doc = self.doc;
-        if depth > MAX_NODE_DEPTH || on_path.get(i).copied().unwrap_or(false) {
-            return Err(doc.err(format!("nodes[{i}]: the node tree has a cycle or is deeper than {MAX_NODE_DEPTH}")));
+        if depth > MAX_NODE_DEPTH || seen.get(i).copied().unwrap_or(false) {
+            return Err(doc.err(format!(
+                "nodes[{i}]: a node reached twice (a cycle, or more than one parent) or a tree deeper than {MAX_NODE_DEPTH}"
+            )));
         }
         let node = doc.item("nodes", i)?;
-        let local = node_matrix(node).map_err(|m| doc.err(format!("nodes[{i}]: {m}")))?;
-        let m: Vec<Matrix4<f64>> = parents.iter().map(|p| p * local).collect();
+        seen[i] = true;
+        let chain = parent * node_matrix(node).map_err(|m| doc.err(format!("nodes[{i}]: {m}")))?;
         if let Some(mesh) = node.get("mesh").and_then(Value::as_u64) {
+            // The placements are multiplied out only here, where a mesh is drawn.
+            let m: Vec<Matrix4<f64>> = base.iter().map(|p| p * chain).collect();
             // Instances apply to this node's mesh only, not to its children (the extension's rule).
             match node.pointer("/extensions/EXT_mesh_gpu_instancing") {
                 Some(ext) => {
@@ -542,11 +552,9 @@ impl Loader<'_, '_> {
                 None => self.mesh(mesh as usize, &m, b)?,
             }
         }
-        on_path[i] = true;
         for c in index_list(node.get("children")).map_err(|m| doc.err(format!("nodes[{i}].children: {m}")))? {
-            self.node(c, &m, depth + 1, on_path, b)?;
+            self.node(c, base, &chain, depth + 1, seen, b)?;
         }
-        on_path[i] = false;
         Ok(())
     }
 
@@ -713,7 +721,7 @@ impl Loader<'_, '_> {
             }
         }
         let diffuse = [srgb8(factor[0]), srgb8(factor[1]), srgb8(factor[2])];
-        let id = b.add_material_with(name, diffuse, tex_index)?;
+        let id = b.shared_material(name, diffuse, tex_index)?;
         let u = MaterialUse { id, uv, factor };
         self.materials.insert(i, u);
         Ok(u)
@@ -842,13 +850,14 @@ fn glb_chunks(bytes: &[u8]) -> std::result::Result<(&[u8], Option<&[u8]>), Strin
     let mut o = 12;
     while o + 8 <= total {
         let (len, kind) = (u32_at(o).ok_or("GLB chunk truncated")?, u32_at(o + 4).ok_or("GLB chunk truncated")?);
-        let data = bytes.get(o + 8..o + 8 + len).filter(|_| o + 8 + len <= total).ok_or("GLB chunk runs past the file")?;
+        let end = (o + 8).checked_add(len).filter(|&e| e <= total).ok_or("GLB chunk runs past the file")?;
+        let data = bytes.get(o + 8..end).ok_or("GLB chunk runs past the file")?;
         match kind {
             0x4E4F_534A if json.is_none() => json = Some(data),
             0x004E_4942 if bin.is_none() => bin = Some(data),
             _ => {}
         }
-        o += 8 + len;
+        o = end;
     }
     Ok((json.ok_or("GLB without a JSON chunk")?, bin))
 }
@@ -1166,6 +1175,13 @@ pub(crate) mod tests {
         parse(load_doc("offset.glb", &with(&|d| d["accessors"][0]["byteOffset"] = json!(u64::MAX - 3)), &bin), "accessors[0]");
         parse(load_doc("view.glb", &with(&|d| d["bufferViews"][1]["byteLength"] = json!(4000)), &bin), "bufferViews[1]");
         parse(load_doc("cycle.glb", &with(&|d| d["nodes"][0]["children"] = json!([0])), &bin), "cycle");
+        // A node with two parents, and a chain of 40 nodes each listing the next twice (2⁴⁰
+        // visits if walked): refused at the first node reached again.
+        parse(load_doc("twice.glb", &with(&|d| d["nodes"] = json!([{"children": [1, 1]}, {"mesh": 0}])), &bin), "reached twice");
+        let chain: Vec<Value> = (0..40).map(|k| if k < 39 { json!({"children": [k + 1, k + 1]}) } else { json!({"mesh": 0}) }).collect();
+        let t = std::time::Instant::now();
+        parse(load_doc("dag.glb", &with(&|d| d["nodes"] = json!(chain)), &bin), "reached twice");
+        assert!(t.elapsed().as_secs_f64() < 1.0);
         parse(load_doc("nopos.glb", &with(&|d| d["meshes"][0]["primitives"][0]["attributes"] = json!({})), &bin), "POSITION");
         parse(load_doc("kind.glb", &with(&|d| d["accessors"][0]["type"] = json!("VEC2")), &bin), "accessors[0]");
         parse(load_doc("node.glb", &with(&|d| d["scenes"][0]["nodes"] = json!([7])), &bin), "nodes[7]");

@@ -229,6 +229,11 @@ pub(crate) struct Builder<'a> {
     /// Texture files by path → index into `tex_sources`.
     tex_index: HashMap<PathBuf, usize>,
     tex_sources: Vec<TexSource>,
+    /// In-memory images by a hash of their bytes → indices into `tex_sources` (the same image
+    /// in many glTF documents, e.g. one instanced model per i3dm tile, is kept and decoded once).
+    tex_by_hash: HashMap<u64, Vec<usize>>,
+    /// Shared materials by (diffuse, texture) (see [`Self::shared_material`]).
+    shared_materials: HashMap<([u8; 3], Option<usize>), u16>,
     /// Index of the shared (0, 0) texcoord given to untextured faces of a textured mesh.
     dummy_uv: Option<u32>,
     default_material: Option<u16>,
@@ -255,6 +260,8 @@ impl<'a> Builder<'a> {
             origin: None,
             tex_index: HashMap::new(),
             tex_sources: Vec::new(),
+            tex_by_hash: HashMap::new(),
+            shared_materials: HashMap::new(),
             dummy_uv: None,
             default_material: None,
             budget: memory_budget(opts),
@@ -430,13 +437,36 @@ impl<'a> Builder<'a> {
     }
 
     /// The texture index of an encoded image held in memory (a glTF buffer or data URI), named
-    /// `name` in messages; `None` when textures are skipped. The caller shares one index per image.
+    /// `name` in messages; `None` when textures are skipped. Byte-identical images share one index.
     pub fn texture_bytes(&mut self, name: String, bytes: Vec<u8>) -> Option<usize> {
+        use std::hash::{Hash, Hasher};
         if self.opts.skip_textures {
             return None;
         }
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        bytes.hash(&mut h);
+        let key = h.finish();
+        let sources = &self.tex_sources;
+        let same = |&i: &usize| matches!(&sources[i], TexSource::Bytes { bytes: b, .. } if *b == bytes);
+        if let Some(&i) = self.tex_by_hash.get(&key).and_then(|c| c.iter().find(|i| same(i))) {
+            return Some(i);
+        }
         self.tex_sources.push(TexSource::Bytes { name, bytes });
-        Some(self.tex_sources.len() - 1)
+        let i = self.tex_sources.len() - 1;
+        self.tex_by_hash.entry(key).or_default().push(i);
+        Some(i)
+    }
+
+    /// A material of `diffuse` and texture `tex`, shared with any added before through this
+    /// call with the same two (glTF documents of one tileset repeat theirs: one per tile or
+    /// instanced model, where the map needs one; the name is the first one's).
+    pub fn shared_material(&mut self, name: String, diffuse: [u8; 3], tex: Option<usize>) -> Result<u16> {
+        if let Some(&id) = self.shared_materials.get(&(diffuse, tex)) {
+            return Ok(id);
+        }
+        let id = self.add_material_with(name, diffuse, tex)?;
+        self.shared_materials.insert((diffuse, tex), id);
+        Ok(id)
     }
 
     /// Adds a material with a texture index from [`Self::texture_file`] / [`Self::texture_bytes`].

@@ -42,16 +42,28 @@ pub(crate) struct Loaded {
     pub point_clouds: usize,
 }
 
-/// Loads the tile content `bytes` read from `p`, placed by the tile transform `m`.
-pub(crate) fn load_content(p: &Path, bytes: &[u8], m: &Matrix4<f64>, b: &mut Builder) -> Result<Loaded> {
+/// Where a tile's content goes: `tile` (tile frame → map) and `to_map` (the tileset's frame,
+/// ECEF for a tileset on the Earth, → map), which `EAST_NORTH_UP` instances need.
+#[derive(Clone, Copy)]
+pub(crate) struct Place<'a> {
+    pub tile: &'a Matrix4<f64>,
+    pub to_map: &'a Matrix4<f64>,
+}
+
+/// Loads the tile content `bytes` read from `p`, placed by `at`.
+pub(crate) fn load_content(p: &Path, bytes: &[u8], at: Place<'_>, b: &mut Builder) -> Result<Loaded> {
     let mut out = Loaded::default();
-    content(p, bytes, m, 0, b, &mut out)?;
+    content(p, bytes, at, 0, b, &mut out)?;
     b.mesh.stats.point_cloud_contents_skipped += out.point_clouds;
     Ok(out)
 }
 
-fn content(p: &Path, bytes: &[u8], m: &Matrix4<f64>, depth: usize, b: &mut Builder, out: &mut Loaded) -> Result<()> {
+fn content(p: &Path, bytes: &[u8], at: Place<'_>, depth: usize, b: &mut Builder, out: &mut Loaded) -> Result<()> {
+    let m = at.tile;
     let ext = p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
+    if bytes.len() < 4 && ext != "gltf" {
+        return Err(Error::parse(p, 0, format!("tile content of {} bytes, too short for a header", bytes.len())));
+    }
     match (bytes.get(..4), ext.as_str()) {
         (Some(b"b3dm"), _) => {
             let (glb, rtc) = b3dm(p, bytes)?;
@@ -59,10 +71,10 @@ fn content(p: &Path, bytes: &[u8], m: &Matrix4<f64>, depth: usize, b: &mut Build
             out.meshes += 1;
         }
         (Some(b"i3dm"), _) => {
-            i3dm(p, bytes, m, b)?;
+            i3dm(p, bytes, at, b)?;
             out.meshes += 1;
         }
-        (Some(b"cmpt"), _) => cmpt(p, bytes, m, depth, b, out)?,
+        (Some(b"cmpt"), _) => cmpt(p, bytes, at, depth, b, out)?,
         (Some(b"pnts"), _) => out.point_clouds += 1,
         (Some(b"glTF"), _) | (_, "gltf") => {
             super::gltf::load_gltf_bytes(p, bytes, std::slice::from_ref(m), b)?;
@@ -226,10 +238,7 @@ pub(crate) fn b3dm<'a>(p: &Path, bytes: &'a [u8]) -> Result<(&'a [u8], Vector3<f
         if total > bytes.len() {
             return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
         }
-        let at = header + tables;
-        if at > total {
-            return Err(err("tables run past the tile".into()));
-        }
+        let at = tables.checked_add(header).filter(|&a| a <= total).ok_or_else(|| err("tables run past the tile".into()))?;
         return Ok((&bytes[at..total], Vector3::zeros()));
     }
     let s = sections(bytes, 28, 3, &err)?;
@@ -250,7 +259,8 @@ pub(crate) fn oct_decode(x: f64, y: f64) -> Vector3<f64> {
 }
 
 /// Loads an Instanced 3D Model: its glTF once per instance.
-fn i3dm(p: &Path, bytes: &[u8], m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
+fn i3dm(p: &Path, bytes: &[u8], at: Place<'_>, b: &mut Builder) -> Result<()> {
+    let m = at.tile;
     let err = |m: String| Error::parse(p, 0, format!("i3dm: {m}"));
     let s = sections(bytes, 32, 3, &err)?;
     let format = u32_at(bytes, 28).unwrap_or(u32::MAX as usize);
@@ -296,7 +306,24 @@ fn i3dm(p: &Path, bytes: &[u8], m: &Matrix4<f64>, b: &mut Builder) -> Result<()>
     let scale = ft.per_instance("SCALE", "FLOAT", 1, n)?;
     let scale3 = ft.per_instance("SCALE_NON_UNIFORM", "FLOAT", 3, n)?;
 
+    // The table holds them all (checked above); a placement each is a bound of its own.
+    if n > super::gltf::MAX_PLACEMENTS {
+        return Err(Error::ResourceLimit(format!("{}: i3dm: {n} instances exceed {}", p.display(), super::gltf::MAX_PLACEMENTS)));
+    }
     let tile = m * Matrix4::new_translation(&rtc);
+    // For EAST_NORTH_UP: tile frame → the tileset's (ECEF) frame, and the rotation that brings
+    // an ECEF direction into the tile frame (the tile transform's rotation, undone).
+    let ecef_from_tile = at.to_map.try_inverse().map(|inv| inv * tile);
+    let tile_rot_inv = {
+        let l = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let cols: Vec<Vector3<f64>> = (0..3).map(|k| l.column(k).normalize()).collect();
+        Matrix3::from_columns(&cols).transpose()
+    };
+    let map_rot = {
+        let l = at.to_map.fixed_view::<3, 3>(0, 0).into_owned();
+        let cols: Vec<Vector3<f64>> = (0..3).map(|k| l.column(k).normalize()).collect();
+        Matrix3::from_columns(&cols)
+    };
     let mut placements = Vec::with_capacity(n);
     for k in 0..n {
         let pos = Vector3::new(positions[3 * k], positions[3 * k + 1], positions[3 * k + 2]);
@@ -304,16 +331,21 @@ fn i3dm(p: &Path, bytes: &[u8], m: &Matrix4<f64>, b: &mut Builder) -> Result<()>
             Some((u, r)) => {
                 let up = Vector3::new(u[3 * k], u[3 * k + 1], u[3 * k + 2]);
                 let right = Vector3::new(r[3 * k], r[3 * k + 1], r[3 * k + 2]);
-                let fwd = right.cross(&up);
-                // CesiumJS takes the vectors as given; parallel or zero ones turn nothing.
-                if !(fwd.norm() > 1e-6) {
+                // The format asks for orthonormal vectors; oct-encoded ones are so only to ~1e-5.
+                // Made a rotation (up kept, right made square to it), as a renderer's quaternion is.
+                let up = up.try_normalize(1e-9);
+                let right = up.and_then(|u| (right - u * right.dot(&u)).try_normalize(1e-6));
+                let (Some(up), Some(right)) = (up, right) else {
                     return Err(err(format!("instance {k}: NORMAL_UP and NORMAL_RIGHT do not span a frame")));
-                }
-                Matrix3::from_columns(&[right, up, fwd])
+                };
+                Matrix3::from_columns(&[right, up, right.cross(&up)])
             }
             None if enu => {
-                let g = ecef_to_geodetic(&Ellipsoid::WGS84, &(pos + rtc)).map_err(|e| err(format!("instance {k}: EAST_NORTH_UP: {e}")))?;
-                enu_from_ecef_rotation(g.lat_deg, g.lon_deg).inverse().into_inner()
+                // The frame at the instance's place on the Earth, brought into the tile frame.
+                let ecef = ecef_from_tile.map(|e| e.transform_point(&pos.into()).coords).unwrap_or(pos);
+                let g = ecef_to_geodetic(&Ellipsoid::WGS84, &ecef).map_err(|e| err(format!("instance {k}: EAST_NORTH_UP: {e}")))?;
+                let ecef_from_enu = enu_from_ecef_rotation(g.lat_deg, g.lon_deg).inverse().into_inner();
+                tile_rot_inv * map_rot * ecef_from_enu
             }
             None => Matrix3::identity(),
         };
@@ -331,7 +363,7 @@ fn i3dm(p: &Path, bytes: &[u8], m: &Matrix4<f64>, b: &mut Builder) -> Result<()>
             // A URI padded with spaces (or NULs) to the tile's alignment, relative to the tile.
             let uri = std::str::from_utf8(s.body).map_err(|_| err("the glTF URI is not UTF-8".into()))?;
             let uri = uri.trim_end_matches([' ', '\0']);
-            if uri.is_empty() || uri.contains("://") {
+            if uri.is_empty() || uri.contains("://") || uri.starts_with("data:") {
                 return Err(Error::Unsupported(format!("{}: i3dm glTF URI {uri:?} (a relative file path is read)", p.display())));
             }
             let gp = p.parent().unwrap_or(Path::new("")).join(super::gltf::percent_decode(uri));
@@ -343,7 +375,7 @@ fn i3dm(p: &Path, bytes: &[u8], m: &Matrix4<f64>, b: &mut Builder) -> Result<()>
 }
 
 /// Loads the inner tiles of a Composite.
-fn cmpt(p: &Path, bytes: &[u8], m: &Matrix4<f64>, depth: usize, b: &mut Builder, out: &mut Loaded) -> Result<()> {
+fn cmpt(p: &Path, bytes: &[u8], at: Place<'_>, depth: usize, b: &mut Builder, out: &mut Loaded) -> Result<()> {
     let err = |m: String| Error::parse(p, 0, format!("cmpt: {m}"));
     if depth >= MAX_COMPOSITE_DEPTH {
         return Err(err(format!("composites nested deeper than {MAX_COMPOSITE_DEPTH}")));
@@ -356,11 +388,12 @@ fn cmpt(p: &Path, bytes: &[u8], m: &Matrix4<f64>, depth: usize, b: &mut Builder,
     if total > bytes.len() || total < 16 {
         return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
     }
+    let place = at;
     let mut at = 16usize;
     for k in 0..h[3] {
         let len = u32_at(&bytes[..total], at + 8).ok_or_else(|| err(format!("inner tile {k} of {} starts past the end", h[3])))?;
         let end = at.checked_add(len).filter(|&e| len >= 12 && e <= total).ok_or_else(|| err(format!("inner tile {k}: byteLength {len} runs past the composite")))?;
-        content(p, &bytes[at..end], m, depth + 1, b, out).map_err(|e| match e {
+        content(p, &bytes[at..end], place, depth + 1, b, out).map_err(|e| match e {
             Error::Parse { path, line, msg } => Error::Parse { path, line, msg: format!("cmpt inner tile {k}: {msg}") },
             e => e,
         })?;
@@ -530,6 +563,14 @@ pub(crate) mod tests {
         ];
         assert_eq!((m.num_triangles(), m.stats.files), (6, 1));
         assert_eq!(vertex_set(&m), placed_squares(&want));
+        // Frames are made rotations: an up vector of length 2 (and a right one not square to
+        // it) neither scales nor shears the copy.
+        let mut bin2 = bin.clone();
+        bin2[36..48].copy_from_slice(&f32s(&[0.0, 2.0, 0.0]));
+        bin2[72..84].copy_from_slice(&f32s(&[1.0, 0.3, 0.0]));
+        let dir2 = tileset_with("ortho", "t.i3dm", &i3dm_of(&ft, &bin2, 1, &unit_square_glb()), Some(tile));
+        assert_eq!(vertex_set(&load(&dir2, &LoadOptions::default()).unwrap()), placed_squares(&want));
+        std::fs::remove_dir_all(&dir2).ok();
         // Outward faces stay outward: every square's normal is +Z (none is mirrored).
         for t in &m.triangles {
             let p = t.map(|i| m.world_vertex(i as usize));
@@ -582,16 +623,30 @@ pub(crate) mod tests {
         let mut ts: Value = serde_json::from_slice(&std::fs::read(dir.join("tileset.json")).unwrap()).unwrap();
         ts["root"]["boundingVolume"] = json!({"sphere": [a.x, a.y, a.z, 500.0]});
         std::fs::write(dir.join("tileset.json"), serde_json::to_vec(&ts).unwrap()).unwrap();
-        let m = load(&dir, &LoadOptions::default()).unwrap();
-        assert!(m.georef.as_ref().is_some_and(|g| g.srs.starts_with("ENU:")));
-        assert_eq!(m.num_triangles(), 2);
-        for t in &m.triangles {
-            let p = t.map(|i| m.world_vertex(i as usize));
-            let pole = p[1] - p[0];
-            // Each ENU frame is the map's to the curvature over 300 m (5e-5 rad).
-            assert!((pole - Vector3::new(0.0, 0.0, 2.0)).norm() < 2e-4, "{pole}");
-            assert!((p[2] - p[0] - Vector3::new(0.1, 0.0, 0.0)).norm() < 2e-4, "{}", p[2] - p[0]);
-        }
+        let upright = |m: &Mesh| {
+            assert!(m.georef.as_ref().is_some_and(|g| g.srs.starts_with("ENU:")));
+            assert_eq!(m.num_triangles(), 2);
+            for t in &m.triangles {
+                let p = t.map(|i| m.world_vertex(i as usize));
+                let pole = p[1] - p[0];
+                // Each ENU frame is the map's to the curvature over 300 m (5e-5 rad).
+                assert!((pole - Vector3::new(0.0, 0.0, 2.0)).norm() < 2e-4, "{pole}");
+                assert!((p[2] - p[0] - Vector3::new(0.1, 0.0, 0.0)).norm() < 2e-4, "{}", p[2] - p[0]);
+            }
+        };
+        upright(&load(&dir, &LoadOptions::default()).unwrap());
+        // The same instances in a tile placed by an ENU → ECEF transform (local positions, as
+        // ContextCapture writes): the frame is taken where the instance is on the Earth.
+        let enu = crate::geo::ecef::LocalEnu::new(ell, crate::geo::ecef::Geodetic::new(47.0, 8.0, 0.0).unwrap()).unwrap();
+        let mut tr = enu.enu_from_ecef().inverse().into_inner().to_homogeneous();
+        tr.fixed_view_mut::<3, 1>(0, 3).copy_from(&a);
+        let local: Vec<f32> = [Vector3::zeros(), enu.ecef_to_enu(&c)].iter().flat_map(|v| [v.x as f32, v.y as f32, v.z as f32]).collect();
+        let ft = json!({"INSTANCES_LENGTH": 2, "EAST_NORTH_UP": true, "POSITION": {"byteOffset": 0}});
+        std::fs::write(dir.join("t.i3dm"), i3dm_of(&ft, &f32s(&local), 1, &glb(&doc, &bin))).unwrap();
+        ts["root"]["transform"] = json!(tr.as_slice());
+        ts["root"]["boundingVolume"] = json!({"sphere": [0, 0, 0, 500.0]});
+        std::fs::write(dir.join("tileset.json"), serde_json::to_vec(&ts).unwrap()).unwrap();
+        upright(&load(&dir, &LoadOptions::default()).unwrap());
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -638,6 +693,7 @@ pub(crate) mod tests {
         };
         let good = one(json!({"INSTANCES_LENGTH": 1, "POSITION": {"byteOffset": 0}}), &pos);
         parse("t.i3dm", &good[..20], "header truncated");
+        parse("t.b3dm", b"b3", "too short");
         parse("t.i3dm", &good[..good.len() - 8], "says");
         let mut v2 = good.clone();
         v2[4] = 2;
@@ -665,6 +721,8 @@ pub(crate) mod tests {
         assert!(matches!(load(&dir, &LoadOptions::default()), Err(Error::Io { path, .. }) if path.contains("none.glb")));
         let dir = tileset_with("uri", "t.i3dm", &i3dm_of(&json!({"INSTANCES_LENGTH": 1, "POSITION": {"byteOffset": 0}}), &pos, 0, b"https://x/m.glb"), None);
         assert!(matches!(load(&dir, &LoadOptions::default()), Err(Error::Unsupported(m)) if m.contains("https")));
+        let dir = tileset_with("uri", "t.i3dm", &i3dm_of(&json!({"INSTANCES_LENGTH": 1, "POSITION": {"byteOffset": 0}}), &pos, 0, b"data:model/gltf-binary;base64,AAAA"), None);
+        assert!(matches!(load(&dir, &LoadOptions::default()), Err(Error::Unsupported(m)) if m.contains("data:")));
         // Composites: an inner tile running past the end, nesting past the limit, an unknown magic.
         let mut c = cmpt_of(&[good.clone()]);
         c.truncate(c.len() - 8);
@@ -706,6 +764,40 @@ pub(crate) mod tests {
             out[8..12].copy_from_slice(&(total as u32 + 8).to_le_bytes());
             parse("t.b3dm", &out, "says");
         }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn documents_repeating_an_image_share_one_texture_and_material() {
+        // The unit square with a material textured by a 2×2 PNG in the GLB's buffer.
+        let textured_glb = |rgb: [u8; 3]| {
+            let (mut doc, mut bin) = square([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, -1.0], [0.0, 0.0, -1.0]]);
+            let mut png = Vec::new();
+            image::RgbImage::from_pixel(2, 2, image::Rgb(rgb)).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+            bin.resize(bin.len().div_ceil(4) * 4, 0);
+            doc["bufferViews"].as_array_mut().unwrap().push(json!({"buffer": 0, "byteOffset": bin.len(), "byteLength": png.len()}));
+            bin.extend(&png);
+            doc["buffers"][0]["byteLength"] = json!(bin.len());
+            doc["images"] = json!([{"bufferView": 3, "mimeType": "image/png"}]);
+            doc["textures"] = json!([{"source": 0}]);
+            doc["materials"] = json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);
+            doc["meshes"][0]["primitives"][0]["material"] = json!(0);
+            glb(&doc, &bin)
+        };
+        let textured = textured_glb([200, 30, 30]);
+        // Three instances by URI in two i3dm tiles and one embedded copy: one document's image.
+        let pos = f32s(&[0.0, 0.0, 0.0, 2.0, 0.0, 0.0]);
+        let by_uri = |n: u32| i3dm_of(&json!({"INSTANCES_LENGTH": n, "POSITION": {"byteOffset": 0}}), &pos, 0, b"tree.glb");
+        let embedded = i3dm_of(&json!({"INSTANCES_LENGTH": 1, "POSITION": {"byteOffset": 0}}), &pos, 1, &textured);
+        let dir = tileset_with("shared", "t.cmpt", &cmpt_of(&[by_uri(2), by_uri(1), embedded]), None);
+        std::fs::write(dir.join("tree.glb"), &textured).unwrap();
+        let m = load(&dir, &LoadOptions::default()).unwrap();
+        assert_eq!((m.num_triangles(), m.textures.len(), m.materials.len()), (8, 1, 1));
+        assert!(m.tri_material.iter().all(|&t| t == 0));
+        // A different image is its own texture and material.
+        std::fs::write(dir.join("tree.glb"), textured_glb([30, 200, 30])).unwrap();
+        let m = load(&dir, &LoadOptions { strict_textures: true, ..LoadOptions::default() }).unwrap();
+        assert_eq!((m.textures.len(), m.materials.len()), (2, 2));
         std::fs::remove_dir_all(&dir).ok();
     }
 

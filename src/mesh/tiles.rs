@@ -24,7 +24,9 @@ pub enum LodSelection {
     #[default]
     Finest,
     /// The finest nodes at or coarser than this level (fewer triangles for a small machine);
-    /// where a tile has no node that coarse, its coarsest level.
+    /// where a tile has no node that coarse, its coarsest level. In a 3D Tiles tileset the
+    /// level is the tree depth (root 1; an external tileset's root is the tile naming it), and a
+    /// tile at the level without content of its own passes the cut to its children.
     UpToLevel(u32),
     /// Every mesh file found, level-of-detail or not.
     AllFiles,

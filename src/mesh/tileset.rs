@@ -21,7 +21,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix4, Vector3};
+use nalgebra::{Matrix3, Matrix4, Vector3};
 use serde_json::Value;
 
 use super::load::Builder;
@@ -34,8 +34,15 @@ use crate::{Error, Result};
 
 /// Deepest chain of external tilesets followed.
 const MAX_TILESET_DEPTH: usize = 32;
-/// Deepest tile tree followed within one tileset.
+/// Deepest tile tree followed within one tileset (serde_json's nesting limit of 128 stops a
+/// deeper file first: each tile level is two levels of JSON).
 const MAX_TILE_DEPTH: usize = 64;
+/// Most tileset files opened, and tiles walked, in one load: tiles that name the same external
+/// tileset twice, each level over, would otherwise multiply the walk without bound.
+const MAX_TILESET_FILES: usize = 1 << 16;
+const MAX_TILES: usize = 1 << 22;
+/// Required tileset extensions that change nothing this reader does, or that it reads.
+const SUPPORTED_REQUIRED: &[&str] = &["3DTILES_content_gltf", "3DTILES_multiple_contents", "3DTILES_metadata", "3DTILES_batch_table_hierarchy", "3DTILES_draco_point_compression"];
 
 /// The `tileset.json` to load for `path`: the file itself (a `.json`), or `tileset.json` in a
 /// directory.
@@ -60,12 +67,22 @@ pub(crate) fn frame(file: &Path) -> Result<Frame> {
     let ts = read_json(file)?;
     let root = ts.get("root").ok_or_else(|| Error::parse(file, 0, "tileset has no root tile"))?;
     let m = tile_transform(file, root)?;
-    // The bounding volume's centre in the tileset frame (a geodetic `region` is in ECEF as is),
-    // else the root transform's origin.
-    let centre = bounding_sphere(root, &m, &Matrix4::identity()).map_or_else(|| m.fixed_view::<3, 1>(0, 3).into_owned(), |(c, _)| c);
-    let r = centre.norm();
-    // The WGS84 surface is 6 356 752 – 6 378 137 m from the centre.
-    if !(6_256_000.0..=6_478_137.0).contains(&r) {
+    // The bounding volume's centre in the tileset frame (a geodetic `region`: its geodetic
+    // middle, in ECEF; the mean of its corners would sink below a wide region's surface), else
+    // the root transform's origin.
+    let region = region_middle(root);
+    let centre = match region {
+        Some(c) => c,
+        None => bounding_sphere(root, &m, &Matrix4::identity()).map_or_else(|| m.fixed_view::<3, 1>(0, 3).into_owned(), |(c, _)| c),
+    };
+    // The WGS84 surface is 6 356 752 – 6 378 137 m from the centre. A projected (UTM-like)
+    // local tileset can be as far from its origin (northings of 6.3–6.5·10⁶ m), but its z is an
+    // elevation: an ECEF tileset says so by a `region`, by a turning root transform (ENU →
+    // ECEF, as ContextCapture and Cesium write) or by a z of more than 10 km (latitudes beyond
+    // ±0.09°). A tileset of raw ECEF coordinates on the equator without either is taken as local.
+    let turns = (m.fixed_view::<3, 3>(0, 0) - Matrix3::identity()).amax() > 1e-9;
+    let ecef = region.is_some() || turns || centre.z.abs() > 10_000.0;
+    if !(ecef && (6_256_000.0..=6_478_137.0).contains(&centre.norm())) {
         return Ok(Frame { to_map: Matrix4::identity(), georef: None });
     }
     let g = ecef_to_geodetic(&Ellipsoid::WGS84, &centre)?;
@@ -83,7 +100,7 @@ pub(crate) fn frame(file: &Path) -> Result<Frame> {
 /// Loads every selected tile content of `file` into `b`, placed by `to_map`.
 /// Tiles whose bounding volume misses `region` are skipped with their subtrees.
 pub(crate) fn load_tileset(file: &Path, to_map: &Matrix4<f64>, lod: LodSelection, region: Option<&Disc>, b: &mut Builder) -> Result<()> {
-    let mut w = Walker { lod, region: region.copied(), to_map: *to_map, skipped: 0, outside: 0, loaded: 0, points: 0, nesting: 0 };
+    let mut w = Walker { lod, region: region.copied(), to_map: *to_map, skipped: 0, outside: 0, loaded: 0, points: 0, chain: Vec::new(), files: 0, tiles: 0 };
     w.tileset(file, to_map, 1, None, b)?;
     b.mesh.stats.lod_files_skipped += w.skipped;
     b.mesh.stats.region_files_skipped += w.outside;
@@ -114,20 +131,40 @@ struct Walker {
     loaded: usize,
     /// Point clouds skipped.
     points: usize,
-    /// External tilesets entered on the way to the current tile.
-    nesting: usize,
+    /// Tileset files entered on the way to the current tile (a cycle is refused at once).
+    chain: Vec<PathBuf>,
+    /// Tileset files opened and tiles walked so far.
+    files: usize,
+    tiles: usize,
 }
 
 impl Walker {
     /// `level` is the depth of this tileset's root in the whole tree (1 for the top tileset).
     fn tileset(&mut self, file: &Path, parent: &Matrix4<f64>, level: u32, refine: Option<bool>, b: &mut Builder) -> Result<()> {
+        let key = std::fs::canonicalize(file).unwrap_or_else(|_| file.to_path_buf());
+        if self.chain.contains(&key) {
+            return Err(Error::parse(file, 0, "external tilesets nested in a cycle (this tileset includes itself)"));
+        }
+        if self.chain.len() >= MAX_TILESET_DEPTH {
+            return Err(Error::parse(file, 0, format!("more than {MAX_TILESET_DEPTH} nested external tilesets")));
+        }
+        self.files += 1;
+        if self.files > MAX_TILESET_FILES {
+            return Err(Error::ResourceLimit(format!("{}: more than {MAX_TILESET_FILES} tileset files opened", file.display())));
+        }
         let ts = read_json(file)?;
         let version = ts.pointer("/asset/version").and_then(Value::as_str).unwrap_or("");
         if !matches!(version, "0.0" | "1.0" | "1.1") {
             return Err(Error::Unsupported(format!("{}: 3D Tiles version {version:?} (1.0 and 1.1 are read)", file.display())));
         }
+        if let Some(e) = ts.get("extensionsRequired").and_then(Value::as_array).into_iter().flatten().find(|e| !SUPPORTED_REQUIRED.contains(&e.as_str().unwrap_or("?"))) {
+            return Err(Error::Unsupported(format!("{}: requires 3D Tiles extension {e}, which renderloc does not read", file.display())));
+        }
         let root = ts.get("root").ok_or_else(|| Error::parse(file, 0, "tileset has no root tile"))?;
-        self.tile(file, root, parent, level, 0, refine.unwrap_or(false), b)
+        self.chain.push(key);
+        let r = self.tile(file, root, parent, level, 0, refine.unwrap_or(false), b);
+        self.chain.pop();
+        r
     }
 
     /// `add`: the inherited refinement is `ADD` (else `REPLACE`).
@@ -135,6 +172,10 @@ impl Walker {
     fn tile(&mut self, file: &Path, tile: &Value, parent: &Matrix4<f64>, level: u32, depth: usize, add: bool, b: &mut Builder) -> Result<()> {
         if depth > MAX_TILE_DEPTH {
             return Err(Error::parse(file, 0, format!("tile tree deeper than {MAX_TILE_DEPTH}")));
+        }
+        self.tiles += 1;
+        if self.tiles > MAX_TILES {
+            return Err(Error::ResourceLimit(format!("{}: more than {MAX_TILES} tiles walked", file.display())));
         }
         let m = parent * tile_transform(file, tile)?;
         let children = tile.get("children").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
@@ -145,7 +186,7 @@ impl Walker {
                 return Ok(());
             }
         }
-        if tile.get("implicitTiling").is_some() {
+        if tile.get("implicitTiling").or_else(|| tile.pointer("/extensions/3DTILES_implicit_tiling")).is_some() {
             // Its contents are URI templates over subtree availability files, not files.
             return Err(Error::Unsupported(format!(
                 "{}: a tile with 3D Tiles 1.1 implicit tiling (subtree files, content templates), which renderloc does not read (export an explicit tileset)",
@@ -158,24 +199,21 @@ impl Walker {
             Some(r) => return Err(Error::parse(file, 0, format!("tile refine {r:?}"))),
             None => add,
         };
-        let cut = matches!(self.lod, LodSelection::UpToLevel(l) if level >= l);
+        let paths = content_uris(tile).iter().map(|u| content_path(file, u)).collect::<Result<Vec<_>>>()?;
+        // A level cut at a tile without content of its own (a ContextCapture root, say, whose
+        // children are external tilesets) passes to its children: each branch then loads its
+        // coarsest content at or below the level.
+        let own = paths.iter().any(|p| !is_json(p));
+        let cut = matches!(self.lod, LodSelection::UpToLevel(l) if level >= l) && own;
         let leaf = children.is_empty() || cut;
         let take = match self.lod {
             LodSelection::AllFiles => true,
             _ => leaf || add,
         };
-        let dir = file.parent().unwrap_or(Path::new(""));
-        for uri in content_uris(tile) {
-            let p = dir.join(percent_decoded(&uri));
+        for p in paths {
             if is_json(&p) {
-                // An external tileset continues this tile's tree (a cycle of them ends here).
-                if self.nesting >= MAX_TILESET_DEPTH {
-                    return Err(Error::parse(file, 0, format!("more than {MAX_TILESET_DEPTH} nested external tilesets")));
-                }
-                self.nesting += 1;
-                let r = self.tileset(&p, &m, level, Some(add), b);
-                self.nesting -= 1;
-                r?;
+                // An external tileset continues this tile's tree.
+                self.tileset(&p, &m, level, Some(add), b)?;
             } else if take {
                 self.content(&p, &m, b)?;
             } else {
@@ -194,7 +232,7 @@ impl Walker {
 
     fn content(&mut self, p: &Path, m: &Matrix4<f64>, b: &mut Builder) -> Result<()> {
         let bytes = super::gltf::read_regular_file(p)?;
-        let got = super::tile_content::load_content(p, &bytes, m, b)?;
+        let got = super::tile_content::load_content(p, &bytes, super::tile_content::Place { tile: m, to_map: &self.to_map }, b)?;
         self.points += got.point_clouds;
         if got.meshes > 0 {
             self.loaded += 1;
@@ -258,14 +296,39 @@ fn bounding_sphere(tile: &Value, m: &Matrix4<f64>, to_map: &Matrix4<f64>) -> Opt
     Some((c, rad))
 }
 
-/// The content URIs of a tile: `content.uri` (1.0; `url` before it) and `contents[].uri` (1.1).
+/// The geodetic middle of a tile's `region` volume (radians and metres; east may be west of
+/// west across the antimeridian) as an ECEF point, if it has a valid one.
+fn region_middle(tile: &Value) -> Option<Vector3<f64>> {
+    let r: Vec<f64> = tile.pointer("/boundingVolume/region")?.as_array()?.iter().filter_map(Value::as_f64).collect();
+    if r.len() != 6 || !r.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let (w, e) = (r[0], if r[2] < r[0] { r[2] + std::f64::consts::TAU } else { r[2] });
+    let g = Geodetic::new(((r[1] + r[3]) / 2.0).to_degrees(), crate::geo::orientation::wrap_deg(((w + e) / 2.0).to_degrees()), (r[4] + r[5]) / 2.0).ok()?;
+    crate::geo::ecef::geodetic_to_ecef(&Ellipsoid::WGS84, &g).ok()
+}
+
+/// The content URIs of a tile: `content.uri` (1.0; `url` before it), `contents[].uri` (1.1)
+/// and the 1.0 extension `3DTILES_multiple_contents` it came from.
 fn content_uris(tile: &Value) -> Vec<String> {
     let uri = |c: &Value| c.get("uri").or_else(|| c.get("url")).and_then(Value::as_str).map(str::to_string);
     let mut out: Vec<String> = tile.get("content").and_then(uri).into_iter().collect();
-    if let Some(cs) = tile.get("contents").and_then(Value::as_array) {
-        out.extend(cs.iter().filter_map(uri));
+    for cs in [tile.get("contents"), tile.pointer("/extensions/3DTILES_multiple_contents/contents")] {
+        if let Some(cs) = cs.and_then(Value::as_array) {
+            out.extend(cs.iter().filter_map(uri));
+        }
     }
     out
+}
+
+/// A content URI as a file path beside `file`: the query and fragment dropped, percent escapes
+/// decoded; remote and `data:` URIs are refused.
+fn content_path(file: &Path, uri: &str) -> Result<PathBuf> {
+    if uri.contains("://") || uri.starts_with("data:") {
+        return Err(Error::Unsupported(format!("{}: content URI {uri:?} (renderloc reads files beside the tileset)", file.display())));
+    }
+    let bare = uri.split(['?', '#']).next().unwrap_or("");
+    Ok(file.parent().unwrap_or(Path::new("")).join(percent_decoded(bare)))
 }
 
 fn count_contents(tiles: &[Value]) -> usize {
@@ -399,6 +462,39 @@ mod tests {
     }
 
     #[test]
+    fn contentless_roots_extension_contents_and_projected_tilesets() {
+        let dir = std::env::temp_dir().join(format!("renderloc-tileset-cc-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("t")).unwrap();
+        // ContextCapture's layout: a root without content over external tilesets whose roots are
+        // the coarse level (0.5 m up) refined by a finer one (at 0); 1.0's multiple contents; a
+        // URI with a query string.
+        std::fs::write(dir.join("t/coarse.glb"), square_glb(0.0, 0.5)).unwrap();
+        std::fs::write(dir.join("t/fine.glb"), square_glb(0.0, 0.0)).unwrap();
+        std::fs::write(dir.join("t/extra.glb"), square_glb(3.0, 0.0)).unwrap();
+        let sub = json!({"asset": {"version": "1.0"}, "geometricError": 1, "root": {"geometricError": 1, "refine": "REPLACE",
+            "content": {"uri": "coarse.glb?v=3"},
+            "children": [{"geometricError": 0, "extensions": {"3DTILES_multiple_contents": {"contents": [{"uri": "fine.glb"}, {"uri": "extra.glb#x"}]}}}]}});
+        std::fs::write(dir.join("t/t.json"), serde_json::to_vec(&sub).unwrap()).unwrap();
+        // A projected (UTM-like) frame: northing 6 358 500 m puts the root ~6 378 km from the
+        // origin, as far as the Earth's surface; no turn, no region, z an elevation: local.
+        let mut tr = Matrix4::<f64>::identity();
+        tr.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(500_000.0, 6_358_500.0, 0.0));
+        let root = json!({"asset": {"version": "1.0"}, "extensionsRequired": ["3DTILES_multiple_contents"], "geometricError": 10, "root": {
+            "transform": tr.as_slice(), "boundingVolume": {"sphere": [0, 0, 0, 100]}, "geometricError": 10, "refine": "REPLACE",
+            "children": [{"geometricError": 1, "content": {"uri": "t/t.json"}}]}});
+        std::fs::write(dir.join("tileset.json"), serde_json::to_vec(&root).unwrap()).unwrap();
+        let fine = load(&dir, &LoadOptions::default()).unwrap();
+        assert!(fine.georef.is_none(), "a projected tileset stays in its frame: {:?}", fine.georef);
+        assert_eq!((fine.num_triangles(), heights(&fine)), (4, vec![0.0]));
+        let (lo, _) = fine.bounds().unwrap();
+        assert!((lo - Vector3::new(500_000.0, 6_358_500.0, 0.0)).amax() < 1e-6, "{lo}");
+        // Level 1 is the root, which has no content: the cut passes to the coarse level below.
+        let coarse = load(&dir, &LoadOptions { lod: LodSelection::UpToLevel(1), ..LoadOptions::default() }).unwrap();
+        assert_eq!((coarse.num_triangles(), heights(&coarse)), (2, vec![0.5]));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn bad_tilesets_are_clear_errors() {
         let dir = std::env::temp_dir().join(format!("renderloc-tileset-bad-{}", std::process::id()));
         write_tileset(&dir);
@@ -429,6 +525,30 @@ mod tests {
         std::fs::remove_file(dir.join("a.b3dm")).unwrap();
         assert!(matches!(load(&dir, &o), Err(Error::Io { path, .. }) if path.contains("a.b3dm")));
         std::fs::write(dir.join("a.b3dm"), &b).unwrap();
+        // An unknown required extension; the 1.0 implicit-tiling extension; a remote content.
+        let mut v: Value = serde_json::from_slice(&good).unwrap();
+        v["extensionsRequired"] = json!(["3DTILES_bounding_volume_S2"]);
+        std::fs::write(&ts, serde_json::to_vec(&v).unwrap()).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("3DTILES_bounding_volume_S2")));
+        let mut v: Value = serde_json::from_slice(&good).unwrap();
+        v["root"]["children"][0]["extensions"] = json!({"3DTILES_implicit_tiling": {"subdivisionScheme": "QUADTREE"}});
+        std::fs::write(&ts, serde_json::to_vec(&v).unwrap()).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("implicit tiling")));
+        let mut v: Value = serde_json::from_slice(&good).unwrap();
+        v["root"]["children"][0]["content"]["uri"] = json!("https://example.com/a.b3dm");
+        std::fs::write(&ts, serde_json::to_vec(&v).unwrap()).unwrap();
+        assert!(matches!(load(&dir, &o), Err(Error::Unsupported(m)) if m.contains("https")));
+        std::fs::write(&ts, &good).unwrap();
+        // Twenty tilesets each naming the next twice (2²⁰ tileset opens if walked): the open cap.
+        for k in 0..20 {
+            let next = json!({"uri": format!("d{}.json", k + 1)});
+            let t = json!({"asset": {"version": "1.0"}, "root": {"geometricError": 0, "refine": "ADD", "children": [{"geometricError": 0, "content": next}, {"geometricError": 0, "content": next}]}});
+            std::fs::write(dir.join(format!("d{k}.json")), serde_json::to_vec(&t).unwrap()).unwrap();
+        }
+        std::fs::write(dir.join("d20.json"), serde_json::to_vec(&json!({"asset": {"version": "1.0"}, "root": {"geometricError": 0, "content": {"uri": "root.glb"}}})).unwrap()).unwrap();
+        let t = std::time::Instant::now();
+        assert!(matches!(load(&dir.join("d0.json"), &o), Err(Error::ResourceLimit(m)) if m.contains("tileset files")));
+        assert!(t.elapsed().as_secs_f64() < 20.0, "{:?}", t.elapsed());
         let cyc = json!({"asset": {"version": "1.0"}, "root": {"geometricError": 0, "refine": "ADD", "content": {"uri": "tileset.json"}}});
         std::fs::write(dir.join("sub/tileset.json"), serde_json::to_vec(&cyc).unwrap()).unwrap();
         assert!(matches!(load(&dir, &o), Err(Error::Parse { msg, .. }) if msg.contains("nested")));
