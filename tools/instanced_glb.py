@@ -101,17 +101,6 @@ def cmpt(tiles):
     return struct.pack("<4s3I", b"cmpt", 1, total, len(tiles)) + b"".join(tiles)
 
 
-def glb_bytes(doc, binary):
-    tmp = bytearray()
-    js = json.dumps(doc, separators=(",", ":")).encode()
-    js += b" " * (-len(js) % 4)
-    binary = bytes(binary) + b"\0" * (-len(binary) % 4)
-    tmp += struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(js) + 8 + len(binary))
-    tmp += struct.pack("<II", len(js), 0x4E4F534A) + js
-    tmp += struct.pack("<II", len(binary), 0x004E4942) + binary
-    return bytes(tmp)
-
-
 def scene_roots(doc):
     return list(doc["scenes"][doc.get("scene", 0)]["nodes"])
 
@@ -136,6 +125,15 @@ def with_root_copies(doc, mats):
     return d
 
 
+def quat_matrix(x, y, z, w):
+    """The rotation of the unit quaternion (x, y, z, w), glTF's order."""
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def node_local(node):
     if "matrix" in node:
         return np.array(node["matrix"], float).reshape(4, 4).T
@@ -143,12 +141,7 @@ def node_local(node):
     if "translation" in node:
         m[:3, 3] = node["translation"]
     if "rotation" in node:
-        x, y, z, w = node["rotation"]
-        m[:3, :3] = np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ])
+        m[:3, :3] = quat_matrix(*node["rotation"])
     if "scale" in node:
         m[:3, :3] = m[:3, :3] @ np.diag(node["scale"])
     return m
@@ -304,12 +297,7 @@ def main():
         kids = []
         for k in range(len(trs)):
             # What the reader gets from the f32 accessors: T · R(q) · S.
-            x, y, z, wq = quats[k].astype(float) / np.linalg.norm(quats[k].astype(float))
-            r = np.array([
-                [1 - 2 * (y * y + z * z), 2 * (x * y - wq * z), 2 * (x * z + wq * y)],
-                [2 * (x * y + wq * z), 1 - 2 * (x * x + z * z), 2 * (y * z - wq * x)],
-                [2 * (x * z - wq * y), 2 * (y * z + wq * x), 1 - 2 * (x * x + y * y)],
-            ])
+            r = quat_matrix(*(quats[k].astype(float) / np.linalg.norm(quats[k].astype(float))))
             m = np.eye(4)
             m[:3, :3] = r @ np.diag(scales[k].astype(float))
             m[:3, 3] = t[k]

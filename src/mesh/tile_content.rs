@@ -96,24 +96,31 @@ fn u32_at(bytes: &[u8], o: usize) -> Option<usize> {
     bytes.get(o..o.checked_add(4)?).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
 }
 
-/// The four tables after a `header`-byte header whose lengths sit at words `first..first + 4`,
-/// and where the body after them starts; checked against the tile's `byteLength`.
+/// The first `header / 4` words of a tile header (magic, version 1, byteLength, …), with
+/// the byteLength checked against the bytes there and the header's own length.
+fn header_words(bytes: &[u8], header: usize, err: &dyn Fn(String) -> Error) -> Result<Vec<usize>> {
+    let h: Vec<usize> = (0..header / 4).map(|k| u32_at(bytes, 4 * k)).collect::<Option<_>>().ok_or_else(|| err("header truncated".into()))?;
+    if h[1] != 1 {
+        return Err(err(format!("version {}", h[1])));
+    }
+    if h[2] > bytes.len() || h[2] < header {
+        return Err(err(format!("says {} bytes, the file has {}", h[2], bytes.len())));
+    }
+    Ok(h)
+}
+
+/// The four tables after a `header`-byte header (their lengths are its words 3..7) and the
+/// body after them, checked against the tile's `byteLength`.
 struct Sections<'a> {
     ft_json: &'a [u8],
     ft_bin: &'a [u8],
     body: &'a [u8],
 }
 
-fn sections<'a>(bytes: &'a [u8], header: usize, first: usize, err: &dyn Fn(String) -> Error) -> Result<Sections<'a>> {
-    let h: Vec<usize> = (0..header / 4).map(|k| u32_at(bytes, 4 * k)).collect::<Option<_>>().ok_or_else(|| err("header truncated".into()))?;
-    if h[1] != 1 {
-        return Err(err(format!("version {}", h[1])));
-    }
+fn sections<'a>(bytes: &'a [u8], header: usize, err: &dyn Fn(String) -> Error) -> Result<Sections<'a>> {
+    let h = header_words(bytes, header, err)?;
     let total = h[2];
-    if total > bytes.len() || total < header {
-        return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
-    }
-    let lens = [h[first], h[first + 1], h[first + 2], h[first + 3]];
+    let lens = [h[3], h[4], h[5], h[6]];
     let mut at = header;
     let mut ends = [0usize; 4];
     for (k, l) in lens.iter().enumerate() {
@@ -230,18 +237,11 @@ pub(crate) fn b3dm<'a>(p: &Path, bytes: &'a [u8]) -> Result<(&'a [u8], Vector3<f
         _ => None,
     };
     if let Some((header, tables)) = legacy {
-        let h: Vec<usize> = (0..3).map(|k| u32_at(bytes, 4 * k)).collect::<Option<_>>().ok_or_else(|| err("header truncated".into()))?;
-        if h[1] != 1 {
-            return Err(err(format!("version {}", h[1])));
-        }
-        let total = h[2];
-        if total > bytes.len() {
-            return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
-        }
+        let total = header_words(bytes, 12, &err)?[2];
         let at = tables.checked_add(header).filter(|&a| a <= total).ok_or_else(|| err("tables run past the tile".into()))?;
         return Ok((&bytes[at..total], Vector3::zeros()));
     }
-    let s = sections(bytes, 28, 3, &err)?;
+    let s = sections(bytes, 28, &err)?;
     let ft = FeatureTable::parse(p, "b3dm", &s)?;
     let rtc = ft.global_vec3("RTC_CENTER")?.unwrap_or_else(Vector3::zeros);
     Ok((s.body, rtc))
@@ -262,7 +262,7 @@ pub(crate) fn oct_decode(x: f64, y: f64) -> Vector3<f64> {
 fn i3dm(p: &Path, bytes: &[u8], at: Place<'_>, b: &mut Builder) -> Result<()> {
     let m = at.tile;
     let err = |m: String| Error::parse(p, 0, format!("i3dm: {m}"));
-    let s = sections(bytes, 32, 3, &err)?;
+    let s = sections(bytes, 32, &err)?;
     let format = u32_at(bytes, 28).unwrap_or(u32::MAX as usize);
     let ft = FeatureTable::parse(p, "i3dm", &s)?;
     let n = ft.global("INSTANCES_LENGTH", "UNSIGNED_INT", 1)?.ok_or_else(|| err("no INSTANCES_LENGTH".into()))?[0];
@@ -314,16 +314,11 @@ fn i3dm(p: &Path, bytes: &[u8], at: Place<'_>, b: &mut Builder) -> Result<()> {
     // For EAST_NORTH_UP: tile frame → the tileset's (ECEF) frame, and the rotation that brings
     // an ECEF direction into the tile frame (the tile transform's rotation, undone).
     let ecef_from_tile = at.to_map.try_inverse().map(|inv| inv * tile);
-    let tile_rot_inv = {
-        let l = m.fixed_view::<3, 3>(0, 0).into_owned();
-        let cols: Vec<Vector3<f64>> = (0..3).map(|k| l.column(k).normalize()).collect();
-        Matrix3::from_columns(&cols).transpose()
-    };
-    let map_rot = {
-        let l = at.to_map.fixed_view::<3, 3>(0, 0).into_owned();
-        let cols: Vec<Vector3<f64>> = (0..3).map(|k| l.column(k).normalize()).collect();
+    let rotation = |t: &Matrix4<f64>| {
+        let cols: Vec<Vector3<f64>> = (0..3).map(|k| t.fixed_view::<3, 1>(0, k).normalize()).collect();
         Matrix3::from_columns(&cols)
     };
+    let (tile_rot_inv, map_rot) = (rotation(m).transpose(), rotation(at.to_map));
     let mut placements = Vec::with_capacity(n);
     for k in 0..n {
         let pos = Vector3::new(positions[3 * k], positions[3 * k + 1], positions[3 * k + 2]);
@@ -380,14 +375,8 @@ fn cmpt(p: &Path, bytes: &[u8], at: Place<'_>, depth: usize, b: &mut Builder, ou
     if depth >= MAX_COMPOSITE_DEPTH {
         return Err(err(format!("composites nested deeper than {MAX_COMPOSITE_DEPTH}")));
     }
-    let h: Vec<usize> = (0..4).map(|k| u32_at(bytes, 4 * k)).collect::<Option<_>>().ok_or_else(|| err("header truncated".into()))?;
-    if h[1] != 1 {
-        return Err(err(format!("version {}", h[1])));
-    }
+    let h = header_words(bytes, 16, &err)?;
     let total = h[2];
-    if total > bytes.len() || total < 16 {
-        return Err(err(format!("says {total} bytes, the file has {}", bytes.len())));
-    }
     let place = at;
     let mut at = 16usize;
     for k in 0..h[3] {
