@@ -21,9 +21,9 @@
 #include <stdint.h>
 #include <stddef.h>
 #define RL_VERSION_MAJOR 0
-#define RL_VERSION_MINOR 3
-#define RL_VERSION_PATCH 18
-#define RL_VERSION_STRING "0.3.18"
+#define RL_VERSION_MINOR 4
+#define RL_VERSION_PATCH 0
+#define RL_VERSION_STRING "0.4.0"
 
 
 // Profiles of `rl_localizer_config.profile`.
@@ -376,7 +376,9 @@ typedef struct rl_sensor_prior {
   // 0: phone (height = map surface + `height_above_ground_m`); 1: UAV (altitude kept).
   int32_t kind;
   double height_above_ground_m;
-  // The map's CRS as text ("EPSG:32650", "ENU:lat,lon,h"); NULL: the map's own metadata.xml SRS.
+  // The map's CRS as text ("EPSG:32650", "ENU:lat,lon,h", or WKT1 / ESRI / WKT2 text of a
+  // Transverse Mercator or Lambert Conic Conformal CRS, since 0.4.0); NULL: the map's own
+  // georeference (metadata.xml SRS, an Earth-centred tileset's frame).
   const char *crs;
 } rl_sensor_prior;
 

@@ -13,6 +13,7 @@
 
 use crate::camera::Camera;
 use crate::error::{Error, Result};
+use crate::geo::SensorPrior;
 use crate::localize::PriorAccuracy;
 use crate::pose::Pose;
 use std::collections::HashSet;
@@ -79,6 +80,47 @@ pub fn parse_prior_accuracies_str(text: &str, source: &str) -> Result<Vec<(Strin
         let acc = PriorAccuracy { horizontal_m: v[0], heading_deg: v[1] };
         acc.validate().map(|()| acc).map_err(|e| format!("{name:?}: {}", inner_msg(&e)))
     })
+}
+
+/// Reads a sensor-prior list: `name lat_deg lon_deg alt_m heading_deg pitch_deg roll_deg` per
+/// line — WGS 84 position, altitude or `-` (a phone's height comes from the map), the camera's
+/// compass heading (clockwise from true north), pitch (up positive) and roll (clockwise seen from
+/// behind), as [`crate::geo::SensorPrior`] defines them; a DJI photo's `GimbalYawDegree`,
+/// `GimbalPitchDegree` and `GimbalRollDegree` are these three.
+pub fn read_sensor_priors(path: impl AsRef<Path>) -> Result<Vec<(String, SensorPrior)>> {
+    let path = path.as_ref();
+    let text = read_text(path)?;
+    parse_sensor_priors_str(&text, &path.display().to_string())
+}
+
+/// Parses the text of a sensor-prior list; `source` names it in errors.
+pub fn parse_sensor_priors_str(text: &str, source: &str) -> Result<Vec<(String, SensorPrior)>> {
+    const FIELDS: &str = "name lat_deg lon_deg alt_m|- heading_deg pitch_deg roll_deg";
+    let mut out = Vec::new();
+    let mut seen = HashSet::new();
+    for (lineno, line) in records(text) {
+        let tok: Vec<&str> = line.split_whitespace().collect();
+        if tok.len() != 7 {
+            return Err(Error::parse(source, lineno, format!("expected 7 fields \"{FIELDS}\", got {}", tok.len())));
+        }
+        let num = |i: usize| {
+            tok[i].parse::<f64>().map_err(|_| Error::parse(source, lineno, format!("field {} is not a number: {:?}", i + 1, tok[i])))
+        };
+        let altitude_m = if tok[3] == "-" { None } else { Some(num(3)?) };
+        let sp = SensorPrior {
+            latitude_deg: num(1)?,
+            longitude_deg: num(2)?,
+            altitude_m,
+            heading_deg: num(4)?,
+            pitch_deg: Some(num(5)?),
+            roll_deg: Some(num(6)?),
+            ..SensorPrior::default()
+        };
+        sp.validate().map_err(|e| Error::parse(source, lineno, format!("{:?}: {}", tok[0], inner_msg(&e))))?;
+        check_name(tok[0], &mut seen).map_err(|e| Error::parse(source, lineno, inner_msg(&e)))?;
+        out.push((tok[0].to_string(), sp));
+    }
+    Ok(out)
 }
 
 /// Writes a pose file, one `name qw qx qy qz tx ty tz` line per pose (qw ≥ 0, full precision).

@@ -124,10 +124,19 @@ pub fn gltf(data: &[u8]) {
     }
 }
 
-/// A ContextCapture `metadata.xml`.
+/// A ContextCapture `metadata.xml`, and its `<SRS>` (a code, `ENU:` or WKT) as a CRS: what parses
+/// prints as text that parses again. The whole input as CRS text too.
 pub fn metadata_xml(data: &[u8]) {
-    if let Ok(text) = std::str::from_utf8(data) {
-        let _ = crate::mesh::metadata::parse_metadata_xml(text, std::path::Path::new("fuzz/metadata.xml"));
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    let mut srs = vec![text.to_string()];
+    if let Ok(g) = crate::mesh::metadata::parse_metadata_xml(text, std::path::Path::new("fuzz/metadata.xml")) {
+        srs.push(g.srs);
+    }
+    for s in srs {
+        if let Ok(crs) = crate::geo::Crs::parse(&s) {
+            let printed = crs.to_string();
+            assert!(crate::geo::Crs::parse(&printed).is_ok(), "a parsed CRS must print as text that parses: {printed}");
+        }
     }
 }
 
@@ -139,6 +148,11 @@ pub fn poses(data: &[u8]) {
         let Ok(s) = crate::files::poses_to_string(&p) else { panic!("parsed poses must write") };
         let Ok(q) = crate::files::parse_poses_str(&s, "fuzz-roundtrip") else { panic!("written poses must parse: {s:?}") };
         assert_eq!(p.len(), q.len());
+    }
+    if let Ok(list) = crate::files::parse_sensor_priors_str(text, "fuzz") {
+        for (_, s) in &list {
+            assert!(s.validate().is_ok(), "a parsed sensor prior must validate: {s:?}");
+        }
     }
     if let Ok(list) = crate::files::parse_prior_accuracies_str(text, "fuzz") {
         let phone = crate::localize::LocalizerConfig::phone();

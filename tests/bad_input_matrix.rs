@@ -285,6 +285,28 @@ fn intrinsics_and_prior_inputs() {
     expect_err("prior: NaN in the file", renderloc::files::read_poses(&nanp).map(|_| ()), |e| matches!(e, Error::Parse { .. }), "nan.txt:1");
     let short = write(&d, "short.txt", b"q.jpg 1 0 0 0 1 2\n");
     expect_err("prior: truncated line", renderloc::files::read_poses(&short).map(|_| ()), |e| matches!(e, Error::Parse { .. }), "short.txt:1");
+    // Sensor priors (0.4.0) and the CRS text they are read in.
+    for (what, text, needle) in [
+        ("latitude 91°", "a.jpg 91 10 - 0 0 0\n", "outside [-90, 90]"),
+        ("NaN heading", "a.jpg 45 10 - nan 0 0\n", "finite"),
+        ("pitch 120°", "a.jpg 45 10 - 0 120 0\n", "pitch"),
+        ("six fields", "a.jpg 45 10 0 0 0\n", "expected 7 fields"),
+        ("a word for the altitude", "a.jpg 45 10 high 0 0 0\n", "\"high\""),
+        ("duplicate name", "a.jpg 45 10 - 0 0 0\na.jpg 45 10 - 0 0 0\n", "duplicate"),
+    ] {
+        let f = write(&d, "sensors.txt", text.as_bytes());
+        expect_err(&format!("sensor prior: {what}"), renderloc::files::read_sensor_priors(&f), |e| matches!(e, Error::Parse { .. }), needle);
+    }
+    for (what, text, unsupported, needle) in [
+        ("an unclosed WKT", "PROJCS[\"x\",GEOGCS[", false, "ends before"),
+        ("a geographic CRS", "GEOGCS[\"WGS 84\",DATUM[\"D\",SPHEROID[\"S\",6378137,298.257223563]]]", true, "geographic"),
+        ("feet", "PROJCS[\"x\",GEOGCS[\"g\",DATUM[\"D\",SPHEROID[\"S\",6378137,298.257223563]],UNIT[\"degree\",0.0174532925199433]],PROJECTION[\"Transverse_Mercator\"],UNIT[\"US survey foot\",0.304800609601219]]", true, "metres"),
+        ("an oblique projection", "PROJCS[\"x\",GEOGCS[\"g\",DATUM[\"D\",SPHEROID[\"S\",6378137,298.257223563]]],PROJECTION[\"Hotine_Oblique_Mercator_Azimuth_Center\"],UNIT[\"metre\",1]]", true, "Hotine"),
+        ("a code not in the table", "EPSG:2056", true, "WKT"),
+    ] {
+        let want: fn(&Error) -> bool = if unsupported { |e| matches!(e, Error::Unsupported(_)) } else { |e| matches!(e, Error::InvalidArgument(_)) };
+        expect_err(&format!("CRS: {what}"), renderloc::geo::Crs::parse(text), want, needle);
+    }
     // Pose values through the C API (rl_map_render converts them like rl_localize does).
     let quad = write(&d, "quad.obj", QUAD_OBJ.as_bytes());
     let mut map: *mut rl_map = std::ptr::null_mut();

@@ -315,3 +315,125 @@ fn prior_heading_follows_true_north_in_the_grid() {
     }
     eprintln!("prior grid bearing vs PROJ: max error {max_err:.3e}° (convergence corrected up to {max_conv:.3}°)");
 }
+
+/// Definitions as PROJ writes them (WKT1 GDAL / ESRI, WKT2 2015 / 2019 of EPSG codes; a
+/// `+towgs84` CRS as WKT1 `TOWGS84` and WKT2 `BOUNDCRS`) and codes of our table, with PROJ's
+/// answers on the same text: `list` prints `west south east north shifted text` per definition;
+/// `ref FILE` answers `F i lat lon` (forward), `I i e n` (inverse), `G i lat lon` (convergence).
+/// A shifted definition's geodetic side is WGS 84 (EPSG:4326), the others' their own datum.
+const WKT_SCRIPT: &str = r#"
+import sys, pyproj
+codes = [4547, 32650, 32760, 2154, 3946, 3034, 3006, 2193, 27700]
+versions = ['WKT1_GDAL', 'WKT1_ESRI', 'WKT2_2015', 'WKT2_2019']
+towgs = ('+proj=tmerc +lat_0=49 +lon_0=-2 +k=0.9996012717 +x_0=400000 +y_0=-100000 +ellps=airy '
+         '+towgs84=446.448,-125.157,542.06,0.15,0.247,0.842,-20.489 +units=m +no_defs')
+defs = []
+for c in codes:
+    crs = pyproj.CRS.from_epsg(c)
+    a = crs.area_of_use
+    for v in versions:
+        defs.append((crs.to_wkt(v), crs, (a.west, a.south, a.east, a.north), False))
+b = pyproj.CRS.from_proj4(towgs)
+for v in ['WKT1_GDAL', 'WKT2_2019']:
+    defs.append((b.to_wkt(v), b, (-7.5, 50.0, 1.7, 58.0), True))
+for c in [2154, 3946, 3006, 2193, 27700]:
+    crs = pyproj.CRS.from_epsg(c)
+    a = crs.area_of_use
+    defs.append(('EPSG:%d' % c, crs, (a.west, a.south, a.east, a.north), c == 27700))
+if sys.argv[1] == 'list':
+    for w, _, box, shifted in defs:
+        print('%r %r %r %r %d %s' % (box + (int(shifted), w)))
+    sys.exit(0)
+out, cache = [], {}
+for line in open(sys.argv[2]):
+    t = line.split()
+    i = int(t[1])
+    w, crs, _, shifted = defs[i]
+    if i not in cache:
+        src = pyproj.CRS.from_epsg(4326) if shifted else crs.geodetic_crs
+        cache[i] = (pyproj.Transformer.from_crs(src, crs, always_xy=True), pyproj.Proj(crs))
+    tf, pj = cache[i]
+    x, y = float(t[2]), float(t[3])
+    if t[0] == 'F':
+        out.append('%r %r' % tf.transform(y, x))
+    elif t[0] == 'I':
+        lon, lat = tf.transform(x, y, direction='INVERSE')
+        out.append('%r %r' % (lat, lon))
+    else:
+        if shifted:
+            # The convergence where the point is on the CRS's own datum.
+            base = crs.source_crs if crs.is_bound else crs
+            e, n = tf.transform(y, x)
+            x, y = pyproj.Transformer.from_crs(base.geodetic_crs, base, always_xy=True).transform(e, n, direction='INVERSE')[::-1]
+            pj = pyproj.Proj(base)
+        out.append('%r' % pj.get_factors(y, x).meridian_convergence)
+print('\n'.join(out))
+"#;
+
+#[test]
+fn wkt_definitions_and_new_table_codes_match_proj() {
+    let defs_text = common::run_python(WKT_SCRIPT, &["list"]);
+    let mut defs = Vec::new();
+    for line in defs_text.lines() {
+        let mut it = line.splitn(6, ' ');
+        let b: Vec<f64> = (0..4).map(|_| it.next().unwrap().parse().unwrap()).collect();
+        let shifted = it.next().unwrap() == "1";
+        let text = it.next().unwrap().to_string();
+        let crs = Crs::parse(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+        defs.push((b, shifted, text, crs));
+    }
+    assert_eq!(defs.len(), 9 * 4 + 2 + 5);
+    // The shifted definitions carry their shift, the others none (WKT1/2 of EPSG:27700 state no
+    // TOWGS84, so they are projection-only).
+    for (_, shifted, text, crs) in &defs {
+        let has = matches!(crs, Crs::Defined { to_wgs84: Some(_), .. });
+        assert_eq!(has, *shifted, "{text}");
+    }
+    let mut rng = Rng(20261225);
+    let mut req = String::new();
+    let mut cases = Vec::new();
+    for (i, (b, _, _, crs)) in defs.iter().enumerate() {
+        // The area of use, 2 % in from its edges.
+        let (w, s, e, n) = (b[0], b[1], b[2], b[3]);
+        let (dw, dn) = ((e - w) * 0.02, (n - s) * 0.02);
+        for _ in 0..25 {
+            let lat = rng.range(s + dn, n - dn);
+            let lon = rng.range(w + dw, e - dw);
+            let ours = crs.from_geodetic(&Geodetic::new(lat, lon, 0.0).unwrap()).unwrap();
+            writeln!(req, "F {i} {lat:?} {lon:?}").unwrap();
+            writeln!(req, "I {i} {:?} {:?}", ours.x, ours.y).unwrap();
+            writeln!(req, "G {i} {lat:?} {lon:?}").unwrap();
+            cases.push((i, lat, lon, ours));
+        }
+    }
+    let dir = common::scratch("wkt-ref");
+    let path = dir.join("requests.txt");
+    std::fs::write(&path, &req).unwrap();
+    let out = common::run_python(WKT_SCRIPT, &["ref", path.to_str().unwrap()]);
+    let _ = std::fs::remove_dir_all(&dir);
+    let refs: Vec<Vec<f64>> = out.lines().map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(refs.len(), 3 * cases.len());
+    let (mut max_fwd, mut max_inv, mut max_gamma) = (0.0f64, 0.0f64, 0.0f64);
+    for (k, (i, lat, lon, ours)) in cases.iter().enumerate() {
+        let (f, inv, g) = (&refs[3 * k], &refs[3 * k + 1], &refs[3 * k + 2]);
+        let d = (ours.x - f[0]).hypot(ours.y - f[1]);
+        assert!(d < 1e-3, "forward {d} m at {lat}, {lon}: {}", defs[*i].2);
+        max_fwd = max_fwd.max(d);
+        // Inverse of our own projection of the point: ours as PROJ's, and back on the point. A
+        // datum shift in 2D (heights dropped on each side, as PROJ does) does not invert exactly:
+        // the height the shift gives on the far side is set to 0 on the way back (~1 cm).
+        let back = defs[*i].3.to_geodetic(ours).unwrap();
+        let di = (back.lat_deg - inv[0]).abs().max((back.lon_deg - inv[1]).abs());
+        assert!(di < 1e-8, "inverse {di}° from PROJ's at {lat}, {lon}: {}", defs[*i].2);
+        max_inv = max_inv.max(di);
+        let round = (back.lat_deg - lat).abs().max((back.lon_deg - lon).abs());
+        assert!(round < if defs[*i].1 { 2e-7 } else { 1e-10 }, "round trip {round}°: {}", defs[*i].2);
+        // Convergence through the rotation the priors use (grid bearing = true bearing − γ).
+        let r = defs[*i].3.rotation_from_enu_at(&Geodetic::new(*lat, *lon, 0.0).unwrap()).unwrap();
+        let gamma = r.matrix()[(1, 0)].atan2(r.matrix()[(0, 0)]).to_degrees();
+        let dg = (gamma - g[0]).abs();
+        assert!(dg < 1e-6, "convergence {gamma}° vs PROJ {}° at {lat}, {lon}: {}", g[0], defs[*i].2);
+        max_gamma = max_gamma.max(dg);
+    }
+    println!("WKT / table definitions vs PROJ: forward ≤ {max_fwd:.2e} m, inverse ≤ {max_inv:.2e}°, convergence ≤ {max_gamma:.2e}°");
+}

@@ -26,8 +26,19 @@ pub struct RunArgs {
     #[arg(long)]
     pub intrinsics: PathBuf,
     /// Priors, `name qw qx qy qz tx ty tz` (world-to-camera, map CRS).
+    #[arg(long, required_unless_present = "sensor_priors", conflicts_with = "sensor_priors")]
+    pub priors: Option<PathBuf>,
+    /// Sensor priors instead of poses: `name lat_deg lon_deg alt_m|- heading_deg pitch_deg
+    /// roll_deg` (WGS 84 position; a phone's height comes from the map, a UAV keeps its
+    /// altitude; heading clockwise from true north, pitch up positive, roll clockwise seen from
+    /// behind — a DJI photo's gimbal yaw, pitch and roll), turned into map poses through the
+    /// map's CRS.
     #[arg(long)]
-    pub priors: PathBuf,
+    pub sensor_priors: Option<PathBuf>,
+    /// The map's CRS for `--sensor-priors`, for a map whose files carry none or to override
+    /// theirs: `EPSG:code`, `ENU:lat,lon[,h]`, WKT text, or `@FILE` (e.g. the mesh's `.prj`).
+    #[arg(long, requires = "sensor_priors")]
+    pub crs: Option<String>,
     /// Ground-truth poses: print the recall table at the end.
     #[arg(long)]
     pub gt: Option<PathBuf>,
@@ -62,7 +73,51 @@ pub struct Configs {
     accuracy: HashMap<String, PriorAccuracy>,
 }
 
+/// The priors as given: poses, or sensor readings with the CRS text to read them in.
+pub enum PriorInput {
+    Poses(Vec<(String, renderloc::Pose)>, String),
+    Sensors(Vec<(String, renderloc::geo::SensorPrior)>, Option<String>),
+}
+
+/// `--crs` text: inline, or `@FILE`'s contents.
+pub fn crs_text(arg: &str) -> Result<String> {
+    match arg.strip_prefix('@') {
+        Some(p) => std::fs::read_to_string(p).map_err(|e| Error::io(p, e)),
+        None => Ok(arg.to_string()),
+    }
+}
+
+/// Sensor priors made into map poses with each query's configuration; a query whose prior
+/// cannot be placed (outside the map, a UAV without altitude) is reported and left without one.
+pub fn sensor_poses(
+    sensors: &[(String, renderloc::geo::SensorPrior)],
+    crs: Option<&str>,
+    map: &Map,
+    configs: &Configs,
+) -> Result<Vec<(String, renderloc::Pose)>> {
+    let crs = renderloc::localize::map_crs(map, crs)?;
+    let mut out = Vec::with_capacity(sensors.len());
+    for (name, s) in sensors {
+        match renderloc::localize::prior_from_sensors(map, &crs, s, &configs.for_query(name)?) {
+            Ok(p) => out.push((name.clone(), p)),
+            Err(e) => eprintln!("{name}: no prior: {e}"),
+        }
+    }
+    Ok(out)
+}
+
 impl Configs {
+    /// The profile rule and the config file (read once; both checked here).
+    pub fn load(profile: &str, config: Option<&Path>) -> Result<Configs> {
+        let file = match config {
+            Some(p) => Some((std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?, p.display().to_string())),
+            None => None,
+        };
+        let c = Configs { profile: profile.to_string(), file, accuracy_all: None, accuracy: HashMap::new() };
+        c.for_query("")?;
+        Ok(c)
+    }
+
     /// The configuration of query `name` (validated).
     pub fn for_query(&self, name: &str) -> Result<LocalizerConfig> {
         let mut c = profile_for(&self.profile, name)?;
@@ -89,16 +144,12 @@ fn parse_accuracy(s: &str) -> Result<PriorAccuracy> {
 impl RunArgs {
     /// Reads the config file once; the profile and file are checked here, before slow steps.
     pub fn configs(&self) -> Result<Configs> {
-        let file = match &self.config {
-            Some(p) => Some((std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?, p.display().to_string())),
-            None => None,
-        };
-        let accuracy_all = self.prior_accuracy.as_deref().map(parse_accuracy).transpose()?;
-        let accuracy = match &self.prior_accuracy_file {
+        let mut c = Configs::load(&self.profile, self.config.as_deref())?;
+        c.accuracy_all = self.prior_accuracy.as_deref().map(parse_accuracy).transpose()?;
+        c.accuracy = match &self.prior_accuracy_file {
             Some(p) => renderloc::files::read_prior_accuracies(p)?.into_iter().collect(),
             None => HashMap::new(),
         };
-        let c = Configs { profile: self.profile.clone(), file, accuracy_all, accuracy };
         c.for_query("")?;
         Ok(c)
     }
@@ -108,9 +159,37 @@ impl RunArgs {
         self.map_args.options()
     }
 
-    /// The dataset (queries, intrinsics, priors, optional GT).
-    pub fn dataset(&self) -> Result<Dataset> {
-        Dataset::load(&self.queries, &self.intrinsics, &self.priors, self.gt.as_deref())
+    /// The priors file read and checked, with the query folder and intrinsics (before the map is
+    /// loaded): poses, or sensor readings with a `--crs` that parses.
+    pub fn read_priors(&self) -> Result<PriorInput> {
+        // The other lists are read once the map is loaded; here they are checked before it.
+        if !self.queries.is_dir() {
+            return Err(Error::io(&self.queries, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")));
+        }
+        renderloc::files::read_intrinsics(&self.intrinsics)?;
+        match (&self.priors, &self.sensor_priors) {
+            (Some(p), _) => Ok(PriorInput::Poses(renderloc::files::read_poses(p)?, p.display().to_string())),
+            (None, Some(p)) => {
+                let crs = self.crs.as_deref().map(crs_text).transpose()?;
+                if let Some(c) = &crs {
+                    renderloc::geo::Crs::parse(c)?;
+                }
+                Ok(PriorInput::Sensors(renderloc::files::read_sensor_priors(p)?, crs))
+            }
+            (None, None) => Err(Error::invalid("give --priors or --sensor-priors")),
+        }
+    }
+
+    /// The dataset (queries, intrinsics, priors placed on `map`, optional GT).
+    pub fn dataset(&self, priors: PriorInput, map: &Map, configs: &Configs) -> Result<Dataset> {
+        let (poses, source) = match priors {
+            PriorInput::Poses(p, source) => (p, source),
+            PriorInput::Sensors(s, crs) => {
+                let source = self.sensor_priors.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
+                (sensor_poses(&s, crs.as_deref(), map, configs)?, source)
+            }
+        };
+        Dataset::with_priors(&self.queries, &self.intrinsics, poses, &source, self.gt.as_deref())
     }
 }
 
@@ -191,7 +270,7 @@ pub fn run(a: Args) -> Result<()> {
     use renderloc::localize::Localizer;
     // Validate the profile and config before the slow steps.
     let configs = a.run.configs()?;
-    let ds = a.run.dataset()?;
+    let priors = a.run.read_priors()?;
     let t = Instant::now();
     let map = Map::load(&a.run.map, &a.run.map_options())?;
     let st = &map.mesh().stats;
@@ -212,6 +291,7 @@ pub fn run(a: Args) -> Result<()> {
         if skipped > 0 { format!(", {skipped} level-of-detail files not loaded (--lod)") } else { String::new() },
         t.elapsed().as_secs_f64()
     );
+    let ds = a.run.dataset(priors, &map, &configs)?;
     let t = Instant::now();
     let mut loc = Localizer::from_models_dir(configs.for_query("")?, &models_dir(&a.run.models))?;
     eprintln!("models loaded in {:.2} s", t.elapsed().as_secs_f64());

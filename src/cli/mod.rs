@@ -13,6 +13,7 @@ mod height;
 mod localize;
 mod map_args;
 mod match_cmd;
+mod priors;
 mod render;
 mod synth;
 
@@ -33,6 +34,8 @@ enum Cmd {
     Render(render::Args),
     /// Height of the map surface under (x, y).
     Height(height::Args),
+    /// Prior poses from sensor readings (GNSS, compass, pitch, roll) on a map.
+    Priors(priors::Args),
     /// Match two images with learned features.
     Match(match_cmd::Args),
     /// Generate a synthetic cross-view town dataset.
@@ -65,6 +68,7 @@ pub fn main() -> i32 {
         Cmd::Eval(a) => eval::run(a),
         Cmd::Render(a) => render::run(a),
         Cmd::Height(a) => height::run(a),
+        Cmd::Priors(a) => priors::run(a),
         Cmd::Match(a) => match_cmd::run(a),
         Cmd::Synth(a) => synth::run(a),
         Cmd::Bench(b) => match b {

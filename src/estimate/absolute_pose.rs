@@ -204,6 +204,9 @@ fn estimate_impl(
     opts.validate()?;
     check_correspondences(points2d_px, points3d, 4)?;
     let xs = normalise_points(points2d_px, camera)?;
+    // Solved about the points' centroid (georeferenced maps are ~10⁶ m from the origin).
+    let (centred_points, origin) = super::centring::centred(points3d);
+    let points3d = &centred_points[..];
     let f = camera.mean_focal();
     let th = opts.ransac.threshold_px / f;
     let mut est = AbsolutePoseEstimator::new(
@@ -232,7 +235,7 @@ fn estimate_impl(
             polish_mixture(&mut model, &xs, points3d, &mut inliers, &mut stats, area, th, opts.mixture_rounds, None);
         }
     }
-    let pose = model.to_pose()?;
+    let pose = super::centring::from_centred(&model.to_pose()?, &origin);
     if !pose.is_finite() {
         return Err(Error::Numerical("absolute pose is not finite".into()));
     }
@@ -249,6 +252,7 @@ mod tests {
     use super::*;
     use crate::estimate::refine::reprojection_sq;
     use crate::estimate::sampler::SplitMix64;
+    use crate::estimate::{refine_pose, RefineOptions, RefineResult};
     use nalgebra::UnitQuaternion;
 
     fn problem(
@@ -291,6 +295,41 @@ mod tests {
         let r = estimate_absolute_pose(&x2, &x3, &cam, &AbsolutePoseOptions::default()).unwrap();
         assert!(r.pose.angle_deg_to(&gt) < 1e-9 && (r.pose.t - gt.t).norm() < 1e-9);
         assert_eq!(r.num_inliers, 100);
+    }
+
+    /// The same problem moved 3.4·10⁶ m away (a UTM northing): the same pose, moved (see
+    /// `estimate::centring` for why it was not before).
+    #[test]
+    fn a_problem_far_from_the_origin_gives_the_same_pose() {
+        let far = Vector3::new(529_100.0, 3_424_900.0, 40.0);
+        for seed in [3, 4, 5] {
+            let (gt, cam, x2, x3) = problem(400, 0.5, 1.5, seed);
+            let moved: Vec<Vector3<f64>> = x3.iter().map(|p| p + far).collect();
+            let o = AbsolutePoseOptions::default();
+            let near = estimate_absolute_pose(&x2, &x3, &cam, &o).unwrap();
+            let away = estimate_absolute_pose(&x2, &moved, &cam, &o).unwrap();
+            let back = crate::estimate::centring::to_centred(&away.pose, &far);
+            assert_eq!(near.inliers, away.inliers, "seed {seed}");
+            assert!(back.center_dist_to(&near.pose) < 1e-6 && back.angle_deg_to(&near.pose) < 1e-7, "seed {seed}: {} m", back.center_dist_to(&near.pose));
+            assert!(near.pose.center_dist_to(&gt) < 0.2);
+            // Refinement from a pose 0.6 m and 1.6° off, and its covariance, moved alike (the
+            // covariance in the camera-centred form, which does not depend on the world origin).
+            // In the far frame without centring this refinement ended 0.38 m from where it ends
+            // near the origin (and the estimate above 2.3 µm).
+            let start = Pose::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.01, -0.02, 0.015)) * near.pose.q, near.pose.t + Vector3::new(0.3, -0.2, 0.5));
+            let start_far = crate::estimate::centring::to_centred(&start, &(-far));
+            let ro = RefineOptions::default();
+            let a = refine_pose(&start, &x2, &x3, &cam, &ro).unwrap();
+            let b = refine_pose(&start_far, &x2, &moved, &cam, &ro).unwrap();
+            let b_back = crate::estimate::centring::to_centred(&b.pose, &far);
+            assert!(b_back.center_dist_to(&a.pose) < 1e-6, "seed {seed}: refined {} m apart", b_back.center_dist_to(&a.pose));
+            let centre_cov = |r: &RefineResult| {
+                // The covariance in the frame centred at the camera (world = that frame − C).
+                crate::estimate::centring::covariance_from_centred(&r.covariance, &r.pose, &(-r.pose.center())).fixed_view::<3, 3>(3, 3).into_owned()
+            };
+            let (ca, cb) = (centre_cov(&a), centre_cov(&b));
+            assert!((ca - cb).abs().max() < 1e-4 * ca.abs().max(), "seed {seed}:\n{ca}\n{cb}");
+        }
     }
 
     #[test]

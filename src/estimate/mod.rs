@@ -9,6 +9,7 @@
 //! in [`absolute_pose`], [`upright_pose`] (gravity known) and [`two_view`].
 
 pub mod absolute_pose;
+pub(crate) mod centring;
 pub mod dlt;
 pub mod essential_5pt;
 pub mod fundamental_7pt;

@@ -602,6 +602,10 @@ fn refine_pose_impl(
         kind: opts.loss,
         scale: opts.loss_scale_px / f,
     };
+    // About the points' centroid (see `super::centring`); the tilt prior needs only R.
+    let (centred_points, origin) = super::centring::centred(points3d);
+    let points3d = &centred_points[..];
+    let initial = super::centring::to_centred(initial, &origin);
     let init = PoseRt {
         r: initial.rotation(),
         t: initial.t,
@@ -624,7 +628,8 @@ fn refine_pose_impl(
             core.num_used
         )));
     }
-    let pose = core.pose.to_pose()?;
+    let pose_centred = core.pose.to_pose()?;
+    let pose = super::centring::from_centred(&pose_centred, &origin);
     let dof = (2 * core.num_used) as f64 - 6.0;
     let sigma2_px = if dof > 0.0 {
         core.weighted_sq * f * f / dof
@@ -633,7 +638,7 @@ fn refine_pose_impl(
     };
     let h_px = core.hessian * (f * f);
     let covariance = match h_px.try_inverse() {
-        Some(hi) => hi * sigma2_px,
+        Some(hi) => super::centring::covariance_from_centred(&(hi * sigma2_px), &pose_centred, &origin),
         None => {
             return Err(Error::Degenerate(
                 "pose is not observable from these correspondences (singular normal equations)"

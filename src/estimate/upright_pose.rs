@@ -178,6 +178,9 @@ pub fn estimate_upright_pose(
     }
     let up = world_up_in_camera / n_up;
     let xs = normalise_points(points2d_px, camera)?;
+    // About the points' centroid, as the 6-DoF estimator (a shift keeps the world's up).
+    let (centred_points, origin) = super::centring::centred(points3d);
+    let points3d = &centred_points[..];
     let f = camera.mean_focal();
     let th = opts.ransac.threshold_px / f;
     let mut est = UprightEstimator {
@@ -213,7 +216,7 @@ pub fn estimate_upright_pose(
             polish_mixture(&mut model, &xs, points3d, &mut inliers, &mut stats, area, th, opts.mixture_rounds, Some(&up));
         }
     }
-    let pose = model.to_pose()?;
+    let pose = super::centring::from_centred(&model.to_pose()?, &origin);
     if !pose.is_finite() {
         return Err(Error::Numerical("upright pose is not finite".into()));
     }

@@ -30,11 +30,17 @@ pub struct Dataset {
 impl Dataset {
     /// Reads the lists. Images are not opened here (a missing image fails only its query).
     pub fn load(queries_dir: &Path, intrinsics: &Path, priors: &Path, gt: Option<&Path>) -> Result<Dataset> {
+        Dataset::with_priors(queries_dir, intrinsics, read_poses(priors)?, &priors.display().to_string(), gt)
+    }
+
+    /// As [`Dataset::load`] with the priors already made (e.g. from sensor readings, see
+    /// `crate::localize::prior_from_sensors`); `source` names them in errors.
+    pub fn with_priors(queries_dir: &Path, intrinsics: &Path, priors: Vec<(String, Pose)>, source: &str, gt: Option<&Path>) -> Result<Dataset> {
         if !queries_dir.is_dir() {
             return Err(Error::io(queries_dir, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")));
         }
         let cams = read_intrinsics(intrinsics)?;
-        let prior_of: HashMap<String, Pose> = read_poses(priors)?.into_iter().collect();
+        let prior_of: HashMap<String, Pose> = priors.into_iter().collect();
         let mut ds = Dataset::default();
         for (name, camera) in cams {
             match prior_of.get(&name) {
@@ -44,9 +50,8 @@ impl Dataset {
         }
         if ds.queries.is_empty() {
             return Err(Error::invalid(format!(
-                "no query of {} has a prior in {}",
-                intrinsics.display(),
-                priors.display()
+                "no query of {} has a prior in {source}",
+                intrinsics.display()
             )));
         }
         if let Some(g) = gt {

@@ -274,7 +274,9 @@ pub struct rl_sensor_prior {
     /// 0: phone (height = map surface + `height_above_ground_m`); 1: UAV (altitude kept).
     pub kind: i32,
     pub height_above_ground_m: f64,
-    /// The map's CRS as text ("EPSG:32650", "ENU:lat,lon,h"); NULL: the map's own metadata.xml SRS.
+    /// The map's CRS as text ("EPSG:32650", "ENU:lat,lon,h", or WKT1 / ESRI / WKT2 text of a
+    /// Transverse Mercator or Lambert Conic Conformal CRS, since 0.4.0); NULL: the map's own
+    /// georeference (metadata.xml SRS, an Earth-centred tileset's frame).
     pub crs: *const c_char,
 }
 

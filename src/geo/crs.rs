@@ -7,6 +7,13 @@
 //! - `EPSG:4513`…`4533` — CGCS2000 / 3-degree Gauss-Kruger zone 25…45 (CM 3·zone, FE zone·10⁶+500 km).
 //! - `EPSG:4534`…`4554` — CGCS2000 / 3-degree Gauss-Kruger CM 75E…135E (FE 500 km).
 //! - `EPSG:25828`…`25838` — ETRS89 / UTM zone 28N…38N (GRS80).
+//! - `EPSG:2154` (RGF93 / Lambert-93) and `EPSG:3942`…`3950` (RGF93 / CC42…CC50), Lambert Conic
+//!   Conformal 2SP; `EPSG:3006` (SWEREF99 TM), `EPSG:2193` (NZGD2000 / NZTM2000); `EPSG:27700`
+//!   (OSGB36 / British National Grid, with the OSGB36 → WGS 84 Helmert shift EPSG:1314, ~2 m).
+//! - OGC WKT of a projected CRS — WKT1 (GDAL's, with `TOWGS84`), ESRI `.prj` text, WKT2 (with
+//!   `BOUNDCRS`) — in Transverse Mercator / Gauss–Krüger or Lambert Conic Conformal, in metres
+//!   (see [`super::wkt`]): what a `.prj` file, `projinfo -o WKT2_2019 EPSG:…` or a ContextCapture
+//!   `<SRS>` holding a definition gives.
 //! - A compound `EPSG:h+v` (e.g. `EPSG:32650+5773`): the vertical part is recorded, heights pass
 //!   through unchanged (no geoid model).
 //! - `ENU:lat,lon` or `ENU:lat,lon,h` — a local East-North-Up frame on WGS84 about that origin
@@ -15,17 +22,23 @@
 //! Projected coordinates are always (x = easting, y = northing, z = height), whatever axis order
 //! the EPSG definition lists (the CGCS2000 grids list northing first). Geodetic positions are taken
 //! in the CRS's own datum: no datum shift is applied (WGS84 vs CGCS2000/ETRS89 differ by < 1 m,
-//! far below a sensor prior's error). Other codes give `Unsupported` naming the code.
+//! far below a sensor prior's error) — except where the definition carries a shift to WGS 84
+//! (`TOWGS84`, `BOUNDCRS`, EPSG:27700): there geodetic positions are WGS 84 (GNSS) and are moved
+//! onto the CRS's datum (about 100 m for OSGB36) before projecting. Other codes give
+//! `Unsupported` naming the code.
 
 use super::ecef::{Geodetic, LocalEnu};
 use super::ellipsoid::Ellipsoid;
+use super::helmert::Helmert;
+use super::lcc::LambertConic;
 use super::tmerc::TransverseMercator;
 use crate::error::{Error, Result};
 use nalgebra::{Rotation3, Vector3};
 use std::fmt;
 
-/// A map coordinate reference system.
+/// A map coordinate reference system (more kinds may come: match with a wildcard arm).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub enum Crs {
     /// A Transverse Mercator grid identified by its EPSG code.
     Projected {
@@ -38,11 +51,64 @@ pub enum Crs {
     },
     /// A local East-North-Up frame (metres) about an origin.
     Enu(LocalEnu),
+    /// A projected CRS given by its definition (WKT), or a table code outside Transverse
+    /// Mercator: any supported projection, an optional datum shift to WGS 84.
+    Defined {
+        projection: Projection,
+        /// The datum's shift to WGS 84; `None`: the datum is taken as WGS 84's.
+        to_wgs84: Option<Helmert>,
+        /// The definition's EPSG code, if it states one (recorded only).
+        epsg: Option<u32>,
+        /// Vertical EPSG code of a compound CRS, recorded only.
+        vertical_epsg: Option<u32>,
+    },
+}
+
+/// A map projection renderloc computes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Projection {
+    TransverseMercator(TransverseMercator),
+    LambertConic(LambertConic),
+}
+
+impl Projection {
+    /// The ellipsoid it projects from.
+    pub fn ellipsoid(&self) -> Ellipsoid {
+        match self {
+            Projection::TransverseMercator(t) => t.ellipsoid(),
+            Projection::LambertConic(l) => l.ellipsoid(),
+        }
+    }
+    /// Geodetic (lat, lon) in degrees → (easting, northing) in metres.
+    pub fn forward(&self, lat_deg: f64, lon_deg: f64) -> Result<(f64, f64)> {
+        match self {
+            Projection::TransverseMercator(t) => t.forward(lat_deg, lon_deg),
+            Projection::LambertConic(l) => l.forward(lat_deg, lon_deg),
+        }
+    }
+    /// (easting, northing) → geodetic (lat, lon) in degrees.
+    pub fn inverse(&self, easting_m: f64, northing_m: f64) -> Result<(f64, f64)> {
+        match self {
+            Projection::TransverseMercator(t) => t.inverse(easting_m, northing_m),
+            Projection::LambertConic(l) => l.inverse(easting_m, northing_m),
+        }
+    }
+    /// Meridian convergence, degrees (true north → grid north, clockwise positive).
+    pub fn convergence_deg(&self, lat_deg: f64, lon_deg: f64) -> Result<f64> {
+        match self {
+            Projection::TransverseMercator(t) => t.convergence_deg(lat_deg, lon_deg),
+            Projection::LambertConic(l) => l.convergence_deg(lat_deg, lon_deg),
+        }
+    }
 }
 
 impl Crs {
     /// Parses `"EPSG:32650"`, `"EPSG:4547"`, `"EPSG:32650+5773"`, `"ENU:31.2,121.5"`, `"ENU:31.2,121.5,12"`.
     pub fn parse(s: &str) -> Result<Crs> {
+        if super::wkt::looks_like_wkt(s) {
+            let d = super::wkt::parse(s)?;
+            return Ok(Crs::Defined { projection: d.projection, to_wgs84: d.to_wgs84, epsg: d.epsg, vertical_epsg: d.vertical_epsg });
+        }
         let t = s.trim();
         let (scheme, rest) = match t.split_once(':') {
             Some((a, b)) => (a.trim().to_ascii_uppercase(), b.trim()),
@@ -69,7 +135,7 @@ impl Crs {
                         None => None,
                     };
                 let mut crs = Crs::from_epsg(code)?;
-                if let Crs::Projected { vertical_epsg, .. } = &mut crs {
+                if let Crs::Projected { vertical_epsg, .. } | Crs::Defined { vertical_epsg, .. } = &mut crs {
                     *vertical_epsg = vertical;
                 }
                 Ok(crs)
@@ -90,13 +156,41 @@ impl Crs {
                 Crs::enu(Ellipsoid::WGS84, Geodetic::new(v[0], v[1], v[2])?)
             }
             _ => Err(Error::Unsupported(format!(
-                "CRS {s:?}: only EPSG:code and ENU:lat,lon[,h] are supported"
+                "CRS {s:?}: only EPSG:code, ENU:lat,lon[,h] and WKT definitions are supported"
             ))),
         }
     }
 
     /// The projected CRS for an EPSG code from the table in the module docs.
     pub fn from_epsg(code: u32) -> Result<Crs> {
+        let defined = |projection: Projection, to_wgs84: Option<Helmert>| {
+            Ok(Crs::Defined { projection, to_wgs84, epsg: Some(code), vertical_epsg: None })
+        };
+        let grs80 = Ellipsoid::CGCS2000;
+        match code {
+            2154 => return defined(Projection::LambertConic(LambertConic::two_sp(grs80, 46.5, 3.0, 49.0, 44.0, 700_000.0, 6_600_000.0)?), None),
+            3942..=3950 => {
+                let z = (code - 3942 + 42) as f64;
+                let lcc = LambertConic::two_sp(grs80, z, 3.0, z - 0.75, z + 0.75, 1_700_000.0, (z - 41.0) * 1e6 + 200_000.0)?;
+                return defined(Projection::LambertConic(lcc), None);
+            }
+            3006 => return defined(Projection::TransverseMercator(TransverseMercator::new(grs80, 15.0, 0.0, 0.9996, 500_000.0, 0.0)?), None),
+            2193 => {
+                return defined(Projection::TransverseMercator(TransverseMercator::new(grs80, 173.0, 0.0, 0.9996, 1_600_000.0, 10_000_000.0)?), None)
+            }
+            27700 => {
+                let airy = Ellipsoid::new(6_377_563.396, 1.0 / 299.324_964_6)?;
+                let tm = TransverseMercator::new(airy, -2.0, 49.0, 0.999_601_271_7, 400_000.0, -100_000.0)?;
+                let shift = Helmert {
+                    translation_m: [446.448, -125.157, 542.06],
+                    rotation_arcsec: [0.15, 0.247, 0.842],
+                    scale_ppm: -20.489,
+                    ellipsoid: airy,
+                };
+                return defined(Projection::TransverseMercator(tm), Some(shift));
+            }
+            _ => {}
+        }
         let tm = match code {
             32601..=32660 => TransverseMercator::utm(Ellipsoid::WGS84, code - 32600, true)?,
             32701..=32760 => TransverseMercator::utm(Ellipsoid::WGS84, code - 32700, false)?,
@@ -117,7 +211,7 @@ impl Crs {
             }
             _ => {
                 return Err(Error::Unsupported(format!(
-                    "EPSG:{code}: not a supported map CRS (UTM 326xx/327xx, ETRS89 UTM 25828–25838, CGCS2000 Gauss-Kruger 4491–4554)"
+                    "EPSG:{code}: not in renderloc's table (UTM 326xx/327xx, ETRS89 UTM 25828–25838, CGCS2000 Gauss-Kruger 4491–4554, 2154, 3942–3950, 3006, 2193, 27700); give the CRS as WKT (e.g. `projinfo -o WKT2_2019 EPSG:{code}`, or the mesh's .prj)"
                 )))
             }
         };
@@ -138,6 +232,15 @@ impl Crs {
         match self {
             Crs::Projected { tm, .. } => tm.ellipsoid(),
             Crs::Enu(f) => f.ellipsoid(),
+            Crs::Defined { projection, .. } => projection.ellipsoid(),
+        }
+    }
+
+    /// A geodetic position on the CRS's datum (shifted from WGS 84 where the CRS says how).
+    fn on_datum(&self, g: &Geodetic) -> Result<Geodetic> {
+        match self {
+            Crs::Defined { to_wgs84: Some(h), .. } => Ok(Geodetic { h_m: g.h_m, ..h.from_wgs84(g)? }),
+            _ => Ok(*g),
         }
     }
 
@@ -150,6 +253,12 @@ impl Crs {
                 Ok(Vector3::new(e, n, g.h_m))
             }
             Crs::Enu(f) => f.geodetic_to_enu(g),
+            Crs::Defined { projection, .. } => {
+                // Heights pass through (the map's vertical datum is its own), as for the table's grids.
+                let d = self.on_datum(g)?;
+                let (e, n) = projection.forward(d.lat_deg, d.lon_deg)?;
+                Ok(Vector3::new(e, n, g.h_m))
+            }
         }
     }
 
@@ -162,6 +271,14 @@ impl Crs {
                 Geodetic::new(lat, lon, x.z)
             }
             Crs::Enu(f) => f.enu_to_geodetic(x),
+            Crs::Defined { projection, to_wgs84, .. } => {
+                let (lat, lon) = projection.inverse(x.x, x.y)?;
+                let g = Geodetic::new(lat, lon, x.z)?;
+                match to_wgs84 {
+                    Some(h) => Ok(Geodetic { h_m: x.z, ..h.to_wgs84(&g)? }),
+                    None => Ok(g),
+                }
+            }
         }
     }
 
@@ -178,6 +295,11 @@ impl Crs {
                 Ok(Rotation3::from_axis_angle(&Vector3::z_axis(), gamma.to_radians()))
             }
             Crs::Enu(f) => f.rotation_from_enu_at(at),
+            Crs::Defined { projection, .. } => {
+                let d = self.on_datum(at)?;
+                let gamma = projection.convergence_deg(d.lat_deg, d.lon_deg)?;
+                Ok(Rotation3::from_axis_angle(&Vector3::z_axis(), gamma.to_radians()))
+            }
         }
     }
 }
@@ -195,6 +317,22 @@ impl fmt::Display for Crs {
             Crs::Enu(e) => {
                 let o = e.origin();
                 write!(f, "ENU:{:?},{:?},{:?}", o.lat_deg, o.lon_deg, o.h_m)
+            }
+            Crs::Defined { projection, to_wgs84, epsg, vertical_epsg } => {
+                // A table code prints as the code; any other definition as WKT1 that parses back.
+                let plain = Crs::Defined { projection: *projection, to_wgs84: *to_wgs84, epsg: *epsg, vertical_epsg: None };
+                match epsg.filter(|c| Crs::from_epsg(*c).ok() == Some(plain)) {
+                    Some(c) => match vertical_epsg {
+                        Some(v) => write!(f, "EPSG:{c}+{v}"),
+                        None => write!(f, "EPSG:{c}"),
+                    },
+                    None => f.write_str(&super::wkt::write(&super::wkt::Definition {
+                        projection: *projection,
+                        to_wgs84: *to_wgs84,
+                        epsg: *epsg,
+                        vertical_epsg: *vertical_epsg,
+                    })),
+                }
             }
         }
     }
@@ -258,6 +396,7 @@ mod tests {
         assert!(matches!(Crs::parse("ENU:nan,0"), Err(Error::InvalidArgument(_))));
         assert!(matches!(Crs::parse("ENU:1"), Err(Error::InvalidArgument(_))));
         assert!(matches!(Crs::parse("WKT:x"), Err(Error::Unsupported(_))));
+        assert!(matches!(Crs::parse("PROJCS[\"x\""), Err(Error::InvalidArgument(_))));
     }
 
     #[test]

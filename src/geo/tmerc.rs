@@ -99,7 +99,7 @@ fn tauf(taup: f64, e: f64) -> f64 {
 }
 
 /// Longitude difference `lon − lon0` wrapped to (−180, 180].
-fn ang_diff_deg(lon0: f64, lon: f64) -> f64 {
+pub(super) fn ang_diff_deg(lon0: f64, lon: f64) -> f64 {
     let mut d = (lon - lon0) % 360.0;
     if d > 180.0 {
         d -= 360.0;

@@ -187,6 +187,47 @@ def test_map_region_loads_the_part_around_a_point(tmp_path):
         assert e.value.status_name == "RL_ERR_INVALID_ARGUMENT", bad
 
 
+def test_prior_from_sensors_on_a_lambert_93_map_given_as_esri_wkt(tmp_path):
+    # A flat 400 m square at z = 35 in RGF93 / Lambert-93 about Paris, georeferenced by a
+    # metadata.xml whose <SRS> is the ESRI .prj text of EPSG:2154; PROJ is the reference.
+    import math
+    import pyproj
+    crs = pyproj.CRS.from_epsg(2154)
+    fwd = pyproj.Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True)
+    e0, n0 = (round(v) for v in fwd.transform(2.35, 48.85))
+    (tmp_path / "t.obj").write_text("v -200 -200 35\nv 200 -200 35\nv 200 200 35\nv -200 200 35\nf 1 2 3\nf 1 3 4\n")
+    (tmp_path / "metadata.xml").write_text(
+        "<ModelMetadata version=\"1\"><SRS>%s</SRS><SRSOrigin>%d,%d,0</SRSOrigin></ModelMetadata>" % (crs.to_wkt("WKT1_ESRI"), e0, n0))
+    m = rl.Map(tmp_path / "t.obj")
+    lat, lon = 48.8505, 2.3504
+    p = m.prior_from_sensors(lat, lon, heading_deg=30.0, pitch_deg=10.0, roll_deg=-2.0)
+    e, n = fwd.transform(lon, lat)
+    c = p.center
+    assert abs(c[0] - e) < 1e-3 and abs(c[1] - n) < 1e-3 and abs(c[2] - 36.5) < 1e-6
+    # The optical axis' grid bearing is the true heading minus the meridian convergence.
+    gamma = pyproj.Proj(crs).get_factors(lon, lat).meridian_convergence
+    f = p.R[2]
+    assert abs(math.degrees(math.atan2(f[0], f[1])) - (30.0 - gamma)) < 1e-7
+    assert abs(math.degrees(math.asin(f[2])) - 10.0) < 1e-7
+    # The same map without its metadata and the CRS passed in; then a UAV at its altitude.
+    (tmp_path / "metadata.xml").unlink()
+    (tmp_path / "t.obj").write_text("v %d %d 35\nv %d %d 35\nv %d %d 35\nv %d %d 35\nf 1 2 3\nf 1 3 4\n"
+                                    % (e0 - 200, n0 - 200, e0 + 200, n0 - 200, e0 + 200, n0 + 200, e0 - 200, n0 + 200))
+    plain = rl.Map(tmp_path / "t.obj")
+    q = plain.prior_from_sensors(lat, lon, heading_deg=30.0, pitch_deg=10.0, roll_deg=-2.0, crs="EPSG:2154")
+    assert np.abs(q.center - c).max() < 1e-6 and np.abs(q.R - p.R).max() < 1e-12
+    u = plain.prior_from_sensors(lat, lon, heading_deg=30.0, pitch_deg=-45.0, altitude_m=120.0, uav=True, crs=crs.to_wkt("WKT2_2019"))
+    assert abs(u.center[2] - 120.0) < 1e-6 and abs(u.center[0] - e) < 1e-3
+    for kw, status in ((dict(), "RL_ERR_INVALID_ARGUMENT"), (dict(crs="EPSG:4326"), "RL_ERR_UNSUPPORTED"),
+                       (dict(crs='PROJCS["x"'), "RL_ERR_INVALID_ARGUMENT"), (dict(crs="EPSG:2154", uav=True), "RL_ERR_INVALID_ARGUMENT")):
+        with pytest.raises(rl.Error) as err:
+            plain.prior_from_sensors(lat, lon, heading_deg=30.0, **kw)
+        assert err.value.status_name == status, (kw, err.value)
+    with pytest.raises(rl.Error) as err:
+        plain.prior_from_sensors(lat + 0.01, lon, heading_deg=30.0, crs="EPSG:2154")
+    assert err.value.status_name == "RL_ERR_OUTSIDE_MAP"
+
+
 def test_map_render_and_height_on_fountain():
     m = rl.Map(SHARED / "data" / "fountain" / "mesh.ply")
     cam = rl.Camera.from_colmap("PINHOLE 320 240 262.5 262.5 160 120")

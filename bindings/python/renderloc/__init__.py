@@ -111,6 +111,14 @@ class _PriorAccuracy(C.Structure):
     _fields_ = [("struct_size", C.c_uint32), ("horizontal_m", C.c_double), ("heading_deg", C.c_double)]
 
 
+class _SensorPrior(C.Structure):
+    _fields_ = [("struct_size", C.c_uint32), ("latitude_deg", C.c_double), ("longitude_deg", C.c_double),
+                ("has_altitude", C.c_int32), ("altitude_m", C.c_double), ("heading_deg", C.c_double),
+                ("has_gravity", C.c_int32), ("gravity", C.c_double * 3), ("pitch_deg", C.c_double), ("roll_deg", C.c_double),
+                ("device_to_camera", C.c_double * 4), ("kind", C.c_int32), ("height_above_ground_m", C.c_double),
+                ("crs", C.c_char_p)]
+
+
 class _RansacStats(C.Structure):
     _fields_ = [("iterations", C.c_uint32), ("num_inliers", C.c_uint32), ("inlier_ratio", C.c_double), ("refinements", C.c_uint32),
                 ("model_score", C.c_double), ("time_ms", C.c_double)]
@@ -136,6 +144,7 @@ _sig = {
     "rl_map_free": ([C.c_void_p], None),
     "rl_map_render": ([C.c_void_p, _P(_Camera), _P(_Pose), _P(C.c_uint8), C.c_size_t, _P(C.c_float)], C.c_int32),
     "rl_map_surface_height": ([C.c_void_p, C.c_double, C.c_double, _P(C.c_double)], C.c_int32),
+    "rl_prior_from_sensors": ([C.c_void_p, _P(_SensorPrior), _P(_Pose)], C.c_int32),
     "rl_localizer_config_default": ([_P(_LocalizerConfig), C.c_size_t, C.c_int32], C.c_int32),
     "rl_localizer_new": ([_P(_LocalizerConfig), _P(C.c_void_p)], C.c_int32),
     "rl_localizer_free": ([C.c_void_p], None),
@@ -340,6 +349,40 @@ class Map:
         z = C.c_double()
         _check(_lib.rl_map_surface_height(self._h, float(x), float(y), C.byref(z)))
         return z.value
+
+    def prior_from_sensors(self, latitude_deg, longitude_deg, heading_deg, pitch_deg=0.0, roll_deg=0.0, altitude_m=None,
+                           gravity=None, device_to_camera=None, uav=False, height_above_ground_m=1.5, crs=None):
+        """The prior pose (world-to-camera, map coordinates) from GNSS, compass and tilt (`rl_prior_from_sensors`).
+
+        Latitude / longitude WGS 84; heading clockwise from true north; pitch up positive, roll clockwise seen
+        from behind — or `gravity` (3 numbers, the device's specific force at rest, pointing up) turned into
+        the camera by `device_to_camera` (w, x, y, z). A phone (`uav=False`) stands `height_above_ground_m`
+        above the map surface; a UAV keeps `altitude_m`. `crs`: the map's CRS (`"EPSG:4547"`,
+        `"ENU:lat,lon,h"` or WKT text, e.g. a `.prj` file's); default the map's own georeference."""
+        s = _SensorPrior()
+        s.struct_size = C.sizeof(_SensorPrior)
+        s.latitude_deg, s.longitude_deg, s.heading_deg = float(latitude_deg), float(longitude_deg), float(heading_deg)
+        s.has_altitude = 0 if altitude_m is None else 1
+        s.altitude_m = 0.0 if altitude_m is None else float(altitude_m)
+        if gravity is not None:
+            g = [float(v) for v in gravity]
+            if len(g) != 3:
+                raise ValueError("gravity takes 3 numbers")
+            s.has_gravity = 1
+            s.gravity[:] = g
+        s.pitch_deg, s.roll_deg = float(pitch_deg), float(roll_deg)
+        if device_to_camera is not None:
+            d = [float(v) for v in device_to_camera]
+            if len(d) != 4:
+                raise ValueError("device_to_camera takes a quaternion (w, x, y, z)")
+            s.device_to_camera[:] = d
+        s.kind = 1 if uav else 0
+        s.height_above_ground_m = float(height_above_ground_m)
+        crs_bytes = None if crs is None else str(crs).encode()
+        s.crs = crs_bytes
+        out = _Pose()
+        _check(_lib.rl_prior_from_sensors(self._h, C.byref(s), C.byref(out)))
+        return Pose._from_raw(out)
 
     def render(self, camera, pose):
         """(rgb uint8 H×W×3, depth float32 H×W with NaN where nothing is hit)."""
