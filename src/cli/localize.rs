@@ -159,14 +159,17 @@ impl RunArgs {
         self.map_args.options()
     }
 
-    /// The priors file read and checked, with the query folder and intrinsics (before the map is
-    /// loaded): poses, or sensor readings with a `--crs` that parses.
+    /// The priors file read and checked, with the query folder, intrinsics and GT (before the map
+    /// is loaded): poses, or sensor readings with a `--crs` that parses.
     pub fn read_priors(&self) -> Result<PriorInput> {
         // The other lists are read once the map is loaded; here they are checked before it.
         if !self.queries.is_dir() {
             return Err(Error::io(&self.queries, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")));
         }
         renderloc::files::read_intrinsics(&self.intrinsics)?;
+        if let Some(g) = &self.gt {
+            renderloc::files::read_poses(g)?;
+        }
         match (&self.priors, &self.sensor_priors) {
             (Some(p), _) => Ok(PriorInput::Poses(renderloc::files::read_poses(p)?, p.display().to_string())),
             (None, Some(p)) => {

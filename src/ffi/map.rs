@@ -1,7 +1,6 @@
 //! Maps through the C ABI: load, render, surface height, priors from sensors.
 
 use super::*;
-use crate::geo::crs::Crs;
 use crate::geo::prior::{prior_pose, PriorKind, SensorPrior};
 use crate::mesh::{LodSelection, Region, RegionCentre};
 use crate::render::{Map, MapOptions, RenderRequest};
@@ -290,15 +289,9 @@ pub unsafe extern "C" fn rl_prior_from_sensors(map: *const rl_map, sensors: *con
         if s.struct_size as usize != std::mem::size_of::<rl_sensor_prior>() {
             return err(RL_ERR_VERSION_MISMATCH, format!("rl_sensor_prior.struct_size {} != {}", s.struct_size, std::mem::size_of::<rl_sensor_prior>()));
         }
-        let crs_text = if s.crs.is_null() {
-            match &m.mesh().georef {
-                Some(g) => g.srs.clone(),
-                None => return err(RL_ERR_INVALID_ARGUMENT, "the map has no georeference (metadata.xml); pass crs"),
-            }
-        } else {
-            arg_str(s.crs, "crs")?.to_string()
-        };
-        let crs = Crs::parse(&crs_text)?;
+        let crs_text = if s.crs.is_null() { None } else { Some(arg_str(s.crs, "crs")?.to_string()) };
+        // The map's own georeference unless one is given (an empty `<SRS>` is none).
+        let crs = crate::localize::map_crs(m, crs_text.as_deref())?;
         let d = s.device_to_camera;
         let mount = if d.iter().all(|v| *v == 0.0) {
             UnitQuaternion::identity()

@@ -64,8 +64,9 @@ pub enum Crs {
     },
 }
 
-/// A map projection renderloc computes.
+/// A map projection renderloc computes (more may come).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub enum Projection {
     TransverseMercator(TransverseMercator),
     LambertConic(LambertConic),
@@ -103,8 +104,12 @@ impl Projection {
 }
 
 impl Crs {
-    /// Parses `"EPSG:32650"`, `"EPSG:4547"`, `"EPSG:32650+5773"`, `"ENU:31.2,121.5"`, `"ENU:31.2,121.5,12"`.
+    /// Parses `"EPSG:32650"`, `"EPSG:4547"`, `"EPSG:32650+5773"`, `"ENU:31.2,121.5"`, `"ENU:31.2,121.5,12"`,
+    /// or WKT text (`PROJCS[…]`, `PROJCRS[…]`, `COMPD_CS[…]`, `COMPOUNDCRS[…]`, `BOUNDCRS[…]`; see
+    /// [`super::wkt`]).
     pub fn parse(s: &str) -> Result<Crs> {
+        // A `.prj` read as text may start with a byte-order mark.
+        let s = s.trim_start_matches('\u{feff}');
         if super::wkt::looks_like_wkt(s) {
             let d = super::wkt::parse(s)?;
             return Ok(Crs::Defined { projection: d.projection, to_wgs84: d.to_wgs84, epsg: d.epsg, vertical_epsg: d.vertical_epsg });

@@ -73,7 +73,7 @@ impl Parser<'_> {
     }
 
     fn node(&mut self, depth: usize) -> Result<Node> {
-        if depth > MAX_DEPTH {
+        if depth >= MAX_DEPTH {
             return Err(perr(format!("nested deeper than {MAX_DEPTH} levels")));
         }
         self.nodes += 1;
@@ -219,7 +219,12 @@ impl Node {
     fn num(&self, i: usize) -> Result<f64> {
         match self.args.get(i) {
             Some(Arg::Num(v)) => Ok(*v),
-            Some(Arg::Text(t)) => t.trim().parse().map_err(|_| perr(format!("{}[{:?}]: {t:?} is not a number", self.keyword, self.name()))),
+            Some(Arg::Text(t)) => t
+                .trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| perr(format!("{}[{:?}]: {t:?} is not a finite number", self.keyword, self.name()))),
             _ => Err(perr(format!("{}[{:?}]: value {} missing", self.keyword, self.name(), i))),
         }
     }
@@ -276,7 +281,14 @@ fn crs_node(n: &Node) -> Result<Definition> {
                 .child(&["PROJCS", "PROJCRS", "PROJECTEDCRS", "BOUNDCRS"])
                 .ok_or_else(|| Error::Unsupported(format!("compound CRS {:?} without a projected part", n.name())))?;
             let mut d = crs_node(h)?;
-            d.vertical_epsg = n.child(&["VERT_CS", "VERTCRS", "VERTICALCRS", "BOUNDCRS"]).and_then(|v| v.epsg().or_else(|| v.find(&["VERTCRS", "VERT_CS"]).and_then(Node::epsg)));
+            // The vertical part: a VERT_CS / VERTCRS child, or a BOUNDCRS around one (not the
+            // horizontal part, which may be a BOUNDCRS too).
+            let vertical = n.children().filter(|c| !std::ptr::eq(*c, h)).find_map(|c| match c.keyword.as_str() {
+                "VERT_CS" | "VERTCRS" | "VERTICALCRS" => Some(c),
+                "BOUNDCRS" => c.child(&["SOURCECRS"]).and_then(|s| s.child(&["VERT_CS", "VERTCRS", "VERTICALCRS"])),
+                _ => None,
+            });
+            d.vertical_epsg = vertical.and_then(Node::epsg);
             Ok(d)
         }
         "BOUNDCRS" => bound(n),
@@ -304,6 +316,7 @@ fn bound(n: &Node) -> Result<Definition> {
     } else if method.contains("coordinateframe") {
         -1.0
     } else if method.contains("geocentrictranslation") {
+        // Translations only: rotations given with it are a misread method, refused below.
         0.0
     } else {
         return Err(Error::Unsupported(format!(
@@ -346,6 +359,9 @@ fn bound(n: &Node) -> Result<Definition> {
             }
             None => return Err(perr(format!("datum shift parameter {:?} is not one of a Helmert shift", p.name()))),
         }
+    }
+    if frame_sign == 0.0 && (rot.iter().any(|r| *r != 0.0) || scale != 0.0) {
+        return Err(perr("a geocentric-translations datum shift with rotations or a scale"));
     }
     let mut d = crs_node(src)?;
     if d.to_wgs84.is_some() {
@@ -435,17 +451,11 @@ fn projected(n: &Node) -> Result<Definition> {
     let wkt2 = n.keyword != "PROJCS";
     // Angles of WKT1 parameters are in the base CRS's angular unit; WKT2 states each one's.
     let base_angle = base.child(&["UNIT", "ANGLEUNIT"]).map(unit_factor).transpose()?.unwrap_or(DEG);
-    // ESRI's dialect (datum names "D_…") gives the prime meridian in degrees whatever the unit.
-    let esri = base.find(&["DATUM"]).is_some_and(|d| d.name().starts_with("D_"));
+    // WKT1's prime meridian is in degrees whatever the unit, as GDAL and ESRI write it (the OGC
+    // text says the base unit; GDAL's `PRIMEM["Paris",2.33722917]` under grads is degrees).
     let prime_deg = match base.find(&["PRIMEM", "PRIMEMERIDIAN"]) {
         Some(p) => {
-            let f = if wkt2 {
-                p.child(&["ANGLEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(base_angle)
-            } else if esri {
-                DEG
-            } else {
-                base_angle
-            };
+            let f = if wkt2 { p.child(&["ANGLEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(base_angle) } else { DEG };
             to_deg(p.num(1)?, f)
         }
         None => 0.0,
@@ -486,6 +496,14 @@ fn projected(n: &Node) -> Result<Definition> {
         (m.name().to_string(), m.epsg(), n.children().filter(|c| c.keyword == "PARAMETER").collect())
     };
     let method = method(&mname, mcode)?;
+    // Parameters a method does not have are refused, not dropped: a different projection is
+    // never built silently. (ESRI's general Lambert form has them all.)
+    let allowed: &[Role] = match method {
+        Method::Tm => &[Role::Lat0, Role::Lon0, Role::K0, Role::Fe, Role::Fn],
+        Method::Lcc1 => &[Role::Lat0, Role::Lon0, Role::K0, Role::Fe, Role::Fn, Role::Sp1],
+        Method::Lcc2 => &[Role::Lat0, Role::Lon0, Role::Sp1, Role::Sp2, Role::Fe, Role::Fn, Role::K0],
+        Method::LccGeneral => &[Role::Lat0, Role::Lon0, Role::K0, Role::Fe, Role::Fn, Role::Sp1, Role::Sp2],
+    };
     let mut vals: [Option<f64>; 7] = [None; 7];
     for p in params {
         let r = role(p.epsg(), p.name()).ok_or_else(|| {
@@ -494,7 +512,7 @@ fn projected(n: &Node) -> Result<Definition> {
         let v = p.num(1)?;
         let v = match r {
             Role::Lat0 | Role::Lon0 | Role::Sp1 | Role::Sp2 => {
-                let f = if wkt2 { p.child(&["ANGLEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(DEG) } else { base_angle };
+                let f = if wkt2 { p.child(&["ANGLEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(base_angle) } else { base_angle };
                 to_deg(v, f)
             }
             Role::Fe | Role::Fn => {
@@ -503,7 +521,17 @@ fn projected(n: &Node) -> Result<Definition> {
             }
             Role::K0 => v * if wkt2 { p.child(&["SCALEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(1.0) } else { 1.0 },
         };
+        if !allowed.contains(&r) {
+            return Err(Error::Unsupported(format!("projection {mname:?} with a {:?} parameter, which it does not have", p.name())));
+        }
         vals[r as usize] = Some(v);
+    }
+    // A 1SP standard parallel must be its origin, a 2SP scale factor 1.
+    let same = |a: Option<f64>, b: Option<f64>| a.zip(b).is_none_or(|(a, b)| (a - b).abs() < 1e-12);
+    if (method == Method::Lcc1 && !same(vals[Role::Sp1 as usize], vals[Role::Lat0 as usize]))
+        || (method == Method::Lcc2 && !same(vals[Role::K0 as usize], Some(1.0)))
+    {
+        return Err(Error::Unsupported(format!("projection {mname:?} with parameters its method does not allow")));
     }
     let get = |r: Role, default: Option<f64>| {
         vals[r as usize].or(default).ok_or_else(|| perr(format!("projection {mname:?} without its {r:?} parameter")))
@@ -602,7 +630,7 @@ mod tests {
     }
 
     #[test]
-    fn wkt2_lambert_2sp_with_units_and_prime_meridian() {
+    fn wkt2_lambert_1sp_with_units_and_prime_meridian() {
         // NTF (Paris) / Lambert zone II: angles in grads, the Paris meridian.
         let s = r#"PROJCRS["NTF (Paris) / Lambert zone II",BASEGEOGCRS["NTF (Paris)",DATUM["Nouvelle Triangulation Francaise (Paris)",ELLIPSOID["Clarke 1880 (IGN)",6378249.2,293.466021293627,LENGTHUNIT["metre",1]]],PRIMEM["Paris",2.5969213,ANGLEUNIT["grad",0.0157079632679489]],ID["EPSG",4807]],CONVERSION["Lambert zone II",METHOD["Lambert Conic Conformal (1SP)",ID["EPSG",9801]],PARAMETER["Latitude of natural origin",52,ANGLEUNIT["grad",0.0157079632679489],ID["EPSG",8801]],PARAMETER["Longitude of natural origin",0,ANGLEUNIT["grad",0.0157079632679489],ID["EPSG",8802]],PARAMETER["Scale factor at natural origin",0.99987742,SCALEUNIT["unity",1],ID["EPSG",8805]],PARAMETER["False easting",600000,LENGTHUNIT["metre",1],ID["EPSG",8806]],PARAMETER["False northing",2200000,LENGTHUNIT["metre",1],ID["EPSG",8807]]],CS[Cartesian,2],AXIS["easting (X)",east,ORDER[1],LENGTHUNIT["metre",1]],AXIS["northing (Y)",north,ORDER[2],LENGTHUNIT["metre",1]],ID["EPSG",27572]]"#;
         let d = parse(s).unwrap();
@@ -612,6 +640,27 @@ mod tests {
         assert_eq!(d.epsg, Some(27572));
         let back = parse(&write(&d)).unwrap();
         assert_eq!(back, d);
+    }
+
+    /// GDAL's WKT1 of the same CRS: parameters in grads, the prime meridian in degrees.
+    #[test]
+    fn gdal_wkt1_paris_meridian_is_in_degrees() {
+        let s = r#"PROJCS["NTF (Paris) / Lambert zone II",GEOGCS["NTF (Paris)",DATUM["Nouvelle_Triangulation_Francaise_Paris",SPHEROID["Clarke 1880 (IGN)",6378249.2,293.466021293627,AUTHORITY["EPSG","7011"]],AUTHORITY["EPSG","6807"]],PRIMEM["Paris",2.33722917,AUTHORITY["EPSG","8903"]],UNIT["grad",0.0157079632679489,AUTHORITY["EPSG","9105"]],AUTHORITY["EPSG","4807"]],PROJECTION["Lambert_Conformal_Conic_1SP"],PARAMETER["latitude_of_origin",52],PARAMETER["central_meridian",0],PARAMETER["scale_factor",0.99987742],PARAMETER["false_easting",600000],PARAMETER["false_northing",2200000],UNIT["metre",1,AUTHORITY["EPSG","9001"]],AXIS["Easting",EAST],AXIS["Northing",NORTH],AUTHORITY["EPSG","27572"]]"#;
+        let Projection::LambertConic(l) = parse(s).unwrap().projection else { panic!() };
+        assert!((l.lat0_deg - 46.8).abs() < 1e-12 && (l.lon0_deg - 2.337_229_17).abs() < 1e-12, "{l:?}");
+    }
+
+    #[test]
+    fn a_compound_keeps_its_vertical_code_behind_a_bound_horizontal_part() {
+        let h = ESRI_GK_114.replace("PROJCS[\"CGCS2000_3_Degree_GK_CM_114E\"", "PROJCS[\"h\"");
+        let s = format!(
+            "COMPOUNDCRS[\"c\",BOUNDCRS[SOURCECRS[{h}],TARGETCRS[GEOGCRS[\"WGS 84\",ID[\"EPSG\",4326]]],ABRIDGEDTRANSFORMATION[\"t\",METHOD[\"Geocentric translations (geog2D domain)\"],PARAMETER[\"X-axis translation\",1],PARAMETER[\"Y-axis translation\",2],PARAMETER[\"Z-axis translation\",3]]],VERTCRS[\"v\",VDATUM[\"d\"],ID[\"EPSG\",5773]]]"
+        );
+        let d = parse(&s).unwrap();
+        assert_eq!(d.vertical_epsg, Some(5773));
+        assert_eq!(d.to_wgs84.map(|t| t.translation_m), Some([1.0, 2.0, 3.0]));
+        let rot = s.replace("PARAMETER[\"Z-axis translation\",3]", "PARAMETER[\"Z-axis translation\",3],PARAMETER[\"X-axis rotation\",1]");
+        assert!(parse(&rot).unwrap_err().to_string().contains("rotations"));
     }
 
     #[test]
@@ -635,6 +684,9 @@ mod tests {
             (ESRI_GK_114.replace("Gauss_Kruger", "Mercator_1SP"), "projection \"Mercator_1SP\""),
             (ESRI_GK_114.replace("UNIT[\"Meter\",1.0]", "UNIT[\"Foot_US\",0.3048006096012192]"), "metres"),
             (ESRI_GK_114.replace("Scale_Factor", "Azimuth"), "parameter \"Azimuth\""),
+            (ESRI_GK_114.replace("PARAMETER[\"Scale_Factor\",1.0]", "PARAMETER[\"Scale_Factor\",1.0],PARAMETER[\"Standard_Parallel_1\",30]"), "does not have"),
+            ("PROJCS[\"x\",GEOGCS[\"g\",DATUM[\"D\",SPHEROID[\"S\",6378137,298.257223563]],UNIT[\"degree\",0.0174532925199433]],PROJECTION[\"Lambert_Conformal_Conic_2SP\"],PARAMETER[\"standard_parallel_1\",44],PARAMETER[\"standard_parallel_2\",49],PARAMETER[\"scale_factor\",0.999],UNIT[\"metre\",1]]".into(), "does not allow"),
+            ("PROJCS[\"x\",GEOGCS[\"g\",DATUM[\"D\",SPHEROID[\"S\",\"nan\",298.257223563]]],PROJECTION[\"Transverse_Mercator\"],UNIT[\"metre\",1]]".into(), "finite"),
             (ESRI_GK_114.replace("298.257222101", "-3"), "ellipsoid"),
             (ESRI_GK_114.replace("1.0],PARAMETER[\"Latitude", "0.0],PARAMETER[\"Latitude"), "k0"),
             (ESRI_GK_114.replace("SPHEROID[\"CGCS2000\",6378137.0,298.257222101]", "SPHEROID[\"CGCS2000\",6378137.0,298.257222101],TOWGS84[1e9,0,0]"), "not a datum shift"),

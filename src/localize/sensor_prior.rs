@@ -20,7 +20,7 @@ pub fn map_crs(map: &Map, crs: Option<&str>) -> Result<Crs> {
         (Some(text), _) => Crs::parse(text),
         (None, Some(g)) if !g.srs.trim().is_empty() => Crs::parse(&g.srs),
         _ => Err(Error::invalid(
-            "the map has no georeference (no metadata.xml SRS, not an Earth-centred tileset): give its CRS (--crs)",
+            "the map has no georeference (no metadata.xml SRS, not an Earth-centred tileset): give its CRS (CLI --crs, rl_sensor_prior.crs, Python crs=)",
         )),
     }
 }
