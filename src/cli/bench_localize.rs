@@ -48,7 +48,7 @@ pub fn run(a: Args) -> Result<()> {
     let dir = super::localize::models_dir(&a.run.models);
     let configs = a.run.configs()?;
     let make_cfg = |name: &str| configs.for_query(name);
-    let priors = a.run.read_priors()?;
+    let lists = a.run.read_lists()?;
     let mopts = a.run.map_options();
     let mut mesh = renderloc::mesh::load(&a.run.map, &mopts.load)?;
     if let Some(n) = a.densify_to {
@@ -58,7 +58,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let t = Instant::now();
     let map = Map::from_mesh(mesh, &mopts)?;
-    let ds = a.run.dataset(priors, &map, &configs)?;
+    let ds = a.run.dataset(lists, &map, &configs)?;
     println!("map: {} triangles, BVH and mips built in {:.1} s", map.mesh().num_triangles(), t.elapsed().as_secs_f64());
     let mut loc = Localizer::from_models_dir(make_cfg("")?, &dir)?;
     // Stand-alone stage replays use their own model instances (same files, same options).

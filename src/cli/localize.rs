@@ -75,16 +75,26 @@ pub struct Configs {
 
 /// The priors as given: poses, or sensor readings with the CRS text to read them in.
 pub enum PriorInput {
-    Poses(Vec<(String, renderloc::Pose)>, String),
+    Poses(Vec<(String, renderloc::Pose)>),
     Sensors(Vec<(String, renderloc::geo::SensorPrior)>, Option<String>),
 }
 
-/// `--crs` text: inline, or `@FILE`'s contents.
-pub fn crs_text(arg: &str) -> Result<String> {
-    match arg.strip_prefix('@') {
-        Some(p) => std::fs::read_to_string(p).map_err(|e| Error::io(p, e)),
-        None => Ok(arg.to_string()),
-    }
+/// The lists of a run, read once (before the map).
+pub struct Lists {
+    cameras: Vec<(String, renderloc::Camera)>,
+    gt: Vec<(String, renderloc::Pose)>,
+    priors: PriorInput,
+}
+
+/// `--crs` text (inline, or `@FILE`'s contents), checked to parse.
+pub fn checked_crs(arg: Option<&str>) -> Result<Option<String>> {
+    let Some(arg) = arg else { return Ok(None) };
+    let text = match arg.strip_prefix('@') {
+        Some(p) => std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?,
+        None => arg.to_string(),
+    };
+    renderloc::geo::Crs::parse(&text)?;
+    Ok(Some(text))
 }
 
 /// Sensor priors made into map poses with each query's configuration; a query whose prior
@@ -159,40 +169,28 @@ impl RunArgs {
         self.map_args.options()
     }
 
-    /// The priors file read and checked, with the query folder, intrinsics and GT (before the map
-    /// is loaded): poses, or sensor readings with a `--crs` that parses.
-    pub fn read_priors(&self) -> Result<PriorInput> {
-        // The other lists are read once the map is loaded; here they are checked before it.
-        if !self.queries.is_dir() {
-            return Err(Error::io(&self.queries, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")));
-        }
-        renderloc::files::read_intrinsics(&self.intrinsics)?;
-        if let Some(g) = &self.gt {
-            renderloc::files::read_poses(g)?;
-        }
-        match (&self.priors, &self.sensor_priors) {
-            (Some(p), _) => Ok(PriorInput::Poses(renderloc::files::read_poses(p)?, p.display().to_string())),
-            (None, Some(p)) => {
-                let crs = self.crs.as_deref().map(crs_text).transpose()?;
-                if let Some(c) = &crs {
-                    renderloc::geo::Crs::parse(c)?;
-                }
-                Ok(PriorInput::Sensors(renderloc::files::read_sensor_priors(p)?, crs))
-            }
-            (None, None) => Err(Error::invalid("give --priors or --sensor-priors")),
-        }
+    /// Every list read once and checked before the map is loaded: the query folder, the
+    /// intrinsics, the GT, and the priors — poses, or sensor readings with a `--crs` that parses.
+    pub fn read_lists(&self) -> Result<Lists> {
+        renderloc::eval::dataset::check_query_dir(&self.queries)?;
+        let cameras = renderloc::files::read_intrinsics(&self.intrinsics)?;
+        let gt = self.gt.as_deref().map(renderloc::files::read_poses).transpose()?.unwrap_or_default();
+        let priors = match (&self.priors, &self.sensor_priors) {
+            (Some(p), _) => PriorInput::Poses(renderloc::files::read_poses(p)?),
+            (None, Some(p)) => PriorInput::Sensors(renderloc::files::read_sensor_priors(p)?, checked_crs(self.crs.as_deref())?),
+            (None, None) => return Err(Error::invalid("give --priors or --sensor-priors")),
+        };
+        Ok(Lists { cameras, gt, priors })
     }
 
-    /// The dataset (queries, intrinsics, priors placed on `map`, optional GT).
-    pub fn dataset(&self, priors: PriorInput, map: &Map, configs: &Configs) -> Result<Dataset> {
-        let (poses, source) = match priors {
-            PriorInput::Poses(p, source) => (p, source),
-            PriorInput::Sensors(s, crs) => {
-                let source = self.sensor_priors.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
-                (sensor_poses(&s, crs.as_deref(), map, configs)?, source)
-            }
+    /// The dataset of `lists`, sensor priors placed on `map`.
+    pub fn dataset(&self, lists: Lists, map: &Map, configs: &Configs) -> Result<Dataset> {
+        let (poses, source) = match lists.priors {
+            PriorInput::Poses(p) => (p, self.priors.as_ref()),
+            PriorInput::Sensors(s, crs) => (sensor_poses(&s, crs.as_deref(), map, configs)?, self.sensor_priors.as_ref()),
         };
-        Dataset::with_priors(&self.queries, &self.intrinsics, poses, &source, self.gt.as_deref())
+        let source = source.map(|p| p.display().to_string()).unwrap_or_default();
+        Dataset::from_lists(&self.queries, lists.cameras, poses, lists.gt, (&self.intrinsics.display().to_string(), &source))
     }
 }
 
@@ -273,7 +271,7 @@ pub fn run(a: Args) -> Result<()> {
     use renderloc::localize::Localizer;
     // Validate the profile and config before the slow steps.
     let configs = a.run.configs()?;
-    let priors = a.run.read_priors()?;
+    let lists = a.run.read_lists()?;
     let t = Instant::now();
     let map = Map::load(&a.run.map, &a.run.map_options())?;
     let st = &map.mesh().stats;
@@ -294,7 +292,7 @@ pub fn run(a: Args) -> Result<()> {
         if skipped > 0 { format!(", {skipped} level-of-detail files not loaded (--lod)") } else { String::new() },
         t.elapsed().as_secs_f64()
     );
-    let ds = a.run.dataset(priors, &map, &configs)?;
+    let ds = a.run.dataset(lists, &map, &configs)?;
     let t = Instant::now();
     let mut loc = Localizer::from_models_dir(configs.for_query("")?, &models_dir(&a.run.models))?;
     eprintln!("models loaded in {:.2} s", t.elapsed().as_secs_f64());

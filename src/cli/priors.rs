@@ -2,7 +2,7 @@
 //! `localize --sensor-priors` starts from, written as a pose file to inspect or to pass as
 //! `--priors`.
 
-use super::localize::{crs_text, sensor_poses, Configs};
+use super::localize::{checked_crs, sensor_poses, Configs};
 use renderloc::render::Map;
 use renderloc::{Error, Result};
 use std::path::PathBuf;
@@ -35,10 +35,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let configs = Configs::load(&a.profile, a.config.as_deref())?;
     let sensors = renderloc::files::read_sensor_priors(&a.sensor_priors)?;
-    let crs = a.crs.as_deref().map(crs_text).transpose()?;
-    if let Some(c) = &crs {
-        renderloc::geo::Crs::parse(c)?;
-    }
+    let crs = checked_crs(a.crs.as_deref())?;
     let map = Map::load(&a.map, &a.map_args.options())?;
     let poses = sensor_poses(&sensors, crs.as_deref(), &map, &configs)?;
     if poses.is_empty() {

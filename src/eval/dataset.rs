@@ -30,34 +30,46 @@ pub struct Dataset {
 impl Dataset {
     /// Reads the lists. Images are not opened here (a missing image fails only its query).
     pub fn load(queries_dir: &Path, intrinsics: &Path, priors: &Path, gt: Option<&Path>) -> Result<Dataset> {
-        Dataset::with_priors(queries_dir, intrinsics, read_poses(priors)?, &priors.display().to_string(), gt)
+        check_query_dir(queries_dir)?;
+        let cams = read_intrinsics(intrinsics)?;
+        let priors_list = read_poses(priors)?;
+        let gt = gt.map(read_poses).transpose()?.unwrap_or_default();
+        let names = (intrinsics.display().to_string(), priors.display().to_string());
+        Dataset::from_lists(queries_dir, cams, priors_list, gt, (&names.0, &names.1))
     }
 
-    /// As [`Dataset::load`] with the priors already made (e.g. from sensor readings, see
-    /// `crate::localize::prior_from_sensors`); `source` names them in errors.
-    pub fn with_priors(queries_dir: &Path, intrinsics: &Path, priors: Vec<(String, Pose)>, source: &str, gt: Option<&Path>) -> Result<Dataset> {
-        if !queries_dir.is_dir() {
-            return Err(Error::io(queries_dir, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")));
-        }
-        let cams = read_intrinsics(intrinsics)?;
+    /// The dataset of lists already read (priors made from sensor readings, say; see
+    /// `crate::localize::prior_from_sensors`): the queries of `cameras` that have a prior, in
+    /// their order. `names` (the intrinsics' and the priors' sources) name them in errors.
+    pub fn from_lists(
+        queries_dir: &Path,
+        cameras: Vec<(String, Camera)>,
+        priors: Vec<(String, Pose)>,
+        gt: Vec<(String, Pose)>,
+        names: (&str, &str),
+    ) -> Result<Dataset> {
+        check_query_dir(queries_dir)?;
         let prior_of: HashMap<String, Pose> = priors.into_iter().collect();
-        let mut ds = Dataset::default();
-        for (name, camera) in cams {
+        let mut ds = Dataset { gt, ..Dataset::default() };
+        for (name, camera) in cameras {
             match prior_of.get(&name) {
                 Some(p) => ds.queries.push(QueryItem { image_path: queries_dir.join(&name), name, camera, prior: *p }),
                 None => ds.without_prior.push(name),
             }
         }
         if ds.queries.is_empty() {
-            return Err(Error::invalid(format!(
-                "no query of {} has a prior in {source}",
-                intrinsics.display()
-            )));
-        }
-        if let Some(g) = gt {
-            ds.gt = read_poses(g)?;
+            return Err(Error::invalid(format!("no query of {} has a prior in {}", names.0, names.1)));
         }
         Ok(ds)
+    }
+}
+
+/// The query folder exists (checked before any list is read).
+pub fn check_query_dir(queries_dir: &Path) -> Result<()> {
+    if queries_dir.is_dir() {
+        Ok(())
+    } else {
+        Err(Error::io(queries_dir, std::io::Error::new(std::io::ErrorKind::NotFound, "query folder not found")))
     }
 }
 

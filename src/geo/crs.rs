@@ -232,81 +232,84 @@ impl Crs {
         Ok(Crs::Enu(LocalEnu::new(ellipsoid, origin)?))
     }
 
-    /// The ellipsoid of the CRS's datum.
-    pub fn ellipsoid(&self) -> Ellipsoid {
+    /// What the conversions work on: a projection with its datum's shift to WGS 84 (the table's
+    /// Transverse Mercator grids have none), or a local ENU frame.
+    fn kind(&self) -> Kind<'_> {
         match self {
-            Crs::Projected { tm, .. } => tm.ellipsoid(),
-            Crs::Enu(f) => f.ellipsoid(),
-            Crs::Defined { projection, .. } => projection.ellipsoid(),
+            Crs::Projected { tm, .. } => Kind::Grid(Projection::TransverseMercator(*tm), None),
+            Crs::Defined { projection, to_wgs84, .. } => Kind::Grid(*projection, *to_wgs84),
+            Crs::Enu(f) => Kind::Enu(f),
         }
     }
 
-    /// A geodetic position on the CRS's datum (shifted from WGS 84 where the CRS says how).
-    fn on_datum(&self, g: &Geodetic) -> Result<Geodetic> {
-        match self {
-            Crs::Defined { to_wgs84: Some(h), .. } => Ok(Geodetic { h_m: g.h_m, ..h.from_wgs84(g)? }),
-            _ => Ok(*g),
+    /// The ellipsoid of the CRS's datum.
+    pub fn ellipsoid(&self) -> Ellipsoid {
+        match self.kind() {
+            Kind::Grid(p, _) => p.ellipsoid(),
+            Kind::Enu(f) => f.ellipsoid(),
         }
     }
 
     /// Geodetic position → CRS coordinates (metres). Projected: (easting, northing, h).
     pub fn from_geodetic(&self, g: &Geodetic) -> Result<Vector3<f64>> {
         g.validate()?;
-        match self {
-            Crs::Projected { tm, .. } => {
-                let (e, n) = tm.forward(g.lat_deg, g.lon_deg)?;
+        match self.kind() {
+            Kind::Grid(p, shift) => {
+                // On the CRS's datum (shifted from WGS 84 where it says how); heights pass
+                // through (the map's vertical datum is its own).
+                let d = match shift {
+                    Some(h) => h.from_wgs84(g)?,
+                    None => *g,
+                };
+                let (e, n) = p.forward(d.lat_deg, d.lon_deg)?;
                 Ok(Vector3::new(e, n, g.h_m))
             }
-            Crs::Enu(f) => f.geodetic_to_enu(g),
-            Crs::Defined { projection, .. } => {
-                // Heights pass through (the map's vertical datum is its own), as for the table's grids.
-                let d = self.on_datum(g)?;
-                let (e, n) = projection.forward(d.lat_deg, d.lon_deg)?;
-                Ok(Vector3::new(e, n, g.h_m))
-            }
+            Kind::Enu(f) => f.geodetic_to_enu(g),
         }
     }
 
     /// CRS coordinates → geodetic position.
     pub fn to_geodetic(&self, x: &Vector3<f64>) -> Result<Geodetic> {
         crate::error::ensure_finite("CRS coordinates", x.as_slice())?;
-        match self {
-            Crs::Projected { tm, .. } => {
-                let (lat, lon) = tm.inverse(x.x, x.y)?;
-                Geodetic::new(lat, lon, x.z)
-            }
-            Crs::Enu(f) => f.enu_to_geodetic(x),
-            Crs::Defined { projection, to_wgs84, .. } => {
-                let (lat, lon) = projection.inverse(x.x, x.y)?;
+        match self.kind() {
+            Kind::Grid(p, shift) => {
+                let (lat, lon) = p.inverse(x.x, x.y)?;
                 let g = Geodetic::new(lat, lon, x.z)?;
-                match to_wgs84 {
+                match shift {
                     Some(h) => Ok(Geodetic { h_m: x.z, ..h.to_wgs84(&g)? }),
                     None => Ok(g),
                 }
             }
+            Kind::Enu(f) => f.enu_to_geodetic(x),
         }
     }
 
     /// The rotation taking directions in the local ENU frame at `at` into CRS axes.
     ///
-    /// Projected grids are conformal, so this is a turn about +Z by the meridian convergence γ:
-    /// true north (bearing 0) has grid bearing −γ, so `Rz(+γ)` (counter-clockwise seen from above).
-    /// A local ENU CRS differs from the ENU at `at` by the Earth's curvature between the two.
+    /// Projected grids are conformal, so this is a turn about +Z by the meridian convergence γ
+    /// (at `at` on the CRS's datum): true north (bearing 0) has grid bearing −γ, so `Rz(+γ)`
+    /// (counter-clockwise seen from above). A local ENU CRS differs from the ENU at `at` by the
+    /// Earth's curvature between the two.
     pub fn rotation_from_enu_at(&self, at: &Geodetic) -> Result<Rotation3<f64>> {
         at.validate()?;
-        match self {
-            Crs::Projected { tm, .. } => {
-                let gamma = tm.convergence_deg(at.lat_deg, at.lon_deg)?;
+        match self.kind() {
+            Kind::Grid(p, shift) => {
+                let d = match shift {
+                    Some(h) => h.from_wgs84(at)?,
+                    None => *at,
+                };
+                let gamma = p.convergence_deg(d.lat_deg, d.lon_deg)?;
                 Ok(Rotation3::from_axis_angle(&Vector3::z_axis(), gamma.to_radians()))
             }
-            Crs::Enu(f) => f.rotation_from_enu_at(at),
-            Crs::Defined { projection, .. } => {
-                let d = self.on_datum(at)?;
-                let gamma = projection.convergence_deg(d.lat_deg, d.lon_deg)?;
-                Ok(Rotation3::from_axis_angle(&Vector3::z_axis(), gamma.to_radians()))
-            }
+            Kind::Enu(f) => f.rotation_from_enu_at(at),
         }
     }
+}
+
+/// See [`Crs::kind`].
+enum Kind<'a> {
+    Grid(Projection, Option<Helmert>),
+    Enu(&'a LocalEnu),
 }
 
 impl fmt::Display for Crs {

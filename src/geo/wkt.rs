@@ -228,6 +228,11 @@ impl Node {
             _ => Err(perr(format!("{}[{:?}]: value {} missing", self.keyword, self.name(), i))),
         }
     }
+    /// The factor of this node's unit child (one of `kws`), else `default`.
+    fn unit(&self, kws: &[&str], default: f64) -> Result<f64> {
+        Ok(self.child(kws).map(unit_factor).transpose()?.unwrap_or(default))
+    }
+
     /// The EPSG code of an `AUTHORITY["EPSG","c"]` / `ID["EPSG",c]` child.
     fn epsg(&self) -> Option<u32> {
         let id = self.children().find(|n| (n.keyword == "AUTHORITY" || n.keyword == "ID") && n.name().eq_ignore_ascii_case("EPSG"))?;
@@ -382,7 +387,7 @@ fn ellipsoid(n: &Node) -> Result<Ellipsoid> {
     let a = n.num(1)?;
     let inv_f = n.num(2)?;
     // The semi-major axis in its LENGTHUNIT (WKT2); WKT1 gives metres.
-    let a = a * n.child(&["LENGTHUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(1.0);
+    let a = a * n.unit(&["LENGTHUNIT", "UNIT"], 1.0)?;
     let f = if inv_f == 0.0 { 0.0 } else { 1.0 / inv_f };
     Ellipsoid::new(a, f).map_err(|e| perr(format!("{}[{:?}]: {e}", n.keyword, n.name())))
 }
@@ -450,12 +455,12 @@ fn projected(n: &Node) -> Result<Definition> {
     let ell = ellipsoid(base.find(&["SPHEROID", "ELLIPSOID"]).ok_or_else(|| perr(format!("{:?}: no ellipsoid", base.name())))?)?;
     let wkt2 = n.keyword != "PROJCS";
     // Angles of WKT1 parameters are in the base CRS's angular unit; WKT2 states each one's.
-    let base_angle = base.child(&["UNIT", "ANGLEUNIT"]).map(unit_factor).transpose()?.unwrap_or(DEG);
+    let base_angle = base.unit(&["UNIT", "ANGLEUNIT"], DEG)?;
     // WKT1's prime meridian is in degrees whatever the unit, as GDAL and ESRI write it (the OGC
     // text says the base unit; GDAL's `PRIMEM["Paris",2.33722917]` under grads is degrees).
     let prime_deg = match base.find(&["PRIMEM", "PRIMEMERIDIAN"]) {
         Some(p) => {
-            let f = if wkt2 { p.child(&["ANGLEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(base_angle) } else { DEG };
+            let f = if wkt2 { p.unit(&["ANGLEUNIT", "UNIT"], base_angle)? } else { DEG };
             to_deg(p.num(1)?, f)
         }
         None => 0.0,
@@ -512,14 +517,14 @@ fn projected(n: &Node) -> Result<Definition> {
         let v = p.num(1)?;
         let v = match r {
             Role::Lat0 | Role::Lon0 | Role::Sp1 | Role::Sp2 => {
-                let f = if wkt2 { p.child(&["ANGLEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(base_angle) } else { base_angle };
+                let f = if wkt2 { p.unit(&["ANGLEUNIT", "UNIT"], base_angle)? } else { base_angle };
                 to_deg(v, f)
             }
             Role::Fe | Role::Fn => {
-                let f = if wkt2 { p.child(&["LENGTHUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(1.0) } else { 1.0 };
+                let f = if wkt2 { p.unit(&["LENGTHUNIT", "UNIT"], 1.0)? } else { 1.0 };
                 v * f
             }
-            Role::K0 => v * if wkt2 { p.child(&["SCALEUNIT", "UNIT"]).map(unit_factor).transpose()?.unwrap_or(1.0) } else { 1.0 },
+            Role::K0 => v * if wkt2 { p.unit(&["SCALEUNIT", "UNIT"], 1.0)? } else { 1.0 },
         };
         if !allowed.contains(&r) {
             return Err(Error::Unsupported(format!("projection {mname:?} with a {:?} parameter, which it does not have", p.name())));

@@ -89,6 +89,12 @@ pub fn ground_near(map: &Map, x: f64, y: f64, radius_m: f64, layer_m: f64) -> Re
     Ok(Some(GroundEstimate { surface_z, ground_z, samples: pts.len(), ground_samples: layer.len() }))
 }
 
+/// Where a phone near world `(x, y)` stands and the object height still worth trying
+/// ([`GroundEstimate::stand_z`] of [`ground_near`]); `None` when no sample hits the map.
+pub fn stand_z_near(map: &Map, x: f64, y: f64, radius_m: f64, object_min_m: f64) -> Result<Option<(f64, Option<f64>)>> {
+    Ok(ground_near(map, x, y, radius_m, object_min_m)?.map(|g| g.stand_z(object_min_m)))
+}
+
 /// Least-squares plane `z = a + b·x + c·y` through `pts`, evaluated at the origin; `None` when
 /// the samples do not constrain it or it is steeper than `MAX_SLOPE`.
 fn fit_plane_at_origin(pts: &[[f64; 3]]) -> Option<f64> {

@@ -10,7 +10,7 @@
 
 use super::accuracy::PriorAccuracy;
 use super::config::{HeightMode, LocalizerConfig, MatcherKind, RefineMatcher, SeedConfig, SeedScoring};
-use super::ground::ground_near;
+use super::ground::stand_z_near;
 use super::imageops::Rgb8;
 use super::lift::{lift_point, LiftStats};
 use super::result::{confidence, IterDiag, LocalizeResult, NotLocalized, SeedDiag, StageTimes};
@@ -234,11 +234,10 @@ impl Localizer {
         match cfg.height {
             HeightMode::KeepPrior => Ok((*prior, None)),
             HeightMode::AboveSurface { height_m } => {
-                let Some(g) = ground_near(map, c.x, c.y, cfg.ground_radius_m, cfg.object_min_height_m)? else {
+                let Some((z, alt)) = stand_z_near(map, c.x, c.y, cfg.ground_radius_m, cfg.object_min_height_m)? else {
                     return Err(Error::PriorOutsideMap(format!("no map surface under the prior at ({:.2}, {:.2})", c.x, c.y)));
                 };
                 let at = |z: f64| Pose::from_center(&prior.q, &Vector3::new(c.x, c.y, z + height_m));
-                let (z, alt) = g.stand_z(cfg.object_min_height_m);
                 Ok((at(z), alt.map(at)))
             }
         }

@@ -5,7 +5,7 @@
 //! every phone prior, see [`super::ground`]), a UAV keeps its altitude.
 
 use super::config::{HeightMode, LocalizerConfig};
-use super::ground::ground_near;
+use super::ground::stand_z_near;
 use crate::error::{Error, Result};
 use crate::geo::{prior_pose, Crs, PriorKind, SensorPrior};
 use crate::pose::Pose;
@@ -32,7 +32,7 @@ pub fn prior_from_sensors(map: &Map, crs: &Crs, sensor: &SensorPrior, cfg: &Loca
         HeightMode::KeepPrior => prior_pose(sensor, crs, Vector3::zeros(), PriorKind::Uav, &|_, _| Ok(None)),
         HeightMode::AboveSurface { height_m } => {
             let surface = |x: f64, y: f64| -> Result<Option<f64>> {
-                Ok(ground_near(map, x, y, cfg.ground_radius_m, cfg.object_min_height_m)?.map(|g| g.stand_z(cfg.object_min_height_m).0))
+                Ok(stand_z_near(map, x, y, cfg.ground_radius_m, cfg.object_min_height_m)?.map(|(z, _)| z))
             };
             prior_pose(sensor, crs, Vector3::zeros(), PriorKind::Phone { height_above_ground_m: height_m }, &surface)
         }
